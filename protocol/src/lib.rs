@@ -1,0 +1,21 @@
+//! What crosses a boundary in tenon: the robot interface every robot implements (simulated
+//! on rapier, or a real controller behind the UDP bridge), the commands a skill sends, the
+//! sensor samples it gets back, and the scenarios an episode starts from.
+//!
+//! The crate holds formats and contracts only, no I/O policy. Units are SI inside (metres,
+//! newtons, seconds, radians); field names say so where a user may be surprised.
+//!
+//! ```
+//! use protocol::{Command, SAMPLES_PER_STEP};
+//! // The paper's search action "+x with downward force" (eq. 2): a = [Fdx, 0, -Fdz, 0, 0].
+//! let a = Command::new([20.0, 0.0, -20.0], [0.0, 0.0]);
+//! assert!(a.validate().is_ok());
+//! assert_eq!(SAMPLES_PER_STEP, 20);
+//! ```
+
+pub mod robot;
+
+pub use robot::{
+    Command, PegPreset, Robot, RobotError, SAMPLE_PERIOD_S, SAMPLES_PER_STEP, STEP_PERIOD_S,
+    Scenario, ScenarioKind, SensorSample,
+};

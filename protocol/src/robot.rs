@@ -1,0 +1,219 @@
+//! The robot interface of the paper's controller (PAPER.md, "Sensing and timing"): the host
+//! sends the action a = [Fdx, Fdy, Fdz, Rdx, Rdy] (eq. 2) to a hybrid position/force
+//! controller and, every 40 ms, polls the 20 sensor samples taken at 2 ms.
+//!
+//! Sign conventions (world frame, z up, origin at the centre of the hole's mouth):
+//! - forces are those the robot exerts on the environment through the peg, so pressing down
+//!   on the plate with 20 N reads `Fz = -20 N`, and the paper's search action
+//!   `[+Fdx, 0, -Fdz, 0, 0]` is `Command::new([20, 0, -20], [0, 0])`;
+//! - moments are about the sensor frame's origin, same convention;
+//! - positions are the peg tip (centre of its bottom face) as the robot believes it from
+//!   forward kinematics, so they carry the robot's accuracy error and encoder noise.
+
+use serde::{Deserialize, Serialize};
+
+/// Sensor sampling period of the robot controller: 2 ms.
+pub const SAMPLE_PERIOD_S: f64 = 0.002;
+/// Samples returned by one poll: the paper's host polls every 40 ms and gets 20 samples.
+pub const SAMPLES_PER_STEP: usize = 20;
+/// One reinforcement-learning step: 40 ms.
+pub const STEP_PERIOD_S: f64 = SAMPLE_PERIOD_S * SAMPLES_PER_STEP as f64;
+
+/// Largest commanded force magnitude per axis, newtons. The sensor is rated 200 N; a command
+/// beyond it is a configuration error, not something to clamp silently.
+pub const MAX_COMMAND_FORCE_N: f64 = 200.0;
+/// Largest commanded rotation per step, radians (5°).
+pub const MAX_COMMAND_ROTATION_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
+
+/// The paper's action, eq. (2): desired forces (N) on the force-controlled axes and a
+/// commanded rotation step (rad) about the world x and y axes.
+///
+/// An axis with a non-zero desired force is force-controlled; an axis with zero desired force
+/// is position-controlled and holds where it was when the command arrived.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    /// [Fdx, Fdy, Fdz] in newtons, world frame, force of the robot on the environment.
+    pub force_n: [f64; 3],
+    /// [Rdx, Rdy]: rotation step about world x and y, radians, applied over one 40 ms step.
+    pub rotation_rad: [f64; 2],
+}
+
+impl Command {
+    pub fn new(force_n: [f64; 3], rotation_rad: [f64; 2]) -> Self {
+        Self {
+            force_n,
+            rotation_rad,
+        }
+    }
+
+    /// Checks that every component is finite and within the robot's limits.
+    pub fn validate(&self) -> Result<(), RobotError> {
+        for (i, f) in self.force_n.iter().enumerate() {
+            if !f.is_finite() || f.abs() > MAX_COMMAND_FORCE_N {
+                return Err(RobotError::BadCommand(format!(
+                    "desired force on axis {i} is {f} N; it must be finite and within ±{MAX_COMMAND_FORCE_N} N"
+                )));
+            }
+        }
+        for (i, r) in self.rotation_rad.iter().enumerate() {
+            if !r.is_finite() || r.abs() > MAX_COMMAND_ROTATION_RAD {
+                return Err(RobotError::BadCommand(format!(
+                    "rotation step about axis {i} is {r} rad; it must be finite and within ±{MAX_COMMAND_ROTATION_RAD:.4} rad (5°)"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One 2 ms sample of the controller: F/T sensor and forward kinematics.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SensorSample {
+    /// Time since the episode's reset, seconds.
+    pub time_s: f64,
+    /// Force of the robot on the environment, newtons, world axes, at the sensor.
+    pub force_n: [f64; 3],
+    /// Moment at the sensor origin, N·m, world axes.
+    pub moment_nm: [f64; 3],
+    /// Peg tip position from forward kinematics, metres, world frame (hole mouth at origin).
+    pub tip_position_m: [f64; 3],
+    /// Peg orientation from forward kinematics as a rotation vector (axis × angle), radians.
+    pub orientation_rad: [f64; 3],
+}
+
+/// Peg sizes of the paper's Table I.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PegPreset {
+    /// 34.990 mm: 10 µm diametral clearance in the 35.000 mm hole.
+    S1,
+    /// 34.980 mm: 20 µm diametral clearance.
+    S2,
+}
+
+impl PegPreset {
+    pub fn diameter_m(self) -> f64 {
+        match self {
+            PegPreset::S1 => 34.990e-3,
+            PegPreset::S2 => 34.980e-3,
+        }
+    }
+}
+
+/// Where an episode starts.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum ScenarioKind {
+    /// The search start: peg pressed on the plate at `offset_m` from the hole axis in direction
+    /// `direction` (one of 16, `direction × 22.5°` from +x), plus the robot's own error.
+    Search { offset_m: f64, direction: u8 },
+    /// The insertion start: the peg just inside the mouth, as a successful search leaves it.
+    Insertion,
+    /// The peg tip (robot's belief) at an explicit position, with an explicit peg tilt about
+    /// world x and y (radians), the robot pressing with no force yet. For studies and tests.
+    Explicit {
+        tip_position_m: [f64; 3],
+        peg_tilt_rad: [f64; 2],
+    },
+}
+
+/// A seeded, deterministic episode start: the same scenario gives bit-identical samples.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Scenario {
+    pub kind: ScenarioKind,
+    /// Peg diameter, metres (Table I: S1 34.990 mm, S2 34.980 mm).
+    pub peg_diameter_m: f64,
+    /// Goniometer tilt of the hole plate, radians, 0 to 5°.
+    pub plate_tilt_rad: f64,
+    /// Direction of the horizontal axis the plate tilts about, radians from +x.
+    pub tilt_axis_rad: f64,
+    /// Seed of every random draw of the episode: robot error, sensor noise.
+    pub seed: u64,
+}
+
+impl Scenario {
+    pub fn search(peg: PegPreset, offset_m: f64, direction: u8, seed: u64) -> Self {
+        Self {
+            kind: ScenarioKind::Search {
+                offset_m,
+                direction,
+            },
+            peg_diameter_m: peg.diameter_m(),
+            plate_tilt_rad: 0.0,
+            tilt_axis_rad: 0.0,
+            seed,
+        }
+    }
+
+    pub fn insertion(peg: PegPreset, plate_tilt_rad: f64, tilt_axis_rad: f64, seed: u64) -> Self {
+        Self {
+            kind: ScenarioKind::Insertion,
+            peg_diameter_m: peg.diameter_m(),
+            plate_tilt_rad,
+            tilt_axis_rad,
+            seed,
+        }
+    }
+
+    pub fn with_tilt(mut self, plate_tilt_rad: f64, tilt_axis_rad: f64) -> Self {
+        self.plate_tilt_rad = plate_tilt_rad;
+        self.tilt_axis_rad = tilt_axis_rad;
+        self
+    }
+}
+
+/// What can go wrong talking to a robot.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    #[error("invalid scenario: {0}")]
+    BadScenario(String),
+    #[error("invalid command: {0}")]
+    BadCommand(String),
+    #[error("robot not ready: {0}")]
+    NotReady(String),
+    #[error("the simulation became unstable: {0}")]
+    Unstable(String),
+    #[error("robot link failed: {0}")]
+    Link(String),
+}
+
+/// A robot the skills can drive: the simulated cell, or a real controller over UDP.
+///
+/// The calling pattern is the paper's action thread: `reset`, then per 40 ms step one
+/// `send` and one `poll`. A command sent at step k takes effect at the next controller cycle
+/// and is visible in the samples two cycles after it was issued.
+pub trait Robot {
+    /// Puts the cell in the scenario's start state; the robot holds still afterwards.
+    fn reset(&mut self, scenario: &Scenario) -> Result<(), RobotError>;
+    /// Sends a new command to the controller; it replaces the previous one.
+    fn send(&mut self, command: &Command) -> Result<(), RobotError>;
+    /// Waits for the next 40 ms and returns its 20 samples, oldest first.
+    fn poll(&mut self) -> Result<[SensorSample; SAMPLES_PER_STEP], RobotError>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn command_rejects_nan_and_out_of_range() {
+        assert!(Command::new([f64::NAN, 0.0, 0.0], [0.0, 0.0]).validate().is_err());
+        assert!(Command::new([0.0, 0.0, -250.0], [0.0, 0.0]).validate().is_err());
+        assert!(Command::new([0.0, 0.0, -20.0], [0.2, 0.0]).validate().is_err());
+        assert!(
+            Command::new([0.0, 0.0, -20.0], [0.0, f64::INFINITY])
+                .validate()
+                .is_err()
+        );
+        assert!(Command::new([20.0, 0.0, -20.0], [0.0, 0.003]).validate().is_ok());
+    }
+
+    #[test]
+    fn step_is_twenty_samples_of_two_ms() {
+        assert!((STEP_PERIOD_S - 0.040).abs() < 1e-15);
+    }
+
+    #[test]
+    fn presets_match_table_one() {
+        assert_eq!(PegPreset::S1.diameter_m(), 34.990e-3);
+        assert_eq!(PegPreset::S2.diameter_m(), 34.980e-3);
+    }
+}

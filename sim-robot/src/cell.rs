@@ -1,0 +1,648 @@
+//! The simulated robot cell: plate on a goniometer, peg in a compliant gripper on a 6-axis
+//! F/T sensor on the flange of a position-servoed arm, run by a hybrid position/force
+//! controller at 500 Hz (PAPER.md, "Sensing and timing").
+//!
+//! Bodies in rapier: the plate (fixed, tilted by the goniometer about a horizontal axis through
+//! the mouth's centre), the flange (kinematic: the servoed arm follows its setpoint exactly),
+//! and the peg (dynamic, steel). The wrist is a rapier joint with all six axes free and a
+//! force-based spring-damper motor on each, solved implicitly inside rapier's substeps; the
+//! sensor reads the wrench that spring transmits, as a strain-gauge sensor does.
+
+use protocol::{
+    Command, Robot, RobotError, SAMPLE_PERIOD_S, SAMPLES_PER_STEP, Scenario, ScenarioKind,
+    SensorSample,
+};
+use rapier3d_f64::math::{Pose, Rotation, Vector};
+use rapier3d_f64::parry::query::{DefaultQueryDispatcher, QueryDispatcher};
+use rapier3d_f64::prelude::*;
+
+use crate::config::SimConfig;
+use crate::contact::{BoredPlate, PegHoleDispatcher, peg_plate_contacts, tip_from_cylinder};
+use crate::geometry::{CellGeometry, Profile};
+use crate::rng::SplitMix64;
+
+const GRAVITY: f64 = 9.81;
+/// Random streams of one scenario seed.
+const STREAM_ROBOT_ERROR: u64 = 1;
+const STREAM_SENSOR: u64 = 2;
+
+/// The true physical state of the cell, for tests and studies (a real robot has none).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrueState {
+    /// Peg tip (bottom-face centre) in the world frame, metres.
+    pub tip: Vector,
+    /// Peg axis in the world frame.
+    pub axis: Vector,
+    /// Peg tip in the plate's frame (z along the bore axis, mouth at 0).
+    pub tip_in_plate: Vector,
+    /// Peg axis in the plate's frame.
+    pub axis_in_plate: Vector,
+    /// Deepest penetration among the current peg–plate contacts, metres (0 when none).
+    pub max_penetration: f64,
+    /// Whether the deepest contact lies on the bore wall (or a chamfer) rather than a face.
+    pub deepest_on_wall: bool,
+    /// Robot force on the environment, world frame, without sensor noise or quantisation, N.
+    pub force: Vector,
+    /// Moment at the sensor origin, world frame, without noise, N·m.
+    pub moment: Vector,
+}
+
+/// The simulated cell. Implements [`Robot`].
+pub struct SimRobot {
+    config: SimConfig,
+    geometry: CellGeometry,
+    world: PhysicsWorld,
+    peg: RigidBodyHandle,
+    flange: RigidBodyHandle,
+    plate_pose: Pose,
+    peg_mass: f64,
+    peg_com_local: Vector,
+    /// Joint anchors: on the flange (flange frame) and on the peg (tip frame).
+    anchor_flange: Vector,
+    anchor_peg: Vector,
+    /// The flange's true pose setpoint (the arm follows it exactly).
+    flange_set: Pose,
+    flange_prev: Pose,
+    /// Constant error of this episode: true flange position minus believed.
+    robot_error: Vector,
+    active: Command,
+    pending: Option<Command>,
+    rotation_cycles_left: usize,
+    /// The latest sensor reading (taken at the end of the last cycle, reported next cycle).
+    latest: SensorSample,
+    cycle: u64,
+    noise: SplitMix64,
+    ready: bool,
+}
+
+impl SimRobot {
+    /// A cell with the given configuration; call [`Robot::reset`] before use.
+    pub fn new(config: SimConfig) -> Result<Self, RobotError> {
+        config
+            .validate()
+            .map_err(|e| RobotError::BadScenario(e.to_string()))?;
+        let geometry = config.geometry(protocol::PegPreset::S1.diameter_m());
+        let mut sim = Self {
+            geometry,
+            world: PhysicsWorld::new(),
+            peg: RigidBodyHandle::invalid(),
+            flange: RigidBodyHandle::invalid(),
+            plate_pose: Pose::IDENTITY,
+            peg_mass: 0.0,
+            peg_com_local: Vector::ZERO,
+            anchor_flange: Vector::ZERO,
+            anchor_peg: Vector::ZERO,
+            flange_set: Pose::IDENTITY,
+            flange_prev: Pose::IDENTITY,
+            robot_error: Vector::ZERO,
+            active: Command::new([0.0; 3], [0.0; 2]),
+            pending: None,
+            rotation_cycles_left: 0,
+            latest: SensorSample::default(),
+            cycle: 0,
+            noise: SplitMix64::new(0, STREAM_SENSOR),
+            ready: false,
+            config,
+        };
+        sim.anchor_flange = Vector::new(
+            0.0,
+            0.0,
+            -(sim.config.sensor_height_mm - sim.config.grip_height_mm) * 1e-3,
+        );
+        sim.anchor_peg = Vector::new(0.0, 0.0, sim.config.grip_height_mm * 1e-3);
+        Ok(sim)
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    pub fn geometry(&self) -> &CellGeometry {
+        &self.geometry
+    }
+
+    /// Simulated time since the episode's clock started, seconds.
+    pub fn time_s(&self) -> f64 {
+        self.cycle as f64 * SAMPLE_PERIOD_S
+    }
+
+    /// The peg's mass, kg.
+    pub fn peg_mass(&self) -> f64 {
+        self.peg_mass
+    }
+
+    /// The plate's pose in the world.
+    pub fn plate_pose(&self) -> Pose {
+        self.plate_pose
+    }
+
+    /// Checks a scenario against this cell: sizes, tilt, offsets.
+    pub fn validate_scenario(&self, s: &Scenario) -> Result<(), RobotError> {
+        let bad = |m: String| Err(RobotError::BadScenario(m));
+        let d = s.peg_diameter_m;
+        if !(d.is_finite() && d > 0.0) {
+            return bad(format!("peg diameter {d} m must be a positive, finite number"));
+        }
+        let bore = self.config.bore_diameter_mm * 1e-3;
+        if d > bore * 1.01 || d < bore * 0.5 {
+            return bad(format!(
+                "peg diameter {:.3} mm is not a peg for the {:.3} mm bore (allowed 50% to 101%)",
+                d * 1e3,
+                bore * 1e3
+            ));
+        }
+        let tilt = s.plate_tilt_rad;
+        let max = self.config.max_tilt_deg.to_radians();
+        if !(tilt.is_finite() && (0.0..=max + 1e-12).contains(&tilt)) {
+            return bad(format!(
+                "plate tilt {:.3}° must be from 0 to {:.1}° (the goniometer's range)",
+                tilt.to_degrees(),
+                self.config.max_tilt_deg
+            ));
+        }
+        if !s.tilt_axis_rad.is_finite() {
+            return bad("tilt axis direction must be finite".into());
+        }
+        match s.kind {
+            ScenarioKind::Search { offset_m, direction } => {
+                let boundary = self.config.safe_boundary_mm * 1e-3;
+                if !(offset_m.is_finite() && offset_m >= 0.0) {
+                    return bad(format!("search offset {offset_m} m must be finite and ≥ 0"));
+                }
+                if offset_m >= boundary {
+                    return bad(format!(
+                        "search offset {:.3} mm is beyond the safe boundary D = {:.1} mm",
+                        offset_m * 1e3,
+                        self.config.safe_boundary_mm
+                    ));
+                }
+                if direction >= 16 {
+                    return bad(format!("search direction {direction} must be 0 to 15"));
+                }
+            }
+            ScenarioKind::Insertion => {
+                if d >= bore {
+                    return bad(format!(
+                        "an insertion start needs a peg smaller than the bore ({:.3} ≥ {:.3} mm)",
+                        d * 1e3,
+                        bore * 1e3
+                    ));
+                }
+            }
+            ScenarioKind::Explicit {
+                tip_position_m,
+                peg_tilt_rad,
+            } => {
+                let half = self.config.plate_side_mm * 0.5e-3;
+                if tip_position_m.iter().chain(peg_tilt_rad.iter()).any(|v| !v.is_finite()) {
+                    return bad("explicit start pose must be finite".into());
+                }
+                if tip_position_m[0].abs() > half
+                    || tip_position_m[1].abs() > half
+                    || tip_position_m[2].abs() > 0.1
+                {
+                    return bad("explicit start lies outside the cell".into());
+                }
+                if peg_tilt_rad.iter().any(|t| t.abs() > max) {
+                    return bad(format!(
+                        "explicit peg tilt must be within ±{:.1}°",
+                        self.config.max_tilt_deg
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn build_world(&mut self, scenario: &Scenario, peg_tip: Pose) {
+        let c = &self.config;
+        let g = c.geometry(scenario.peg_diameter_m);
+        self.geometry = g;
+
+        let mut world = PhysicsWorld::new();
+        world.gravity = Vector::new(0.0, 0.0, -GRAVITY);
+        let p = &mut world.integration_parameters;
+        p.dt = SAMPLE_PERIOD_S / c.physics_steps_per_cycle as f64;
+        p.num_solver_iterations = c.substeps;
+        p.length_unit = 1e-3;
+        p.contact_recycling = false;
+        p.contact_clustering = false;
+        p.friction_model = FrictionModel::Coulomb;
+        p.contact_softness = SpringCoefficients::new(c.contact_frequency_hz, c.contact_damping_ratio);
+        p.static_contact_softness =
+            SpringCoefficients::new(c.contact_frequency_hz, c.contact_damping_ratio);
+        p.normalized_prediction_distance = c.prediction_um * 1e-6 / p.length_unit;
+        p.normalized_allowed_linear_error = c.allowed_error_um * 1e-6 / p.length_unit;
+        world.narrow_phase = NarrowPhase::with_query_dispatcher(
+            PegHoleDispatcher {
+                peg_chamfer: g.peg_chamfer,
+            }
+            .chain(DefaultQueryDispatcher),
+        );
+
+        let axis = Vector::new(scenario.tilt_axis_rad.cos(), scenario.tilt_axis_rad.sin(), 0.0);
+        self.plate_pose = Pose::from_rotation(Rotation::from_axis_angle(axis, scenario.plate_tilt_rad));
+        let plate_body = world.insert_body(RigidBodyBuilder::fixed().pose(self.plate_pose));
+        world.insert_collider(
+            ColliderBuilder::new(SharedShape::new(BoredPlate::new(g)))
+                .friction(c.friction)
+                .contact_skin(0.0),
+            Some(plate_body),
+        );
+
+        let half = g.peg_length / 2.0;
+        let peg_collider = ColliderBuilder::cylinder(half, g.peg_radius)
+            .position(tip_from_cylinder(half))
+            .density(c.steel_density_kg_m3)
+            .friction(c.friction)
+            .contact_skin(0.0);
+        let peg = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .pose(peg_tip)
+                .can_sleep(false),
+        );
+        world.insert_collider(peg_collider, Some(peg));
+
+        // Place the flange so that the wrist spring already carries the peg's weight: the peg
+        // then starts at rest where it was put.
+        let mass = world.bodies[peg].mass();
+        let flange_pose = self.flange_for(peg_tip, Vector::new(0.0, 0.0, mass * GRAVITY));
+        let flange = world.insert_body(RigidBodyBuilder::kinematic_position_based().pose(flange_pose));
+
+        let (kt, ct) = (c.wrist_stiffness_n_m, c.wrist_damping_n_s_m);
+        let (kr, cr) = (c.wrist_rot_stiffness_nm_rad, c.wrist_rot_damping_nm_s_rad);
+        let mut joint = GenericJointBuilder::new(JointAxesMask::empty())
+            .local_anchor1(self.anchor_flange)
+            .local_anchor2(self.anchor_peg)
+            .contacts_enabled(false);
+        for (axis, k, d) in [
+            (JointAxis::LinX, kt, ct),
+            (JointAxis::LinY, kt, ct),
+            (JointAxis::LinZ, kt, ct),
+            (JointAxis::AngX, kr, cr),
+            (JointAxis::AngY, kr, cr),
+            (JointAxis::AngZ, kr, cr),
+        ] {
+            joint = joint
+                .motor_model(axis, MotorModel::ForceBased)
+                .set_motor(axis, 0.0, 0.0, k, d);
+        }
+        world.insert_impulse_joint(flange, peg, joint);
+
+        self.peg_mass = mass;
+        self.peg_com_local = world.bodies[peg].mass_properties().local_mprops.local_com;
+        self.world = world;
+        self.peg = peg;
+        self.flange = flange;
+        self.flange_set = flange_pose;
+        self.flange_prev = flange_pose;
+    }
+
+    /// The flange pose that holds the peg tip at `peg_tip` with the wrist spring transmitting
+    /// force `wrist_on_peg` (N, world) and no moment.
+    fn flange_for(&self, peg_tip: Pose, wrist_on_peg: Vector) -> Pose {
+        let rot = peg_tip.rotation;
+        let anchor_peg_world = peg_tip.transform_point(self.anchor_peg);
+        // Spring: W = K (A_flange − A_peg).
+        let anchor_flange_world = anchor_peg_world + wrist_on_peg / self.config.wrist_stiffness_n_m;
+        Pose::from_parts(anchor_flange_world - rot * self.anchor_flange, rot)
+    }
+
+    fn tip_offset(&self) -> Vector {
+        Vector::new(0.0, 0.0, -self.config.sensor_height_mm * 1e-3)
+    }
+
+    /// Runs one 2 ms controller cycle; returns the sample the controller reports for it.
+    fn cycle_once(&mut self) -> Result<SensorSample, RobotError> {
+        // The sample of this cycle is the reading taken at the end of the previous one: a
+        // command applied now shows two cycles after it was issued.
+        let mut reported = self.latest;
+        reported.time_s = self.time_s();
+
+        if let Some(cmd) = self.pending.take() {
+            self.active = cmd;
+            self.rotation_cycles_left = SAMPLES_PER_STEP;
+        }
+        self.control(&reported);
+
+        for _ in 0..self.config.physics_steps_per_cycle {
+            if let Some(body) = self.world.bodies.get_mut(self.flange) {
+                body.set_next_kinematic_position(self.flange_set);
+            }
+            self.world.step();
+        }
+        self.cycle += 1;
+        let state = self.true_wrench();
+        let tip = self.world.bodies[self.peg].position().translation;
+        if !(tip.is_finite() && tip.length() < 0.5 && state.0.is_finite() && state.1.is_finite()) {
+            self.ready = false;
+            return Err(RobotError::Unstable(format!(
+                "peg at {tip:?} with wrist force {:?} after {:.3} s",
+                state.0,
+                self.time_s()
+            )));
+        }
+        self.latest = self.measure(state.0, state.1);
+        self.flange_prev = self.flange_set;
+        Ok(reported)
+    }
+
+    /// Hybrid position/force control: admittance on force-controlled axes (flange velocity
+    /// = gain × force error), position hold elsewhere, rotation steps ramped over one RL step
+    /// about the tool centre point (the peg tip as the robot believes it).
+    fn control(&mut self, measured: &SensorSample) {
+        let c = &self.config;
+        let rot = self.flange_set.rotation;
+        let f_meas = rot * Vector::from(measured.force_n);
+        let dt = SAMPLE_PERIOD_S;
+        let vmax = c.max_speed_m_s * dt;
+        let mut delta = Vector::ZERO;
+        for i in 0..3 {
+            let fd = self.active.force_n[i];
+            if fd != 0.0 {
+                delta[i] = (c.admittance_m_s_n * (fd - f_meas[i]) * dt).clamp(-vmax, vmax);
+            }
+        }
+        self.flange_set.translation += delta;
+        if self.rotation_cycles_left > 0 {
+            self.rotation_cycles_left -= 1;
+            let n = SAMPLES_PER_STEP as f64;
+            let [rx, ry] = self.active.rotation_rad;
+            if rx != 0.0 || ry != 0.0 {
+                let step = Rotation::from_rotation_x(rx / n) * Rotation::from_rotation_y(ry / n);
+                let tcp = self.flange_set.transform_point(self.tip_offset());
+                self.flange_set.rotation = (step * self.flange_set.rotation).normalize();
+                self.flange_set.translation = tcp + step * (self.flange_set.translation - tcp);
+            }
+        }
+    }
+
+    /// The wrench the robot exerts on the environment, world frame: force, and moment about
+    /// the sensor origin. From the wrist spring-damper (Hooke's law on the deflection, as a
+    /// strain-gauge sensor measures it) plus the peg's weight, which the sensor's tare removes.
+    fn true_wrench(&self) -> (Vector, Vector) {
+        let c = &self.config;
+        let peg = &self.world.bodies[self.peg];
+        let peg_pose = *peg.position();
+        let dt = SAMPLE_PERIOD_S;
+        let a_f = self.flange_set.transform_point(self.anchor_flange);
+        let a_f_prev = self.flange_prev.transform_point(self.anchor_flange);
+        let v_f = (a_f - a_f_prev) / dt;
+        let w_f = (self.flange_set.rotation * self.flange_prev.rotation.inverse()).to_scaled_axis() / dt;
+        let a_p = peg_pose.transform_point(self.anchor_peg);
+        let com = peg_pose.transform_point(self.peg_com_local);
+        let v_p = peg.linvel() + peg.angvel().cross(a_p - com);
+        let wrist_force =
+            (a_f - a_p) * c.wrist_stiffness_n_m + (v_f - v_p) * c.wrist_damping_n_s_m;
+        let rot_err = (self.flange_set.rotation * peg_pose.rotation.inverse()).to_scaled_axis();
+        let wrist_torque = rot_err * c.wrist_rot_stiffness_nm_rad
+            + (w_f - peg.angvel()) * c.wrist_rot_damping_nm_s_rad;
+        let weight = Vector::new(0.0, 0.0, -GRAVITY * self.peg_mass);
+        let s = self.flange_set.translation;
+        let force = wrist_force + weight;
+        let moment = wrist_torque + (a_p - s).cross(wrist_force) + (com - s).cross(weight);
+        (force, moment)
+    }
+
+    /// A sensor and encoder reading: sensor frame, bias, noise, resolution, saturation.
+    fn measure(&mut self, force_w: Vector, moment_w: Vector) -> SensorSample {
+        let c = &self.config;
+        let inv = self.flange_set.rotation.inverse();
+        let f = inv * force_w;
+        let m = inv * moment_w;
+        let quantise = |v: f64, res: f64, range: f64| ((v / res).round() * res).clamp(-range, range);
+        let mut force_n = [0.0; 3];
+        let mut moment_nm = [0.0; 3];
+        for i in 0..3 {
+            let fv = f[i] + c.force_bias_n[i] + c.force_noise_n * self.noise.gaussian();
+            let mv = m[i] + c.moment_bias_nm[i] + c.moment_noise_nm * self.noise.gaussian();
+            force_n[i] = quantise(fv, c.force_resolution_n, c.force_range_n);
+            moment_nm[i] = quantise(mv, c.moment_resolution_nm, c.moment_range_nm);
+        }
+        let believed = Pose::from_parts(
+            self.flange_set.translation - self.robot_error,
+            self.flange_set.rotation,
+        );
+        let tip = believed.transform_point(self.tip_offset());
+        let sigma = c.encoder_noise_mm * 1e-3;
+        let tip_position_m = [
+            tip.x + sigma * self.noise.gaussian(),
+            tip.y + sigma * self.noise.gaussian(),
+            tip.z + sigma * self.noise.gaussian(),
+        ];
+        let r = believed.rotation.to_scaled_axis();
+        SensorSample {
+            time_s: self.time_s(),
+            force_n,
+            moment_nm,
+            tip_position_m,
+            orientation_rad: [r.x, r.y, r.z],
+        }
+    }
+
+    /// Where the peg tip is, as a pose in the world, for a scenario (and the robot's error).
+    fn start_pose(&mut self, s: &Scenario) -> Result<Pose, RobotError> {
+        let g = self.config.geometry(s.peg_diameter_m);
+        let axis = Vector::new(s.tilt_axis_rad.cos(), s.tilt_axis_rad.sin(), 0.0);
+        let plate = Pose::from_rotation(Rotation::from_axis_angle(axis, s.plate_tilt_rad));
+        match s.kind {
+            ScenarioKind::Search { offset_m, direction } => {
+                let a = direction as f64 * std::f64::consts::TAU / 16.0;
+                let xy = Vector::new(offset_m * a.cos(), offset_m * a.sin(), 0.0)
+                    + self.robot_error;
+                // Vertical peg resting on its lowest rim point on the (tilted) plate plane
+                // through the origin: tip·n = r·|n_xy|.
+                let n = plate.rotation * Vector::Z;
+                let nxy = (n.x * n.x + n.y * n.y).sqrt();
+                let z = (g.peg_radius * nxy - n.x * xy.x - n.y * xy.y) / n.z;
+                Ok(Pose::from_translation(Vector::new(xy.x, xy.y, z)))
+            }
+            ScenarioKind::Insertion => Ok(insertion_start(
+                &g,
+                &plate,
+                s.tilt_axis_rad,
+                self.config.insertion_start_depth_mm * 1e-3,
+                self.robot_error,
+            )),
+            ScenarioKind::Explicit {
+                tip_position_m,
+                peg_tilt_rad,
+            } => Ok(Pose::from_parts(
+                Vector::from(tip_position_m),
+                Rotation::from_rotation_x(peg_tilt_rad[0]) * Rotation::from_rotation_y(peg_tilt_rad[1]),
+            )),
+        }
+    }
+
+    /// The true physical state (tests and studies only).
+    pub fn true_state(&self) -> TrueState {
+        let peg_pose = *self.world.bodies[self.peg].position();
+        let tip = peg_pose.translation;
+        let axis = peg_pose.rotation * Vector::Z;
+        let inv = self.plate_pose.inverse();
+        let tip_in_plate = inv.transform_point(tip);
+        let axis_in_plate = inv.rotation * axis;
+        let mut contacts = Vec::new();
+        let peg_in_plate = inv * peg_pose;
+        peg_plate_contacts(
+            &Profile::plate(&self.geometry),
+            &Profile::peg(&self.geometry),
+            &self.geometry,
+            &peg_in_plate,
+            0.0,
+            &mut contacts,
+        );
+        let deepest = contacts.iter().min_by(|a, b| a.dist.total_cmp(&b.dist));
+        let (force, moment) = self.true_wrench();
+        TrueState {
+            tip,
+            axis,
+            tip_in_plate,
+            axis_in_plate,
+            max_penetration: deepest.map(|c| (-c.dist).max(0.0)).unwrap_or(0.0),
+            deepest_on_wall: deepest.is_some_and(|c| c.normal.z.abs() < 0.9),
+            force,
+            moment,
+        }
+    }
+
+    /// Runs `cycles` controller cycles under the active command, discarding samples.
+    pub fn run_cycles(&mut self, cycles: usize) -> Result<(), RobotError> {
+        for _ in 0..cycles {
+            self.cycle_once()?;
+        }
+        Ok(())
+    }
+}
+
+/// The insertion start: a vertical peg (the robot's calibrated orientation) with its tip
+/// `depth` below the mouth, placed laterally where it fits best in the (tilted) bore, as a
+/// successful search leaves it. Where it cannot reach that depth (a tilt beyond Whitney's entry
+/// limit), it sits as deep as it fits. The robot's horizontal error shifts where it is put.
+fn insertion_start(
+    g: &CellGeometry,
+    plate: &Pose,
+    tilt_axis: f64,
+    depth: f64,
+    robot_error: Vector,
+) -> Pose {
+    let plate_profile = Profile::plate(g);
+    let peg_profile = Profile::peg(g);
+    let inv = plate.inverse();
+    let downhill = Vector::new(-tilt_axis.sin(), tilt_axis.cos(), 0.0);
+    let mut contacts = Vec::new();
+    let mut clearance = |x: f64, z: f64| {
+        let tip = Pose::from_translation(downhill * x + Vector::new(0.0, 0.0, z));
+        peg_plate_contacts(&plate_profile, &peg_profile, g, &(inv * tip), 1e-3, &mut contacts);
+        contacts.iter().map(|c| c.dist).fold(1e-3, f64::min)
+    };
+    // Best lateral position at a given height, by golden section (the clearance is unimodal
+    // in x along the downhill direction).
+    let mut best_at = |z: f64| {
+        let (mut a, mut b) = (-1e-3, 1e-3);
+        const INV_PHI: f64 = 0.618_033_988_749_894_9;
+        for _ in 0..48 {
+            let x1 = b - INV_PHI * (b - a);
+            let x2 = a + INV_PHI * (b - a);
+            if clearance(x1, z) > clearance(x2, z) {
+                b = x2;
+            } else {
+                a = x1;
+            }
+        }
+        let x = 0.5 * (a + b);
+        (x, clearance(x, z))
+    };
+    let margin = 0.2e-6;
+    let (x, c) = best_at(-depth);
+    let (x, z) = if c >= margin {
+        (x, -depth)
+    } else {
+        // Bisect the deepest height at which the peg fits.
+        let (mut lo, mut hi) = (-depth, 1e-3);
+        let mut x_hi = best_at(hi).0;
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            let (xm, cm) = best_at(mid);
+            if cm >= margin {
+                hi = mid;
+                x_hi = xm;
+            } else {
+                lo = mid;
+            }
+        }
+        (x_hi, hi)
+    };
+    // The robot's error perpendicular to the bore moves the peg only as far as the clearance
+    // allows; along the downhill line it is absorbed by the best fit. Keep the part of the
+    // error across the downhill line, bounded by what the bore admits.
+    let across = Vector::new(downhill.y, -downhill.x, 0.0);
+    let e = robot_error.dot(across);
+    let mut shift = 0.0;
+    for frac in [1.0, 0.5, 0.25, 0.1, 0.0] {
+        let s = e * frac;
+        let tip = Pose::from_translation(downhill * x + across * s + Vector::new(0.0, 0.0, z));
+        peg_plate_contacts(&plate_profile, &peg_profile, g, &(inv * tip), 1e-3, &mut contacts);
+        if contacts.iter().map(|c| c.dist).fold(1e-3, f64::min) >= margin {
+            shift = s;
+            break;
+        }
+    }
+    Pose::from_translation(downhill * x + across * shift + Vector::new(0.0, 0.0, z))
+}
+
+impl Robot for SimRobot {
+    fn reset(&mut self, scenario: &Scenario) -> Result<(), RobotError> {
+        self.validate_scenario(scenario)?;
+        let mut err_rng = SplitMix64::new(scenario.seed, STREAM_ROBOT_ERROR);
+        let acc = self.config.robot_accuracy_mm * 1e-3;
+        self.robot_error = Vector::new(err_rng.symmetric(acc), err_rng.symmetric(acc), 0.0);
+        self.noise = SplitMix64::new(scenario.seed, STREAM_SENSOR);
+        let tip = self.start_pose(scenario)?;
+        self.build_world(scenario, tip);
+        self.pending = None;
+        self.rotation_cycles_left = 0;
+        self.cycle = 0;
+        self.ready = true;
+        let (f, m) = self.true_wrench();
+        self.latest = self.measure(f, m);
+        self.active = match scenario.kind {
+            ScenarioKind::Search { .. } => {
+                // Pressed on the plate: start the wrist preloaded, then let it settle.
+                let press = self.config.press_force_n;
+                let w = Vector::new(0.0, 0.0, -press + self.peg_mass * GRAVITY);
+                self.flange_set = self.flange_for(tip, w);
+                self.flange_prev = self.flange_set;
+                if let Some(body) = self.world.bodies.get_mut(self.flange) {
+                    body.set_position(self.flange_set, true);
+                }
+                Command::new([0.0, 0.0, -press], [0.0, 0.0])
+            }
+            _ => Command::new([0.0; 3], [0.0; 2]),
+        };
+        let settle = (self.config.settle_s / SAMPLE_PERIOD_S).round() as usize;
+        self.run_cycles(settle)?;
+        self.cycle = 0;
+        Ok(())
+    }
+
+    fn send(&mut self, command: &Command) -> Result<(), RobotError> {
+        if !self.ready {
+            return Err(RobotError::NotReady("reset the cell first".into()));
+        }
+        command.validate()?;
+        self.pending = Some(*command);
+        Ok(())
+    }
+
+    fn poll(&mut self) -> Result<[SensorSample; SAMPLES_PER_STEP], RobotError> {
+        if !self.ready {
+            return Err(RobotError::NotReady("reset the cell first".into()));
+        }
+        let mut out = [SensorSample::default(); SAMPLES_PER_STEP];
+        for s in out.iter_mut() {
+            *s = self.cycle_once()?;
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,315 @@
+//! Every physical, robot and numerical knob of the simulated cell, with its unit and default.
+//!
+//! Defaults are the paper's cell where the paper gives a number (Table I, "Sensing and
+//! timing") and documented choices where it does not (PAPER.md, "Left open"): values from
+//! public data sheets, in the ranges SIM-PHYSICS.md collects, checked by this crate's tests.
+
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::CellGeometry;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    // --- the parts (Table I) ---
+    /// Bore diameter, mm (hole S: 35.000).
+    pub bore_diameter_mm: f64,
+    /// Bore depth = plate thickness, mm (20).
+    pub bore_depth_mm: f64,
+    /// 45° chamfer on the bore's mouth, mm radial (0: sharp, as the paper's parts).
+    pub bore_chamfer_mm: f64,
+    /// Peg length, mm (60).
+    pub peg_length_mm: f64,
+    /// 45° chamfer on the peg's bottom edge, mm radial (0: sharp).
+    pub peg_chamfer_mm: f64,
+    /// Side of the square hole plate, mm.
+    pub plate_side_mm: f64,
+    /// Density of the steel parts, kg/m³ (7850: a 60 mm S1 peg weighs 0.453 kg).
+    pub steel_density_kg_m3: f64,
+    /// Coulomb friction coefficient of steel on steel, lightly oiled.
+    pub friction: f64,
+
+    // --- the wrist: flange → F/T sensor → gripper → peg, as a 6-DoF spring-damper ---
+    /// Translational stiffness, N/m. The grip on the peg is the softest link (~1e5 N/m,
+    /// SIM-PHYSICS.md) in series with the sensor (~1e7) and the arm (~1e6).
+    pub wrist_stiffness_n_m: f64,
+    /// Translational damping, N·s/m (about 0.7 of critical for the peg's mass).
+    pub wrist_damping_n_s_m: f64,
+    /// Rotational stiffness about every axis, N·m/rad (~1e3).
+    pub wrist_rot_stiffness_nm_rad: f64,
+    /// Rotational damping, N·m·s/rad.
+    pub wrist_rot_damping_nm_s_rad: f64,
+    /// Height of the grip's compliance centre above the peg tip, mm.
+    pub grip_height_mm: f64,
+    /// Height of the F/T sensor's origin (the flange) above the peg tip, mm.
+    pub sensor_height_mm: f64,
+
+    // --- the hybrid position/force controller (500 Hz) ---
+    /// Admittance gain of force-controlled axes, (m/s)/N. The paper's aligned insertions
+    /// (19 mm in 1.33–1.40 s under 20 N) imply about 14 mm/s under a 20 N force error.
+    pub admittance_m_s_n: f64,
+    /// Largest flange speed the controller commands, m/s.
+    pub max_speed_m_s: f64,
+
+    // --- the F/T sensor ---
+    /// Force resolution, N (0.024 in the paper).
+    pub force_resolution_n: f64,
+    /// Moment resolution, N·m (same counts as the force over the rated range: 0.024·4/200).
+    pub moment_resolution_nm: f64,
+    /// Rated force, N: readings saturate here (200).
+    pub force_range_n: f64,
+    /// Rated moment, N·m: readings saturate here (4).
+    pub moment_range_nm: f64,
+    /// Standard deviation of the force noise per sample, N.
+    pub force_noise_n: f64,
+    /// Standard deviation of the moment noise per sample, N·m.
+    pub moment_noise_nm: f64,
+    /// Constant force bias, N, sensor frame.
+    pub force_bias_n: [f64; 3],
+    /// Constant moment bias, N·m, sensor frame.
+    pub moment_bias_nm: [f64; 3],
+
+    // --- the robot's errors ---
+    /// Robot accuracy, mm: each episode draws a constant error, uniform in ±this per
+    /// horizontal axis, between where the robot believes the peg is and where it is (±0.060).
+    pub robot_accuracy_mm: f64,
+    /// Standard deviation of the encoder noise on the forward-kinematics position, mm.
+    pub encoder_noise_mm: f64,
+
+    // --- scenarios ---
+    /// Safe boundary D of the search, mm: a start beyond it is refused (10, the paper's).
+    pub safe_boundary_mm: f64,
+    /// Force pressing the peg on the plate at the search start, N (20, the paper's).
+    pub press_force_n: f64,
+    /// Depth of the peg tip below the mouth at the insertion start, mm: where a successful
+    /// search leaves it (Δzs = 0.5 mm, the search's success criterion).
+    pub insertion_start_depth_mm: f64,
+    /// Simulated time the cell settles after a reset before the episode's clock starts, s.
+    pub settle_s: f64,
+    /// Largest plate tilt a scenario may ask, degrees (the goniometer's 5°).
+    pub max_tilt_deg: f64,
+
+    // --- numerics (SIM-PHYSICS.md) ---
+    /// Physics steps per 2 ms controller cycle.
+    pub physics_steps_per_cycle: usize,
+    /// rapier substeps per physics step (`num_solver_iterations`).
+    pub substeps: usize,
+    /// Natural frequency of the contact constraints, Hz (≥ 1 kHz for µm penetration).
+    pub contact_frequency_hz: f64,
+    /// Damping ratio of the contact constraints.
+    pub contact_damping_ratio: f64,
+    /// Contact prediction distance, µm.
+    pub prediction_um: f64,
+    /// Penetration the solver leaves uncorrected, µm.
+    pub allowed_error_um: f64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            bore_diameter_mm: 35.000,
+            bore_depth_mm: 20.0,
+            bore_chamfer_mm: 0.0,
+            peg_length_mm: 60.0,
+            peg_chamfer_mm: 0.0,
+            plate_side_mm: 100.0,
+            steel_density_kg_m3: 7850.0,
+            friction: 0.2,
+            wrist_stiffness_n_m: 2.0e5,
+            wrist_damping_n_s_m: 400.0,
+            wrist_rot_stiffness_nm_rad: 1.0e3,
+            wrist_rot_damping_nm_s_rad: 0.7,
+            grip_height_mm: 45.0,
+            sensor_height_mm: 100.0,
+            admittance_m_s_n: 7.0e-4,
+            max_speed_m_s: 0.05,
+            force_resolution_n: 0.024,
+            moment_resolution_nm: 0.024 * 4.0 / 200.0,
+            force_range_n: 200.0,
+            moment_range_nm: 4.0,
+            force_noise_n: 0.05,
+            moment_noise_nm: 0.001,
+            force_bias_n: [0.0; 3],
+            moment_bias_nm: [0.0; 3],
+            robot_accuracy_mm: 0.060,
+            encoder_noise_mm: 0.001,
+            safe_boundary_mm: 10.0,
+            press_force_n: 20.0,
+            insertion_start_depth_mm: 0.5,
+            settle_s: 0.06,
+            max_tilt_deg: 5.0,
+            physics_steps_per_cycle: 1,
+            substeps: 8,
+            contact_frequency_hz: 1000.0,
+            contact_damping_ratio: 1.0,
+            prediction_um: 5.0,
+            allowed_error_um: 0.05,
+        }
+    }
+}
+
+/// A configuration value that cannot describe a real cell.
+#[derive(Debug, thiserror::Error)]
+#[error("invalid sim-robot configuration: {field} = {value}: {why}")]
+pub struct ConfigError {
+    pub field: &'static str,
+    pub value: String,
+    pub why: &'static str,
+}
+
+impl SimConfig {
+    /// Checks every field; a NaN, a negative size or an absurd numeric setting is an error.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let positive: [(&'static str, f64); 20] = [
+            ("bore_diameter_mm", self.bore_diameter_mm),
+            ("bore_depth_mm", self.bore_depth_mm),
+            ("peg_length_mm", self.peg_length_mm),
+            ("plate_side_mm", self.plate_side_mm),
+            ("steel_density_kg_m3", self.steel_density_kg_m3),
+            ("wrist_stiffness_n_m", self.wrist_stiffness_n_m),
+            ("wrist_rot_stiffness_nm_rad", self.wrist_rot_stiffness_nm_rad),
+            ("grip_height_mm", self.grip_height_mm),
+            ("sensor_height_mm", self.sensor_height_mm),
+            ("admittance_m_s_n", self.admittance_m_s_n),
+            ("max_speed_m_s", self.max_speed_m_s),
+            ("force_resolution_n", self.force_resolution_n),
+            ("moment_resolution_nm", self.moment_resolution_nm),
+            ("force_range_n", self.force_range_n),
+            ("moment_range_nm", self.moment_range_nm),
+            ("safe_boundary_mm", self.safe_boundary_mm),
+            ("press_force_n", self.press_force_n),
+            ("max_tilt_deg", self.max_tilt_deg),
+            ("contact_frequency_hz", self.contact_frequency_hz),
+            ("contact_damping_ratio", self.contact_damping_ratio),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ConfigError {
+                    field,
+                    value: v.to_string(),
+                    why: "must be a finite number greater than zero",
+                });
+            }
+        }
+        let non_negative: [(&'static str, f64); 12] = [
+            ("bore_chamfer_mm", self.bore_chamfer_mm),
+            ("peg_chamfer_mm", self.peg_chamfer_mm),
+            ("friction", self.friction),
+            ("wrist_damping_n_s_m", self.wrist_damping_n_s_m),
+            ("wrist_rot_damping_nm_s_rad", self.wrist_rot_damping_nm_s_rad),
+            ("force_noise_n", self.force_noise_n),
+            ("moment_noise_nm", self.moment_noise_nm),
+            ("robot_accuracy_mm", self.robot_accuracy_mm),
+            ("encoder_noise_mm", self.encoder_noise_mm),
+            ("insertion_start_depth_mm", self.insertion_start_depth_mm),
+            ("settle_s", self.settle_s),
+            ("prediction_um", self.prediction_um),
+        ];
+        for (field, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ConfigError {
+                    field,
+                    value: v.to_string(),
+                    why: "must be a finite number, zero or more",
+                });
+            }
+        }
+        let finite = self
+            .force_bias_n
+            .iter()
+            .chain(self.moment_bias_nm.iter())
+            .chain(std::iter::once(&self.allowed_error_um));
+        for v in finite {
+            if !v.is_finite() {
+                return Err(ConfigError {
+                    field: "force_bias_n / moment_bias_nm / allowed_error_um",
+                    value: v.to_string(),
+                    why: "must be finite",
+                });
+            }
+        }
+        let check = |ok: bool, field: &'static str, value: String, why: &'static str| {
+            if ok {
+                Ok(())
+            } else {
+                Err(ConfigError { field, value, why })
+            }
+        };
+        check(
+            (1..=64).contains(&self.physics_steps_per_cycle),
+            "physics_steps_per_cycle",
+            self.physics_steps_per_cycle.to_string(),
+            "must be 1 to 64",
+        )?;
+        check(
+            (1..=128).contains(&self.substeps),
+            "substeps",
+            self.substeps.to_string(),
+            "must be 1 to 128",
+        )?;
+        check(
+            self.bore_chamfer_mm < self.bore_depth_mm,
+            "bore_chamfer_mm",
+            self.bore_chamfer_mm.to_string(),
+            "must be smaller than the bore depth",
+        )?;
+        check(
+            self.bore_diameter_mm < self.plate_side_mm,
+            "plate_side_mm",
+            self.plate_side_mm.to_string(),
+            "must be larger than the bore",
+        )?;
+        check(
+            self.grip_height_mm < self.sensor_height_mm,
+            "grip_height_mm",
+            self.grip_height_mm.to_string(),
+            "the grip must lie between the peg tip and the sensor",
+        )?;
+        check(
+            self.max_tilt_deg <= 45.0,
+            "max_tilt_deg",
+            self.max_tilt_deg.to_string(),
+            "a goniometer this cell models tilts 45° at most",
+        )?;
+        Ok(())
+    }
+
+    /// The geometry for a peg of the given diameter, metres.
+    pub fn geometry(&self, peg_diameter_m: f64) -> CellGeometry {
+        CellGeometry {
+            bore_radius: self.bore_diameter_mm * 0.5e-3,
+            bore_depth: self.bore_depth_mm * 1e-3,
+            bore_chamfer: self.bore_chamfer_mm * 1e-3,
+            plate_half_width: self.plate_side_mm * 0.5e-3,
+            peg_radius: peg_diameter_m / 2.0,
+            peg_length: self.peg_length_mm * 1e-3,
+            peg_chamfer: self.peg_chamfer_mm * 1e-3,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid_and_nonsense_is_refused() {
+        assert!(SimConfig::default().validate().is_ok());
+        let bad = SimConfig {
+            bore_diameter_mm: f64::NAN,
+            ..SimConfig::default()
+        };
+        let e = bad.validate().unwrap_err();
+        assert_eq!(e.field, "bore_diameter_mm");
+        let bad = SimConfig {
+            friction: -0.1,
+            ..SimConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().field, "friction");
+        let bad = SimConfig {
+            substeps: 0,
+            ..SimConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().field, "substeps");
+    }
+}

@@ -1,0 +1,548 @@
+//! Analytic contact between the cylindrical peg and the bored plate, handed to rapier's
+//! narrow phase through a custom query dispatcher.
+//!
+//! A faceted bore costs ~380 µs a physics step and carries a 1.3 µm sagitta error at 256
+//! staves (SIM-PHYSICS.md); this generator costs a few microseconds and has none. The
+//! contact set of a rigid cylinder and a round bore (both solids of revolution) is closed-form:
+//! every contact lies on an *edge circle* of one part touching a *surface* of the other:
+//! - the peg's bottom edge (and chamfer edge) against the plate top, the bore chamfer or the
+//!   bore wall: the bottom cap resting on the plate, the tip rim on the wall;
+//! - the bore's mouth edge (and chamfer edge) against the peg's bottom face, chamfer or side:
+//!   the peg pivoting on the rim during search, the mouth edge on the peg side in two-point
+//!   contact (Whitney 1982).
+//!
+//! For each edge circle the signed distance to the other part is exact (see [`geometry`]);
+//! it is sampled around the circle and every local minimum is refined by golden-section
+//! search on the circle's angle, so the deepest point is found to nanometres, not to the
+//! sampling pitch. Points on a plane face (plate top, peg bottom) share one normal and go in
+//! one manifold (rapier keeps four); every curved-surface contact gets its own manifold with
+//! its exact normal.
+//!
+//! [`geometry`]: crate::geometry
+
+use rapier3d_f64::geometry::{ContactData, ContactManifold, ContactManifoldData};
+use rapier3d_f64::math::{Pose, Real, Rotation, Vector};
+use rapier3d_f64::parry::bounding_volume::{Aabb, BoundingSphere};
+use rapier3d_f64::parry::mass_properties::MassProperties;
+use rapier3d_f64::parry::query::{
+    ClosestPoints, Contact, ContactManifoldsWorkspace, NonlinearRigidMotion, PersistentQueryDispatcher,
+    PointProjection, PointQuery, QueryDispatcher, Ray, RayCast, RayIntersection, ShapeCastHit,
+    ShapeCastOptions, ShapeDistance, ShapeIntersection, TrackedContact, Unsupported,
+};
+use rapier3d_f64::parry::shape::{
+    Cylinder, FeatureId, PackedFeatureId, Shape, ShapeType, TypedShape,
+};
+
+use crate::geometry::{CellGeometry, Profile, SurfaceHit, query_surface};
+
+/// Samples per edge circle. The deepest point is refined analytically afterwards, so this
+/// only needs to separate distinct local minima and spread the plane-face support points.
+const SAMPLES_PER_CIRCLE: usize = 32;
+/// Golden-section iterations per refined minimum: the bracket shrinks by 0.618³² ≈ 2e-7, which
+/// puts the refined angle within 1e-7 rad (2 nm of arc at the peg's radius).
+const REFINE_ITERATIONS: usize = 32;
+/// At most this many curved-surface contacts per edge circle (the deepest ones).
+const MAX_CURVED_PER_CIRCLE: usize = 4;
+
+/// The hole plate as a parry shape: a square slab, `bore_depth` thick, top face at z = 0,
+/// with the round (optionally chamfered) through bore on the z axis.
+#[derive(Clone, Debug)]
+pub struct BoredPlate {
+    pub geometry: CellGeometry,
+    profile: Profile,
+}
+
+impl BoredPlate {
+    pub fn new(geometry: CellGeometry) -> Self {
+        Self {
+            geometry,
+            profile: Profile::plate(&geometry),
+        }
+    }
+
+    pub fn profile(&self) -> &Profile {
+        &self.profile
+    }
+
+    fn half_extents(&self) -> Vector {
+        let g = &self.geometry;
+        Vector::new(g.plate_half_width, g.plate_half_width, g.bore_depth / 2.0)
+    }
+}
+
+impl PointQuery for BoredPlate {
+    fn project_local_point(&self, pt: Vector, solid: bool) -> PointProjection {
+        let hit = query_surface(&self.profile, pt);
+        let inside = hit.dist < 0.0;
+        PointProjection::new(inside, if inside && solid { pt } else { hit.closest })
+    }
+
+    fn project_local_point_and_get_feature(&self, pt: Vector) -> (PointProjection, FeatureId) {
+        (self.project_local_point(pt, false), FeatureId::Unknown)
+    }
+}
+
+impl RayCast for BoredPlate {
+    /// Sphere tracing on the exact signed distance of the plate's profile, clipped to the
+    /// slab's box: converges to the surface to 1e-10 m.
+    fn cast_local_ray_and_get_normal(
+        &self,
+        ray: &Ray,
+        max_time_of_impact: Real,
+        solid: bool,
+    ) -> Option<RayIntersection> {
+        let len = ray.dir.length();
+        if len == 0.0 || !len.is_finite() {
+            return None;
+        }
+        let dir = ray.dir / len;
+        let aabb = self.compute_local_aabb();
+        let max_t = max_time_of_impact * len;
+        let mut t = 0.0;
+        for _ in 0..256 {
+            let p = ray.origin + dir * t;
+            let hit = query_surface(&self.profile, p);
+            if hit.dist < 0.0 && t == 0.0 && solid {
+                return Some(RayIntersection::new(0.0, Vector::ZERO, FeatureId::Unknown));
+            }
+            if hit.dist.abs() < 1e-10 {
+                let inside_box = p.x.abs() <= aabb.maxs.x && p.y.abs() <= aabb.maxs.y;
+                return inside_box.then(|| {
+                    RayIntersection::new(t / len, hit.normal, FeatureId::Unknown)
+                });
+            }
+            t += hit.dist.abs();
+            if t > max_t {
+                return None;
+            }
+        }
+        None
+    }
+}
+
+impl Shape for BoredPlate {
+    fn compute_local_aabb(&self) -> Aabb {
+        let h = self.half_extents();
+        Aabb::new(
+            Vector::new(-h.x, -h.y, -self.geometry.bore_depth),
+            Vector::new(h.x, h.y, 0.0),
+        )
+    }
+
+    fn compute_local_bounding_sphere(&self) -> BoundingSphere {
+        let aabb = self.compute_local_aabb();
+        BoundingSphere::new(aabb.center(), aabb.half_extents().length())
+    }
+
+    fn clone_dyn(&self) -> Box<dyn Shape> {
+        Box::new(self.clone())
+    }
+
+    fn scale_dyn(&self, _scale: Vector, _num_subdivisions: u32) -> Option<Box<dyn Shape>> {
+        None
+    }
+
+    fn mass_properties(&self, density: Real) -> MassProperties {
+        // The plate sits on a fixed goniometer: its mass never enters the dynamics. The slab's
+        // box is close enough for anyone who asks.
+        let mut m = MassProperties::from_cuboid(density, self.half_extents());
+        m.local_com = Vector::new(0.0, 0.0, -self.geometry.bore_depth / 2.0);
+        m
+    }
+
+    fn shape_type(&self) -> ShapeType {
+        ShapeType::Custom
+    }
+
+    fn as_typed_shape(&self) -> TypedShape<'_> {
+        TypedShape::Custom(self)
+    }
+
+    fn ccd_thickness(&self) -> Real {
+        self.geometry.bore_depth
+    }
+
+    fn ccd_angular_thickness(&self) -> Real {
+        std::f64::consts::FRAC_PI_2
+    }
+}
+
+/// Which manifold a contact point belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Group {
+    /// On a plane face; all points of one face share its normal. The key is the face.
+    Plane(u8),
+    /// On a curved surface: its own manifold.
+    Curved,
+}
+
+/// One contact between plate and peg, in the plate's frame (plate first).
+#[derive(Clone, Copy, Debug)]
+pub struct PegPlateContact {
+    /// Contact point on the plate's surface, plate frame.
+    pub on_plate: Vector,
+    /// Contact point on the peg's surface, plate frame.
+    pub on_peg: Vector,
+    /// Unit normal pointing out of the plate toward the peg, plate frame.
+    pub normal: Vector,
+    /// Signed separation, negative when penetrating.
+    pub dist: Real,
+    fid: u32,
+    group: Group,
+}
+
+/// The pose of parry's Y-axis cylinder in the peg's tip frame (it maps cylinder coordinates to
+/// tip coordinates): the cylinder is centred, the tip frame sits on its bottom face with z
+/// along the axis. It is also the peg collider's pose on the peg body, whose frame is the tip.
+pub fn tip_from_cylinder(half_height: Real) -> Pose {
+    Pose::from_parts(
+        Vector::new(0.0, 0.0, half_height),
+        Rotation::from_rotation_x(std::f64::consts::FRAC_PI_2),
+    )
+}
+
+/// All contacts between the plate and a peg whose tip frame has pose `peg` in the plate
+/// frame, with separation below `prediction`.
+pub fn peg_plate_contacts(
+    plate: &Profile,
+    peg_profile: &Profile,
+    g: &CellGeometry,
+    peg: &Pose,
+    prediction: Real,
+    out: &mut Vec<PegPlateContact>,
+) {
+    out.clear();
+    let peg_inv = peg.inverse();
+    // Peg edge circles against the plate.
+    let mut peg_circles = [(g.peg_radius - g.peg_chamfer, 0.0), (0.0, 0.0)];
+    let n_peg = if g.peg_chamfer > 0.0 {
+        peg_circles[1] = (g.peg_radius, g.peg_chamfer);
+        2
+    } else {
+        1
+    };
+    for (ci, &(rho, z)) in peg_circles[..n_peg].iter().enumerate() {
+        let eval = |phi: Real| {
+            let local = Vector::new(rho * phi.cos(), rho * phi.sin(), z);
+            let p = peg.transform_point(local);
+            (query_surface(plate, p), p)
+        };
+        circle_contacts(&eval, prediction, ci as u32, out, |hit: &SurfaceHit, p| {
+            PegPlateContact {
+                on_plate: hit.closest,
+                on_peg: p,
+                normal: hit.normal,
+                dist: hit.dist,
+                fid: 0,
+                group: if hit.planar {
+                    Group::Plane(hit.segment)
+                } else {
+                    Group::Curved
+                },
+            }
+        });
+    }
+    // Plate edge circles against the peg.
+    let mut plate_circles = [(g.bore_radius + g.bore_chamfer, 0.0), (0.0, 0.0)];
+    let n_plate = if g.bore_chamfer > 0.0 {
+        plate_circles[1] = (g.bore_radius, -g.bore_chamfer);
+        2
+    } else {
+        1
+    };
+    for (ci, &(rho, z)) in plate_circles[..n_plate].iter().enumerate() {
+        let eval = |phi: Real| {
+            let p = Vector::new(rho * phi.cos(), rho * phi.sin(), z);
+            (query_surface(peg_profile, peg_inv.transform_point(p)), p)
+        };
+        circle_contacts(&eval, prediction, 8 + ci as u32, out, |hit: &SurfaceHit, p| {
+            PegPlateContact {
+                on_plate: p,
+                on_peg: peg.transform_point(hit.closest),
+                normal: -(peg.rotation * hit.normal),
+                dist: hit.dist,
+                fid: 0,
+                group: if hit.planar {
+                    Group::Plane(16 + hit.segment)
+                } else {
+                    Group::Curved
+                },
+            }
+        });
+    }
+}
+
+/// Samples one edge circle, keeps plane-face points within `prediction`, and refines every
+/// local minimum of the separation.
+fn circle_contacts<E, M>(
+    eval: &E,
+    prediction: Real,
+    circle: u32,
+    out: &mut Vec<PegPlateContact>,
+    make: M,
+) where
+    E: Fn(Real) -> (SurfaceHit, Vector),
+    M: Fn(&SurfaceHit, Vector) -> PegPlateContact,
+{
+    const N: usize = SAMPLES_PER_CIRCLE;
+    let step = std::f64::consts::TAU / N as Real;
+    let mut d = [0.0; N];
+    let mut hits = [(
+        SurfaceHit {
+            dist: 0.0,
+            closest: Vector::ZERO,
+            normal: Vector::Z,
+            segment: 0,
+            planar: true,
+        },
+        Vector::ZERO,
+    ); N];
+    for k in 0..N {
+        hits[k] = eval(k as Real * step);
+        d[k] = hits[k].0.dist;
+    }
+    // The sampled minimum can sit above the true one by at most about ρ·step²/8 per unit of
+    // curvature; a generous bound keeps near-misses in play for refinement.
+    let refine_margin = 1e-4;
+    let fid_base = circle << 8;
+    for k in 0..N {
+        let (hit, p) = &hits[k];
+        if hit.planar && hit.dist < prediction {
+            let mut c = make(hit, *p);
+            c.fid = fid_base | k as u32;
+            out.push(c);
+        }
+    }
+    let mut curved: [(Real, PegPlateContact); MAX_CURVED_PER_CIRCLE] =
+        [(Real::INFINITY, make(&hits[0].0, hits[0].1)); MAX_CURVED_PER_CIRCLE];
+    for k in 0..N {
+        let prev = d[(k + N - 1) % N];
+        let next = d[(k + 1) % N];
+        if !(d[k] <= prev && d[k] < next && d[k] < prediction + refine_margin) {
+            continue;
+        }
+        let (hit, p) = golden_minimum(eval, (k as Real - 1.0) * step, (k as Real + 1.0) * step);
+        if hit.dist >= prediction {
+            continue;
+        }
+        let mut c = make(&hit, p);
+        c.fid = fid_base | 0x80 | k as u32;
+        if hit.planar {
+            out.push(c);
+        } else if let Some(slot) = curved
+            .iter_mut()
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+            .filter(|slot| hit.dist < slot.0)
+        {
+            *slot = (hit.dist, c);
+        }
+    }
+    for (dist, c) in curved {
+        if dist.is_finite() {
+            out.push(c);
+        }
+    }
+}
+
+/// Golden-section search for the minimum separation on [a, b] (Kiefer 1953).
+fn golden_minimum<E>(eval: &E, mut a: Real, mut b: Real) -> (SurfaceHit, Vector)
+where
+    E: Fn(Real) -> (SurfaceHit, Vector),
+{
+    const INV_PHI: Real = 0.618_033_988_749_894_9;
+    let mut x1 = b - INV_PHI * (b - a);
+    let mut x2 = a + INV_PHI * (b - a);
+    let mut f1 = eval(x1);
+    let mut f2 = eval(x2);
+    for _ in 0..REFINE_ITERATIONS {
+        if f1.0.dist < f2.0.dist {
+            b = x2;
+            x2 = x1;
+            f2 = f1;
+            x1 = b - INV_PHI * (b - a);
+            f1 = eval(x1);
+        } else {
+            a = x1;
+            x1 = x2;
+            f1 = f2;
+            x2 = a + INV_PHI * (b - a);
+            f2 = eval(x2);
+        }
+    }
+    if f1.0.dist < f2.0.dist { f1 } else { f2 }
+}
+
+/// rapier's narrow-phase dispatcher for the cell: the (cylinder, bored plate) pair gets the
+/// analytic contacts; every other pair is declined so that the chained default dispatcher
+/// handles it.
+#[derive(Clone, Debug)]
+pub struct PegHoleDispatcher {
+    /// Chamfer of the peg's bottom edge, metres: parry's cylinder has none, so the dispatcher
+    /// carries it.
+    pub peg_chamfer: Real,
+}
+
+impl QueryDispatcher for PegHoleDispatcher {
+    fn intersection_test(
+        &self,
+        _: &Pose,
+        _: &dyn Shape,
+        _: &dyn Shape,
+    ) -> Result<ShapeIntersection, Unsupported> {
+        Err(Unsupported)
+    }
+    fn distance(&self, _: &Pose, _: &dyn Shape, _: &dyn Shape) -> Result<ShapeDistance, Unsupported> {
+        Err(Unsupported)
+    }
+    fn contact(
+        &self,
+        _: &Pose,
+        _: &dyn Shape,
+        _: &dyn Shape,
+        _: Real,
+    ) -> Result<Option<Contact>, Unsupported> {
+        Err(Unsupported)
+    }
+    fn closest_points(
+        &self,
+        _: &Pose,
+        _: &dyn Shape,
+        _: &dyn Shape,
+        _: Real,
+    ) -> Result<ClosestPoints, Unsupported> {
+        Err(Unsupported)
+    }
+    fn cast_shapes(
+        &self,
+        _: &Pose,
+        _: Vector,
+        _: &dyn Shape,
+        _: &dyn Shape,
+        _: ShapeCastOptions,
+    ) -> Result<Option<ShapeCastHit>, Unsupported> {
+        Err(Unsupported)
+    }
+    fn cast_shapes_nonlinear(
+        &self,
+        _: &NonlinearRigidMotion,
+        _: &dyn Shape,
+        _: &NonlinearRigidMotion,
+        _: &dyn Shape,
+        _: Real,
+        _: Real,
+        _: bool,
+    ) -> Result<Option<ShapeCastHit>, Unsupported> {
+        Err(Unsupported)
+    }
+}
+
+impl PersistentQueryDispatcher<ContactManifoldData, ContactData> for PegHoleDispatcher {
+    fn contact_manifolds(
+        &self,
+        pos12: &Pose,
+        g1: &dyn Shape,
+        g2: &dyn Shape,
+        prediction: Real,
+        manifolds: &mut Vec<ContactManifold>,
+        _workspace: &mut Option<ContactManifoldsWorkspace>,
+    ) -> Result<(), Unsupported> {
+        let (plate, cyl, cyl_in_plate, plate_first) =
+            match (g1.as_shape::<BoredPlate>(), g2.as_shape::<Cylinder>()) {
+                (Some(p), Some(c)) => (p, c, *pos12, true),
+                _ => match (g2.as_shape::<BoredPlate>(), g1.as_shape::<Cylinder>()) {
+                    (Some(p), Some(c)) => (p, c, pos12.inverse(), false),
+                    _ => return Err(Unsupported),
+                },
+            };
+        let mut g = plate.geometry;
+        g.peg_radius = cyl.radius;
+        g.peg_length = 2.0 * cyl.half_height;
+        g.peg_chamfer = self.peg_chamfer;
+        let cyl_from_tip = tip_from_cylinder(cyl.half_height).inverse();
+        let tip_in_plate = cyl_in_plate * cyl_from_tip;
+        let peg_profile = Profile::peg(&g);
+        let mut contacts = Vec::with_capacity(16);
+        peg_plate_contacts(
+            plate.profile(),
+            &peg_profile,
+            &g,
+            &tip_in_plate,
+            prediction,
+            &mut contacts,
+        );
+
+        // Keep the solver's warm-start data of points that persist (same feature ids).
+        let old: Vec<TrackedContact<ContactData>> =
+            manifolds.iter().flat_map(|m| m.points.iter().copied()).collect();
+        manifolds.clear();
+
+        let plate_in_cyl = cyl_in_plate.inverse();
+        let mut plane_slots: [(u8, usize); 4] = [(u8::MAX, 0); 4];
+        for c in &contacts {
+            let manifold_index = match c.group {
+                Group::Plane(face) => match plane_slots.iter().position(|s| s.0 == face) {
+                    Some(i) => plane_slots[i].1,
+                    None => {
+                        let i = new_manifold(manifolds, c.normal, &plate_in_cyl, plate_first);
+                        if let Some(slot) = plane_slots.iter_mut().find(|s| s.0 == u8::MAX) {
+                            *slot = (face, i);
+                        }
+                        i
+                    }
+                },
+                Group::Curved => new_manifold(manifolds, c.normal, &plate_in_cyl, plate_first),
+            };
+            let on_plate = c.on_plate;
+            let on_peg_cyl = plate_in_cyl.transform_point(c.on_peg);
+            let fid_plate = PackedFeatureId::face(c.fid);
+            let fid_peg = PackedFeatureId::vertex(c.fid);
+            let mut point = if plate_first {
+                TrackedContact::new(on_plate, on_peg_cyl, fid_plate, fid_peg, c.dist)
+            } else {
+                TrackedContact::new(on_peg_cyl, on_plate, fid_peg, fid_plate, c.dist)
+            };
+            if let Some(prev) = old
+                .iter()
+                .find(|o| o.fid1 == point.fid1 && o.fid2 == point.fid2)
+            {
+                point.data = prev.data;
+            }
+            manifolds[manifold_index].points.push(point);
+        }
+        Ok(())
+    }
+
+    fn contact_manifold_convex_convex(
+        &self,
+        _: &Pose,
+        _: &dyn Shape,
+        _: &dyn Shape,
+        _: Option<&dyn rapier3d_f64::parry::query::details::NormalConstraints>,
+        _: Option<&dyn rapier3d_f64::parry::query::details::NormalConstraints>,
+        _: Real,
+        _: &mut ContactManifold,
+    ) -> Result<(), Unsupported> {
+        Err(Unsupported)
+    }
+}
+
+/// Appends an empty manifold with the given plate-frame normal (out of the plate) and returns
+/// its index.
+fn new_manifold(
+    manifolds: &mut Vec<ContactManifold>,
+    normal_in_plate: Vector,
+    plate_in_cyl: &Pose,
+    plate_first: bool,
+) -> usize {
+    let mut m = ContactManifold::with_data(0, 0, ContactManifoldData::default());
+    let n_cyl = plate_in_cyl.rotation * normal_in_plate;
+    if plate_first {
+        m.local_n1 = normal_in_plate;
+        m.local_n2 = -n_cyl;
+    } else {
+        m.local_n1 = -n_cyl;
+        m.local_n2 = normal_in_plate;
+    }
+    manifolds.push(m);
+    manifolds.len() - 1
+}
