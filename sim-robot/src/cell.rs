@@ -236,6 +236,7 @@ impl SimRobot {
         world.narrow_phase = NarrowPhase::with_query_dispatcher(
             PegHoleDispatcher {
                 peg_chamfer: g.peg_chamfer,
+                speculative_distance: c.max_speed_m_s * p.dt * 1.5,
             }
             .chain(DefaultQueryDispatcher),
         );
@@ -504,6 +505,19 @@ impl SimRobot {
             force,
             moment,
         }
+    }
+
+    /// rapier's view of the peg–plate contact this step: per manifold, its world normal, the
+    /// number of solver contacts it produced, and its points (separation, normal impulse).
+    pub fn solver_contacts(&self) -> Vec<(Vector, usize, Vec<(f64, f64)>)> {
+        let mut out = Vec::new();
+        for pair in self.world.narrow_phase.contact_pairs() {
+            for m in pair.solver_manifolds() {
+                let pts = m.points.iter().map(|p| (p.dist, p.data.impulse)).collect();
+                out.push((m.data.normal, m.data.solver_contacts.len(), pts));
+            }
+        }
+        out
     }
 
     /// Runs `cycles` controller cycles under the active command, discarding samples.

@@ -41,8 +41,10 @@ const SAMPLES_PER_CIRCLE: usize = 32;
 /// Golden-section iterations per refined minimum: the bracket shrinks by 0.618³² ≈ 2e-7, which
 /// puts the refined angle within 1e-7 rad (2 nm of arc at the peg's radius).
 const REFINE_ITERATIONS: usize = 32;
-/// At most this many curved-surface contacts per edge circle (the deepest ones).
-const MAX_CURVED_PER_CIRCLE: usize = 4;
+/// At most this many local minima per edge circle on curved surfaces (the deepest ones).
+const MAX_CURVED_PER_CIRCLE: usize = 2;
+/// Samples each side of a curved local minimum that also become contacts (3 × 11.25° = ±34°).
+const CURVED_NEIGHBOURS: usize = 3;
 
 /// The hole plate as a parry shape: a square slab, `bore_depth` thick, top face at z = 0,
 /// with the round (optionally chamfered) through bore on the z axis.
@@ -313,33 +315,45 @@ fn circle_contacts<E, M>(
             out.push(c);
         }
     }
-    let mut curved: [(Real, PegPlateContact); MAX_CURVED_PER_CIRCLE] =
-        [(Real::INFINITY, make(&hits[0].0, hits[0].1)); MAX_CURVED_PER_CIRCLE];
+    // Curved surfaces: the refined deepest point of each local minimum (the deepest few), and
+    // beside it the samples of its neighbourhood. A peg in a bore with micrometres of
+    // clearance touches the wall conformally: rim points ±30° around the deepest one lie within
+    // a micrometre of the wall, and a peg sliding around the wall within one step would
+    // penetrate there if only the deepest point carried a constraint.
+    let mut minima: [(Real, usize); MAX_CURVED_PER_CIRCLE] = [(Real::INFINITY, 0); MAX_CURVED_PER_CIRCLE];
     for k in 0..N {
         let prev = d[(k + N - 1) % N];
         let next = d[(k + 1) % N];
-        if !(d[k] <= prev && d[k] < next && d[k] < prediction + refine_margin) {
+        if !(d[k] <= prev && d[k] < next && d[k] < prediction + refine_margin) || hits[k].0.planar {
+            continue;
+        }
+        if let Some(slot) = minima
+            .iter_mut()
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+            .filter(|slot| d[k] < slot.0)
+        {
+            *slot = (d[k], k);
+        }
+    }
+    for &(dk, k) in &minima {
+        if !dk.is_finite() {
             continue;
         }
         let (hit, p) = golden_minimum(eval, (k as Real - 1.0) * step, (k as Real + 1.0) * step);
-        if hit.dist >= prediction {
-            continue;
-        }
-        let mut c = make(&hit, p);
-        c.fid = fid_base | 0x80 | k as u32;
-        if hit.planar {
+        if hit.dist < prediction {
+            let mut c = make(&hit, p);
+            c.fid = fid_base | 0x80 | k as u32;
             out.push(c);
-        } else if let Some(slot) = curved
-            .iter_mut()
-            .max_by(|a, b| a.0.total_cmp(&b.0))
-            .filter(|slot| hit.dist < slot.0)
-        {
-            *slot = (hit.dist, c);
         }
-    }
-    for (dist, c) in curved {
-        if dist.is_finite() {
-            out.push(c);
+        for off in 1..=CURVED_NEIGHBOURS {
+            for j in [(k + off) % N, (k + N - off) % N] {
+                let (hit, p) = &hits[j];
+                if !hit.planar && hit.dist < prediction {
+                    let mut c = make(hit, *p);
+                    c.fid = fid_base | j as u32;
+                    out.push(c);
+                }
+            }
         }
     }
 }
@@ -380,6 +394,11 @@ pub struct PegHoleDispatcher {
     /// Chamfer of the peg's bottom edge, metres: parry's cylinder has none, so the dispatcher
     /// carries it.
     pub peg_chamfer: Real,
+    /// Contacts are generated out to at least this separation, metres, so that rapier's
+    /// speculative contacts (kept when the bodies would close the gap within the step) see a
+    /// wall the peg approaches at up to this distance per step. Without it a peg sliding at
+    /// 11 mm/s (22 µm a 2 ms step) tunnels into a bore wall it meets past the 5 µm prediction.
+    pub speculative_distance: Real,
 }
 
 impl QueryDispatcher for PegHoleDispatcher {
@@ -467,7 +486,7 @@ impl PersistentQueryDispatcher<ContactManifoldData, ContactData> for PegHoleDisp
             &peg_profile,
             &g,
             &tip_in_plate,
-            prediction,
+            prediction.max(self.speculative_distance),
             &mut contacts,
         );
 

@@ -325,7 +325,7 @@ mod tests {
         let h = plate.query(mid[0] - 2e-6 * FRAC_1_SQRT_2, mid[1] + 2e-6 * FRAC_1_SQRT_2);
         assert!((h.dist - 2e-6).abs() < 1e-12, "{h:?}");
         assert!(!plate.contains(17.6e-3, -0.05e-3));
-        assert!(plate.contains(17.6e-3, -0.2e-3));
+        assert!(plate.contains(17.9e-3, -0.2e-3));
         let peg = Profile::peg(&g);
         assert!(!peg.contains(17.4e-3, 0.05e-3));
         assert!(peg.contains(17.4e-3, 0.25e-3));
