@@ -46,8 +46,8 @@ const MAX_CURVED_PER_CIRCLE: usize = 2;
 /// Samples each side of a curved local minimum that also become contacts (3 × 11.25° = ±34°).
 const CURVED_NEIGHBOURS: usize = 3;
 
-/// The hole plate as a parry shape: a square slab, `bore_depth` thick, top face at z = 0,
-/// with the round (optionally chamfered) through bore on the z axis.
+/// The hole plate as a parry shape: a square slab, top face at z = 0, with the round
+/// (optionally chamfered) blind bore on the z axis, `bore_depth` deep.
 #[derive(Clone, Debug)]
 pub struct BoredPlate {
     pub geometry: CellGeometry,
@@ -66,9 +66,13 @@ impl BoredPlate {
         &self.profile
     }
 
+    fn thickness(&self) -> Real {
+        self.geometry.bore_depth + crate::geometry::FLOOR_THICKNESS
+    }
+
     fn half_extents(&self) -> Vector {
         let g = &self.geometry;
-        Vector::new(g.plate_half_width, g.plate_half_width, g.bore_depth / 2.0)
+        Vector::new(g.plate_half_width, g.plate_half_width, self.thickness() / 2.0)
     }
 }
 
@@ -126,7 +130,7 @@ impl Shape for BoredPlate {
     fn compute_local_aabb(&self) -> Aabb {
         let h = self.half_extents();
         Aabb::new(
-            Vector::new(-h.x, -h.y, -self.geometry.bore_depth),
+            Vector::new(-h.x, -h.y, -self.thickness()),
             Vector::new(h.x, h.y, 0.0),
         )
     }
@@ -148,7 +152,7 @@ impl Shape for BoredPlate {
         // The plate sits on a fixed goniometer: its mass never enters the dynamics. The slab's
         // box is close enough for anyone who asks.
         let mut m = MassProperties::from_cuboid(density, self.half_extents());
-        m.local_com = Vector::new(0.0, 0.0, -self.geometry.bore_depth / 2.0);
+        m.local_com = Vector::new(0.0, 0.0, -self.thickness() / 2.0);
         m
     }
 
@@ -296,6 +300,7 @@ fn circle_contacts<E, M>(
             normal: Vector::Z,
             segment: 0,
             planar: true,
+            vertex: false,
         },
         Vector::ZERO,
     ); N];
@@ -348,7 +353,9 @@ fn circle_contacts<E, M>(
         for off in 1..=CURVED_NEIGHBOURS {
             for j in [(k + off) % N, (k + N - off) % N] {
                 let (hit, p) = &hits[j];
-                if !hit.planar && hit.dist < prediction {
+                // Edge against edge (a sample nearest the other part's edge circle) has its
+                // true normal, perpendicular to both edges, only at the refined minimum.
+                if !hit.planar && !hit.vertex && hit.dist < prediction {
                     let mut c = make(hit, *p);
                     c.fid = fid_base | j as u32;
                     out.push(c);

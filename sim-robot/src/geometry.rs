@@ -17,7 +17,7 @@ use rapier3d_f64::math::Vector;
 pub struct CellGeometry {
     /// Radius of the bore (Table I: 35.000 mm diameter).
     pub bore_radius: f64,
-    /// Depth of the bore, which is the plate's thickness (Table I: 20 mm; a through bore).
+    /// Depth of the blind bore, down to its floor (Table I: 20 mm).
     pub bore_depth: f64,
     /// 45° chamfer on the bore's mouth, radial size (0: sharp edge).
     pub bore_chamfer: f64,
@@ -55,6 +55,8 @@ pub struct MeridianHit {
     pub segment: u8,
     /// Whether that segment is a plane in 3-D.
     pub planar: bool,
+    /// Whether the closest point is a corner of the profile (an edge circle in 3-D).
+    pub vertex: bool,
 }
 
 /// The meridian profile of a solid of revolution: a polygon with convex corners only (both
@@ -80,11 +82,15 @@ enum ProfileKind {
 const FRAC_1_SQRT_2: f64 = std::f64::consts::FRAC_1_SQRT_2;
 /// Profiles are open toward large ρ for the plate; this stands in for "far away".
 const FAR: f64 = 1.0;
+/// Material under the blind bore's floor, metres.
+pub const FLOOR_THICKNESS: f64 = 5e-3;
 
 impl Profile {
-    /// The plate with its bore: top face, optional mouth chamfer, bore wall, bottom face.
+    /// The plate with its blind bore: top face, optional mouth chamfer, bore wall, bore
+    /// floor, and the plate's underside `floor_thickness` below the floor.
     pub fn plate(g: &CellGeometry) -> Self {
         let (r, h, c) = (g.bore_radius, g.bore_depth, g.bore_chamfer);
+        let bottom = h + FLOOR_THICKNESS;
         let mut segments = vec![Segment {
             a: [r + c, 0.0],
             b: [FAR, 0.0],
@@ -106,8 +112,14 @@ impl Profile {
             planar: false,
         });
         segments.push(Segment {
-            a: [r, -h],
-            b: [FAR, -h],
+            a: [0.0, -h],
+            b: [r, -h],
+            n: [0.0, 1.0],
+            planar: true,
+        });
+        segments.push(Segment {
+            a: [0.0, -bottom],
+            b: [FAR, -bottom],
             n: [0.0, -1.0],
             planar: true,
         });
@@ -164,7 +176,9 @@ impl Profile {
     pub fn contains(&self, rho: f64, z: f64) -> bool {
         match self.kind {
             ProfileKind::Plate { r, depth, chamfer } => {
-                z < 0.0 && z > -depth && rho > r + (chamfer + z).max(0.0)
+                z < 0.0
+                    && z > -(depth + FLOOR_THICKNESS)
+                    && (z < -depth || rho > r + (chamfer + z).max(0.0))
             }
             ProfileKind::Peg { r, length, chamfer } => {
                 z > 0.0 && z < length && rho < r - (chamfer - z).max(0.0)
@@ -180,6 +194,7 @@ impl Profile {
             normal: [0.0, 1.0],
             segment: 0,
             planar: true,
+            vertex: false,
         };
         let mut best_t_interior = true;
         for (i, s) in self.segments.iter().enumerate() {
@@ -195,13 +210,14 @@ impl Profile {
                     normal: s.n,
                     segment: i as u8,
                     planar: s.planar,
+                    vertex: false,
                 };
                 best_t_interior = t > 0.0 && t < 1.0;
             }
         }
         if self.contains(rho, z) {
-            // Inside a polygon whose corners are all convex, the closest boundary point lies
-            // inside a segment, so the segment's normal is the right one.
+            // Inside, the closest boundary point lies inside a segment (at convex corners) or
+            // on the floor's inner corner, where the nearer segment's normal is kept.
             best.dist = -best.dist;
         } else if !best_t_interior && best.dist > 1e-15 {
             // Outside, nearest to a corner: the normal points from the corner to the point.
@@ -210,6 +226,7 @@ impl Profile {
                 (z - best.closest[1]) / best.dist,
             ];
             best.planar = false;
+            best.vertex = true;
         }
         best
     }
@@ -225,6 +242,8 @@ pub struct SurfaceHit {
     pub normal: Vector,
     pub segment: u8,
     pub planar: bool,
+    /// The closest point is an edge circle of the part (a corner of its profile).
+    pub vertex: bool,
 }
 
 /// Lifts a meridian query to 3-D: the closest point and normal lie in the meridian plane.
@@ -243,6 +262,7 @@ pub fn query_surface(profile: &Profile, p: Vector) -> SurfaceHit {
         normal: Vector::new(hit.normal[0] * ex, hit.normal[0] * ey, hit.normal[1]),
         segment: hit.segment,
         planar: hit.planar,
+        vertex: hit.vertex,
     }
 }
 
@@ -329,7 +349,7 @@ mod tests {
         let peg = Profile::peg(&g);
         assert!(!peg.contains(17.4e-3, 0.05e-3));
         assert!(peg.contains(17.4e-3, 0.25e-3));
-        let h = peg.query(17.3e-3, -1e-6);
+        let h = peg.query(17.1e-3, -1e-6);
         assert!((h.dist - 1e-6).abs() < 1e-15 && h.planar);
     }
 
