@@ -15,7 +15,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if st.tip.x.abs() < 0.06e-3 || (c % 50 == 0) {
             println!("c{c} x {:.6} mm z {:.6} mm axis {:.2e},{:.2e} pen {:.2e} wall {} F {:?}", st.tip.x*1e3, st.tip.z*1e3, st.axis.x, st.axis.y, st.max_penetration, st.deepest_on_wall, st.force);
         }
-        if (45..50).contains(&c) { for m in r.solver_contacts() { println!("   n {:.3?} sc {} pts {:?}", m.0, m.1, m.2); } }
+        if (50..53).contains(&c) { for m in r.solver_contacts() { println!("   n {:.3?} sc {} pts {:?}", m.0, m.1, m.2); } }
         if st.tip.z < -0.5e-3 { println!("DROPPED at c{c} x {:.6}", st.tip.x*1e3); break; }
         if st.tip.x < -0.5e-3 && last_x > -0.5e-3 { println!("passed"); }
         last_x = st.tip.x;

@@ -1,1 +1,117 @@
-pub fn placeholder() {}
+//! `tenon bench sim`: how fast the cell simulates at full fidelity, on one core.
+//!
+//! A seeded mix of search and insertion episodes (the three Table II cases) driven by
+//! uniformly random actions from the paper's action sets (search: [±Fdx, 0, −Fdz, 0, 0],
+//! [0, ±Fdy, −Fdz, 0, 0]; insertion: [0, 0, −Fdz, 0, 0], [0, 0, −Fdz, ±Rdx, 0],
+//! [0, 0, −Fdz, 0, ±Rdy], Fd = 20 N), each episode ended by the paper's rules (search: Pz fell
+//! 0.5 mm, 10 mm boundary or 100 steps; insertion: 19 mm or 300 steps).
+
+use std::time::Instant;
+
+use protocol::{Command, PegPreset, Robot, RobotError, STEP_PERIOD_S, Scenario};
+use serde::Serialize;
+
+use crate::{SimConfig, SimRobot, rng::SplitMix64};
+
+/// Rotation step of the insertion actions used by the benchmark, radians (0.2°).
+const BENCH_ROTATION_RAD: f64 = 0.2 * std::f64::consts::PI / 180.0;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct SimBenchReport {
+    pub bench: &'static str,
+    /// Simulated seconds of episode steps per wall second (resets included in the wall time).
+    pub realtime_factor: f64,
+    /// Wall microseconds per 40 ms RL step.
+    pub us_per_step: f64,
+    /// Physics steps per simulated second.
+    pub physics_hz: f64,
+    /// rapier substeps per simulated second.
+    pub substeps_hz: f64,
+    pub episodes: usize,
+    pub steps: u64,
+    pub sim_s: f64,
+    pub wall_s: f64,
+    /// Wall milliseconds per reset (scenario placement and settling).
+    pub ms_per_reset: f64,
+}
+
+/// Runs `episodes` episodes (half search, half insertion) and reports the speed.
+pub fn run(config: SimConfig, episodes: usize, seed: u64) -> Result<SimBenchReport, RobotError> {
+    let mut robot = SimRobot::new(config.clone())?;
+    let mut rng = SplitMix64::new(seed, 99);
+    let mut steps = 0u64;
+    let mut reset_wall = 0.0;
+    let start = Instant::now();
+    for e in 0..episodes {
+        let case = (rng.next_u64() % 3) as usize;
+        let (peg, tilt) = match case {
+            0 => (PegPreset::S1, 0.0),
+            1 => (PegPreset::S1, 0.0),
+            _ => (PegPreset::S2, 1.6f64.to_radians()),
+        };
+        let axis = rng.uniform() * std::f64::consts::TAU;
+        let ep_seed = rng.next_u64();
+        let search = e % 2 == 0;
+        let scenario = if search {
+            let d0 = if case == 1 { 3e-3 } else { 1e-3 };
+            Scenario::search(peg, d0, (rng.next_u64() % 16) as u8, ep_seed).with_tilt(tilt, axis)
+        } else {
+            Scenario::insertion(peg, tilt, axis, ep_seed)
+        };
+        let t0 = Instant::now();
+        robot.reset(&scenario)?;
+        reset_wall += t0.elapsed().as_secs_f64();
+        let kmax = if search { 100 } else { 300 };
+        let mut z0 = None;
+        for _ in 0..kmax {
+            let a = rng.next_u64();
+            let cmd = if search {
+                let s = if a & 1 == 0 { 20.0 } else { -20.0 };
+                if a & 2 == 0 {
+                    Command::new([s, 0.0, -20.0], [0.0, 0.0])
+                } else {
+                    Command::new([0.0, s, -20.0], [0.0, 0.0])
+                }
+            } else {
+                let r = BENCH_ROTATION_RAD;
+                let rot = match a % 5 {
+                    0 => [0.0, 0.0],
+                    1 => [r, 0.0],
+                    2 => [-r, 0.0],
+                    3 => [0.0, r],
+                    _ => [0.0, -r],
+                };
+                Command::new([0.0, 0.0, -20.0], rot)
+            };
+            robot.send(&cmd)?;
+            let samples = robot.poll()?;
+            steps += 1;
+            let last = samples[samples.len() - 1];
+            let p = last.tip_position_m;
+            let z_start = *z0.get_or_insert(samples[0].tip_position_m[2]);
+            let done = if search {
+                z_start - p[2] >= 0.5e-3 || (p[0] * p[0] + p[1] * p[1]).sqrt() > 10e-3
+            } else {
+                -p[2] >= 19e-3
+            };
+            if done {
+                break;
+            }
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let sim = steps as f64 * STEP_PERIOD_S;
+    let physics_hz = config.physics_steps_per_cycle as f64 / protocol::SAMPLE_PERIOD_S;
+    Ok(SimBenchReport {
+        bench: "sim",
+        realtime_factor: sim / wall,
+        us_per_step: wall * 1e6 / steps.max(1) as f64,
+        physics_hz,
+        substeps_hz: physics_hz * config.substeps as f64,
+        episodes,
+        steps,
+        sim_s: sim,
+        wall_s: wall,
+        ms_per_reset: reset_wall * 1e3 / episodes.max(1) as f64,
+    })
+}

@@ -41,6 +41,9 @@ pub struct TrueState {
     pub max_penetration: f64,
     /// Whether the deepest contact lies on the bore wall (or a chamfer) rather than a face.
     pub deepest_on_wall: bool,
+    /// Two-point contact (Whitney): touching contacts (within 0.5 µm) on the wall or mouth
+    /// whose horizontal normals point against each other.
+    pub two_point: bool,
     /// Robot force on the environment, world frame, without sensor noise or quantisation, N.
     pub force: Vector,
     /// Moment at the sensor origin, world frame, without noise, N·m.
@@ -365,7 +368,11 @@ impl SimRobot {
             }
         }
         self.flange_set.translation += delta;
-        if self.rotation_cycles_left > 0 {
+        // Protective limit, as a robot controller's load supervision: no rotation step is
+        // applied while the measured moment is at the sensor's rated range.
+        let moment = Vector::from(measured.moment_nm);
+        let overloaded = moment.abs().max_element() >= c.moment_range_nm * 0.95;
+        if self.rotation_cycles_left > 0 && !overloaded {
             self.rotation_cycles_left -= 1;
             let n = SAMPLES_PER_STEP as f64;
             let [rx, ry] = self.active.rotation_rad;
@@ -490,10 +497,18 @@ impl SimRobot {
             &Profile::peg(&self.geometry),
             &self.geometry,
             &peg_in_plate,
-            0.0,
+            0.5e-6,
             &mut contacts,
         );
         let deepest = contacts.iter().min_by(|a, b| a.dist.total_cmp(&b.dist));
+        let lateral: Vec<Vector> = contacts
+            .iter()
+            .filter(|c| c.dist < 0.5e-6 && c.normal.z.abs() < 0.9)
+            .map(|c| Vector::new(c.normal.x, c.normal.y, 0.0).normalize_or_zero())
+            .collect();
+        let two_point = lateral
+            .iter()
+            .any(|a| lateral.iter().any(|b| a.dot(*b) < -0.5));
         let (force, moment) = self.true_wrench();
         TrueState {
             tip,
@@ -502,6 +517,7 @@ impl SimRobot {
             axis_in_plate,
             max_penetration: deepest.map(|c| (-c.dist).max(0.0)).unwrap_or(0.0),
             deepest_on_wall: deepest.is_some_and(|c| c.normal.z.abs() < 0.9),
+            two_point,
             force,
             moment,
         }

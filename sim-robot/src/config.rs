@@ -142,7 +142,7 @@ impl Default for SimConfig {
             substeps: 8,
             contact_frequency_hz: 1000.0,
             contact_damping_ratio: 1.0,
-            prediction_um: 5.0,
+            prediction_um: 1.0,
             allowed_error_um: 0.05,
         }
     }
