@@ -195,15 +195,31 @@ mod tests {
 
     #[test]
     fn command_rejects_nan_and_out_of_range() {
-        assert!(Command::new([f64::NAN, 0.0, 0.0], [0.0, 0.0]).validate().is_err());
-        assert!(Command::new([0.0, 0.0, -250.0], [0.0, 0.0]).validate().is_err());
-        assert!(Command::new([0.0, 0.0, -20.0], [0.2, 0.0]).validate().is_err());
+        assert!(
+            Command::new([f64::NAN, 0.0, 0.0], [0.0, 0.0])
+                .validate()
+                .is_err()
+        );
+        assert!(
+            Command::new([0.0, 0.0, -250.0], [0.0, 0.0])
+                .validate()
+                .is_err()
+        );
+        assert!(
+            Command::new([0.0, 0.0, -20.0], [0.2, 0.0])
+                .validate()
+                .is_err()
+        );
         assert!(
             Command::new([0.0, 0.0, -20.0], [0.0, f64::INFINITY])
                 .validate()
                 .is_err()
         );
-        assert!(Command::new([20.0, 0.0, -20.0], [0.0, 0.003]).validate().is_ok());
+        assert!(
+            Command::new([20.0, 0.0, -20.0], [0.0, 0.003])
+                .validate()
+                .is_ok()
+        );
     }
 
     #[test]

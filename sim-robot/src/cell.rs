@@ -22,6 +22,10 @@ use crate::geometry::{CellGeometry, Profile};
 use crate::rng::SplitMix64;
 
 const GRAVITY: f64 = 9.81;
+/// Largest lateral travel of the peg per physics step at the mouth, metres (see `entry_split`).
+const ENTRY_STEP: f64 = 4e-6;
+/// At most this many physics steps per configured step at the mouth.
+const MAX_ENTRY_SPLIT: usize = 8;
 /// Random streams of one scenario seed.
 const STREAM_ROBOT_ERROR: u64 = 1;
 const STREAM_SENSOR: u64 = 2;
@@ -50,6 +54,17 @@ pub struct TrueState {
     pub moment: Vector,
 }
 
+/// One contact manifold as rapier's solver sees it.
+#[derive(Clone, Debug)]
+pub struct SolverManifold {
+    /// World normal.
+    pub normal: Vector,
+    /// Solver contacts generated from it this step.
+    pub solver_contacts: usize,
+    /// Its points: separation (m) and normal impulse (N·s).
+    pub points: Vec<(f64, f64)>,
+}
+
 /// The simulated cell. Implements [`Robot`].
 pub struct SimRobot {
     config: SimConfig,
@@ -65,6 +80,8 @@ pub struct SimRobot {
     anchor_peg: Vector,
     /// The flange's true pose setpoint (the arm follows it exactly).
     flange_set: Pose,
+    /// Where each position-controlled translational axis is held (world frame).
+    hold: Vector,
     flange_prev: Pose,
     /// Constant error of this episode: true flange position minus believed.
     robot_error: Vector,
@@ -96,6 +113,7 @@ impl SimRobot {
             anchor_flange: Vector::ZERO,
             anchor_peg: Vector::ZERO,
             flange_set: Pose::IDENTITY,
+            hold: Vector::ZERO,
             flange_prev: Pose::IDENTITY,
             robot_error: Vector::ZERO,
             active: Command::new([0.0; 3], [0.0; 2]),
@@ -144,7 +162,9 @@ impl SimRobot {
         let bad = |m: String| Err(RobotError::BadScenario(m));
         let d = s.peg_diameter_m;
         if !(d.is_finite() && d > 0.0) {
-            return bad(format!("peg diameter {d} m must be a positive, finite number"));
+            return bad(format!(
+                "peg diameter {d} m must be a positive, finite number"
+            ));
         }
         let bore = self.config.bore_diameter_mm * 1e-3;
         if d > bore * 1.01 || d < bore * 0.5 {
@@ -167,7 +187,10 @@ impl SimRobot {
             return bad("tilt axis direction must be finite".into());
         }
         match s.kind {
-            ScenarioKind::Search { offset_m, direction } => {
+            ScenarioKind::Search {
+                offset_m,
+                direction,
+            } => {
                 let boundary = self.config.safe_boundary_mm * 1e-3;
                 if !(offset_m.is_finite() && offset_m >= 0.0) {
                     return bad(format!("search offset {offset_m} m must be finite and ≥ 0"));
@@ -197,7 +220,11 @@ impl SimRobot {
                 peg_tilt_rad,
             } => {
                 let half = self.config.plate_side_mm * 0.5e-3;
-                if tip_position_m.iter().chain(peg_tilt_rad.iter()).any(|v| !v.is_finite()) {
+                if tip_position_m
+                    .iter()
+                    .chain(peg_tilt_rad.iter())
+                    .any(|v| !v.is_finite())
+                {
                     return bad("explicit start pose must be finite".into());
                 }
                 if tip_position_m[0].abs() > half
@@ -231,7 +258,12 @@ impl SimRobot {
         p.contact_recycling = false;
         p.contact_clustering = false;
         p.friction_model = FrictionModel::Coulomb;
-        p.contact_softness = SpringCoefficients::new(c.contact_frequency_hz, c.contact_damping_ratio);
+        // Friction also in the position-correction pass: without it, each step's penetration
+        // correction slides the contacts, and a peg pressed on the plate creeps sideways until
+        // its wrist spring reaches μ·Fz (measured: 3.8 N of spurious load at 20 N, μ = 0.2).
+        p.friction_in_bias_pass = true;
+        p.contact_softness =
+            SpringCoefficients::new(c.contact_frequency_hz, c.contact_damping_ratio);
         p.static_contact_softness =
             SpringCoefficients::new(c.contact_frequency_hz, c.contact_damping_ratio);
         p.normalized_prediction_distance = c.prediction_um * 1e-6 / p.length_unit;
@@ -244,8 +276,13 @@ impl SimRobot {
             .chain(DefaultQueryDispatcher),
         );
 
-        let axis = Vector::new(scenario.tilt_axis_rad.cos(), scenario.tilt_axis_rad.sin(), 0.0);
-        self.plate_pose = Pose::from_rotation(Rotation::from_axis_angle(axis, scenario.plate_tilt_rad));
+        let axis = Vector::new(
+            scenario.tilt_axis_rad.cos(),
+            scenario.tilt_axis_rad.sin(),
+            0.0,
+        );
+        self.plate_pose =
+            Pose::from_rotation(Rotation::from_axis_angle(axis, scenario.plate_tilt_rad));
         let plate_body = world.insert_body(RigidBodyBuilder::fixed().pose(self.plate_pose));
         world.insert_collider(
             ColliderBuilder::new(SharedShape::new(BoredPlate::new(g)))
@@ -260,18 +297,15 @@ impl SimRobot {
             .density(c.steel_density_kg_m3)
             .friction(c.friction)
             .contact_skin(0.0);
-        let peg = world.insert_body(
-            RigidBodyBuilder::dynamic()
-                .pose(peg_tip)
-                .can_sleep(false),
-        );
+        let peg = world.insert_body(RigidBodyBuilder::dynamic().pose(peg_tip).can_sleep(false));
         world.insert_collider(peg_collider, Some(peg));
 
         // Place the flange so that the wrist spring already carries the peg's weight: the peg
         // then starts at rest where it was put.
         let mass = world.bodies[peg].mass();
         let flange_pose = self.flange_for(peg_tip, Vector::new(0.0, 0.0, mass * GRAVITY));
-        let flange = world.insert_body(RigidBodyBuilder::kinematic_position_based().pose(flange_pose));
+        let flange =
+            world.insert_body(RigidBodyBuilder::kinematic_position_based().pose(flange_pose));
 
         let (kt, ct) = (c.wrist_stiffness_n_m, c.wrist_damping_n_s_m);
         let (kr, cr) = (c.wrist_rot_stiffness_nm_rad, c.wrist_rot_damping_nm_s_rad);
@@ -300,6 +334,7 @@ impl SimRobot {
         self.flange = flange;
         self.flange_set = flange_pose;
         self.flange_prev = flange_pose;
+        self.hold = flange_pose.translation;
     }
 
     /// The flange pose that holds the peg tip at `peg_tip` with the wrist spring transmitting
@@ -327,11 +362,27 @@ impl SimRobot {
             self.active = cmd;
             self.rotation_cycles_left = SAMPLES_PER_STEP;
         }
+        let start = self.flange_set;
         self.control(&reported);
 
-        for _ in 0..self.config.physics_steps_per_cycle {
+        // Adaptive stepping at the mouth: a peg sliding over the hole is centred within the
+        // clearance (10 µm across) for well under one 2 ms cycle at 11 mm/s, and would skip the
+        // moment it can drop in. Near the axis at the mouth, the cycle is split so that the
+        // peg moves at most `ENTRY_STEP` per physics step; the substeps are shared out so the
+        // solver's step (and its contact stiffness) stays the same.
+        let split = self.entry_split(&start);
+        let n = self.config.physics_steps_per_cycle * split;
+        let p = &mut self.world.integration_parameters;
+        p.dt = SAMPLE_PERIOD_S / n as f64;
+        p.num_solver_iterations = (self.config.substeps / split).max(1);
+        for i in 1..=n {
+            let t = i as f64 / n as f64;
+            let pose = Pose::from_parts(
+                start.translation.lerp(self.flange_set.translation, t),
+                start.rotation.slerp(self.flange_set.rotation, t),
+            );
             if let Some(body) = self.world.bodies.get_mut(self.flange) {
-                body.set_next_kinematic_position(self.flange_set);
+                body.set_next_kinematic_position(pose);
             }
             self.world.step();
         }
@@ -351,6 +402,26 @@ impl SimRobot {
         Ok(reported)
     }
 
+    /// How many physics steps this cycle needs per configured step (see `cycle_once`).
+    fn entry_split(&self, start: &Pose) -> usize {
+        let peg = &self.world.bodies[self.peg];
+        let inv = self.plate_pose.inverse();
+        let tip = inv.transform_point(peg.position().translation);
+        let g = &self.geometry;
+        let reach = 2.0 * self.config.max_speed_m_s * SAMPLE_PERIOD_S;
+        let rho = (tip.x * tip.x + tip.y * tip.y).sqrt();
+        let at_mouth = tip.z > -1.5e-3 && tip.z < 0.5e-3;
+        if !(at_mouth && rho < (g.bore_radius - g.peg_radius).abs() + g.bore_chamfer + reach) {
+            return 1;
+        }
+        let v_peg = inv.rotation * peg.linvel();
+        let v_flange =
+            inv.rotation * (self.flange_set.translation - start.translation) / SAMPLE_PERIOD_S;
+        let lateral = |v: Vector| (v.x * v.x + v.y * v.y).sqrt();
+        let speed = lateral(v_peg).max(lateral(v_flange));
+        ((speed * SAMPLE_PERIOD_S / ENTRY_STEP).ceil() as usize).clamp(1, MAX_ENTRY_SPLIT)
+    }
+
     /// Hybrid position/force control: admittance on force-controlled axes (flange velocity
     /// = gain × force error), position hold elsewhere, rotation steps ramped over one RL step
     /// about the tool centre point (the peg tip as the robot believes it).
@@ -360,14 +431,24 @@ impl SimRobot {
         let f_meas = rot * Vector::from(measured.force_n);
         let dt = SAMPLE_PERIOD_S;
         let vmax = c.max_speed_m_s * dt;
+        // Admittance on every translational axis (Δx = A·(F_wanted − F_measured)·dt): a
+        // force-controlled axis wants its desired force; a position-controlled one wants the
+        // force of a spring K_pos pulling it back to where it was put (impedance control, as
+        // industrial force-control modes do), so it holds its place against small loads and
+        // yields under large ones (a peg following a tilted bore 0.5 mm across its depth).
         let mut delta = Vector::ZERO;
         for i in 0..3 {
             let fd = self.active.force_n[i];
-            if fd != 0.0 {
-                delta[i] = (c.admittance_m_s_n * (fd - f_meas[i]) * dt).clamp(-vmax, vmax);
-            }
+            let wanted = if fd != 0.0 {
+                self.hold[i] = self.flange_set.translation[i];
+                fd
+            } else {
+                -c.position_stiffness_n_m * (self.flange_set.translation[i] - self.hold[i])
+            };
+            delta[i] = (c.admittance_m_s_n * (wanted - f_meas[i]) * dt).clamp(-vmax, vmax);
         }
         self.flange_set.translation += delta;
+
         // Protective limit, as a robot controller's load supervision: no rotation step is
         // applied while the measured moment is at the sensor's rated range.
         let moment = Vector::from(measured.moment_nm);
@@ -381,6 +462,7 @@ impl SimRobot {
                 let tcp = self.flange_set.transform_point(self.tip_offset());
                 self.flange_set.rotation = (step * self.flange_set.rotation).normalize();
                 self.flange_set.translation = tcp + step * (self.flange_set.translation - tcp);
+                self.hold = tcp + step * (self.hold - tcp);
             }
         }
     }
@@ -396,12 +478,12 @@ impl SimRobot {
         let a_f = self.flange_set.transform_point(self.anchor_flange);
         let a_f_prev = self.flange_prev.transform_point(self.anchor_flange);
         let v_f = (a_f - a_f_prev) / dt;
-        let w_f = (self.flange_set.rotation * self.flange_prev.rotation.inverse()).to_scaled_axis() / dt;
+        let w_f =
+            (self.flange_set.rotation * self.flange_prev.rotation.inverse()).to_scaled_axis() / dt;
         let a_p = peg_pose.transform_point(self.anchor_peg);
         let com = peg_pose.transform_point(self.peg_com_local);
         let v_p = peg.linvel() + peg.angvel().cross(a_p - com);
-        let wrist_force =
-            (a_f - a_p) * c.wrist_stiffness_n_m + (v_f - v_p) * c.wrist_damping_n_s_m;
+        let wrist_force = (a_f - a_p) * c.wrist_stiffness_n_m + (v_f - v_p) * c.wrist_damping_n_s_m;
         let rot_err = (self.flange_set.rotation * peg_pose.rotation.inverse()).to_scaled_axis();
         let wrist_torque = rot_err * c.wrist_rot_stiffness_nm_rad
             + (w_f - peg.angvel()) * c.wrist_rot_damping_nm_s_rad;
@@ -418,7 +500,8 @@ impl SimRobot {
         let inv = self.flange_set.rotation.inverse();
         let f = inv * force_w;
         let m = inv * moment_w;
-        let quantise = |v: f64, res: f64, range: f64| ((v / res).round() * res).clamp(-range, range);
+        let quantise =
+            |v: f64, res: f64, range: f64| ((v / res).round() * res).clamp(-range, range);
         let mut force_n = [0.0; 3];
         let mut moment_nm = [0.0; 3];
         for i in 0..3 {
@@ -454,10 +537,13 @@ impl SimRobot {
         let axis = Vector::new(s.tilt_axis_rad.cos(), s.tilt_axis_rad.sin(), 0.0);
         let plate = Pose::from_rotation(Rotation::from_axis_angle(axis, s.plate_tilt_rad));
         match s.kind {
-            ScenarioKind::Search { offset_m, direction } => {
+            ScenarioKind::Search {
+                offset_m,
+                direction,
+            } => {
                 let a = direction as f64 * std::f64::consts::TAU / 16.0;
-                let xy = Vector::new(offset_m * a.cos(), offset_m * a.sin(), 0.0)
-                    + self.robot_error;
+                let xy =
+                    Vector::new(offset_m * a.cos(), offset_m * a.sin(), 0.0) + self.robot_error;
                 // Vertical peg resting on its lowest rim point on the (tilted) plate plane
                 // through the origin: tip·n = r·|n_xy|.
                 let n = plate.rotation * Vector::Z;
@@ -477,9 +563,26 @@ impl SimRobot {
                 peg_tilt_rad,
             } => Ok(Pose::from_parts(
                 Vector::from(tip_position_m),
-                Rotation::from_rotation_x(peg_tilt_rad[0]) * Rotation::from_rotation_y(peg_tilt_rad[1]),
+                Rotation::from_rotation_x(peg_tilt_rad[0])
+                    * Rotation::from_rotation_y(peg_tilt_rad[1]),
             )),
         }
+    }
+
+    /// The analytic peg–plate contacts of the current state within `prediction` metres, plate
+    /// frame (tests and studies only).
+    pub fn contacts(&self, prediction: f64) -> Vec<crate::contact::PegPlateContact> {
+        let peg_pose = *self.world.bodies[self.peg].position();
+        let mut contacts = Vec::new();
+        peg_plate_contacts(
+            &Profile::plate(&self.geometry),
+            &Profile::peg(&self.geometry),
+            &self.geometry,
+            &(self.plate_pose.inverse() * peg_pose),
+            prediction,
+            &mut contacts,
+        );
+        contacts
     }
 
     /// The true physical state (tests and studies only).
@@ -523,14 +626,17 @@ impl SimRobot {
         }
     }
 
-    /// rapier's view of the peg–plate contact this step: per manifold, its world normal, the
-    /// number of solver contacts it produced, and its points (separation, normal impulse).
-    pub fn solver_contacts(&self) -> Vec<(Vector, usize, Vec<(f64, f64)>)> {
+    /// rapier's view of the peg–plate contact this step, for debugging the solver: per
+    /// manifold, its world normal, the solver contacts it produced, and its points.
+    pub fn solver_manifolds(&self) -> Vec<SolverManifold> {
         let mut out = Vec::new();
         for pair in self.world.narrow_phase.contact_pairs() {
             for m in pair.solver_manifolds() {
-                let pts = m.points.iter().map(|p| (p.dist, p.data.impulse)).collect();
-                out.push((m.data.normal, m.data.solver_contacts.len(), pts));
+                out.push(SolverManifold {
+                    normal: m.data.normal,
+                    solver_contacts: m.data.solver_contacts.len(),
+                    points: m.points.iter().map(|p| (p.dist, p.data.impulse)).collect(),
+                });
             }
         }
         out
@@ -563,7 +669,14 @@ fn insertion_start(
     let mut contacts = Vec::new();
     let mut clearance = |x: f64, z: f64| {
         let tip = Pose::from_translation(downhill * x + Vector::new(0.0, 0.0, z));
-        peg_plate_contacts(&plate_profile, &peg_profile, g, &(inv * tip), 1e-3, &mut contacts);
+        peg_plate_contacts(
+            &plate_profile,
+            &peg_profile,
+            g,
+            &(inv * tip),
+            1e-3,
+            &mut contacts,
+        );
         contacts.iter().map(|c| c.dist).fold(1e-3, f64::min)
     };
     // Best lateral position at a given height, by golden section (the clearance is unimodal
@@ -612,7 +725,14 @@ fn insertion_start(
     for frac in [1.0, 0.5, 0.25, 0.1, 0.0] {
         let s = e * frac;
         let tip = Pose::from_translation(downhill * x + across * s + Vector::new(0.0, 0.0, z));
-        peg_plate_contacts(&plate_profile, &peg_profile, g, &(inv * tip), 1e-3, &mut contacts);
+        peg_plate_contacts(
+            &plate_profile,
+            &peg_profile,
+            g,
+            &(inv * tip),
+            1e-3,
+            &mut contacts,
+        );
         if contacts.iter().map(|c| c.dist).fold(1e-3, f64::min) >= margin {
             shift = s;
             break;
@@ -636,22 +756,25 @@ impl Robot for SimRobot {
         self.ready = true;
         let (f, m) = self.true_wrench();
         self.latest = self.measure(f, m);
-        self.active = match scenario.kind {
-            ScenarioKind::Search { .. } => {
-                // Pressed on the plate: start the wrist preloaded, then let it settle.
-                let press = self.config.press_force_n;
-                let w = Vector::new(0.0, 0.0, -press + self.peg_mass * GRAVITY);
-                self.flange_set = self.flange_for(tip, w);
-                self.flange_prev = self.flange_set;
-                if let Some(body) = self.world.bodies.get_mut(self.flange) {
-                    body.set_position(self.flange_set, true);
-                }
-                Command::new([0.0, 0.0, -press], [0.0, 0.0])
-            }
-            _ => Command::new([0.0; 3], [0.0; 2]),
-        };
         let settle = (self.config.settle_s / SAMPLE_PERIOD_S).round() as usize;
-        self.run_cycles(settle)?;
+        match scenario.kind {
+            ScenarioKind::Search { .. } => {
+                // Pressed on the plate as a robot does it: touching, then the press force
+                // ramped up over the first two thirds of the settling time and held. Loading
+                // at once would knock the peg sideways before friction could hold it.
+                let press = self.config.press_force_n;
+                let ramp = (settle * 2 / 3).max(1);
+                for k in 0..settle {
+                    let f = press * ((k + 1) as f64 / ramp as f64).min(1.0);
+                    self.active = Command::new([0.0, 0.0, -f], [0.0, 0.0]);
+                    self.run_cycles(1)?;
+                }
+            }
+            _ => {
+                self.active = Command::new([0.0; 3], [0.0; 2]);
+                self.run_cycles(settle)?;
+            }
+        }
         self.cycle = 0;
         Ok(())
     }

@@ -35,7 +35,10 @@ pub struct SimConfig {
     pub wrist_stiffness_n_m: f64,
     /// Translational damping, N·s/m (about 0.7 of critical for the peg's mass).
     pub wrist_damping_n_s_m: f64,
-    /// Rotational stiffness about every axis, N·m/rad (~1e3).
+    /// Rotational stiffness about every axis, N·m/rad: arm and grip at the tool, in the
+    /// 1e3–1e4 range of SIM-PHYSICS.md. It sets how flat the pressed peg stays, and so the
+    /// search's moment signal: 8e3 gives |M| ≈ 0.12 N·m at 1 mm offset under 20 N (1e3 gives
+    /// ≈ 0.01 N·m, below what 20 averaged samples resolve reliably).
     pub wrist_rot_stiffness_nm_rad: f64,
     /// Rotational damping, N·m·s/rad.
     pub wrist_rot_damping_nm_s_rad: f64,
@@ -48,6 +51,10 @@ pub struct SimConfig {
     /// Admittance gain of force-controlled axes, (m/s)/N. The paper's aligned insertions
     /// (19 mm in 1.33–1.40 s under 20 N) imply about 14 mm/s under a 20 N force error.
     pub admittance_m_s_n: f64,
+    /// Stiffness of the position-controlled translational axes, N/m: the impedance that
+    /// holds them at their set point (industrial force-control modes are impedance-controlled
+    /// on the axes they do not force-control).
+    pub position_stiffness_n_m: f64,
     /// Largest flange speed the controller commands, m/s.
     pub max_speed_m_s: f64,
 
@@ -117,11 +124,12 @@ impl Default for SimConfig {
             friction: 0.2,
             wrist_stiffness_n_m: 2.0e5,
             wrist_damping_n_s_m: 400.0,
-            wrist_rot_stiffness_nm_rad: 1.0e3,
-            wrist_rot_damping_nm_s_rad: 0.7,
+            wrist_rot_stiffness_nm_rad: 8.0e3,
+            wrist_rot_damping_nm_s_rad: 2.0,
             grip_height_mm: 45.0,
             sensor_height_mm: 100.0,
             admittance_m_s_n: 7.0e-4,
+            position_stiffness_n_m: 2.0e4,
             max_speed_m_s: 0.05,
             force_resolution_n: 0.024,
             moment_resolution_nm: 0.024 * 4.0 / 200.0,
@@ -136,11 +144,11 @@ impl Default for SimConfig {
             safe_boundary_mm: 10.0,
             press_force_n: 20.0,
             insertion_start_depth_mm: 0.5,
-            settle_s: 0.06,
+            settle_s: 0.12,
             max_tilt_deg: 5.0,
             physics_steps_per_cycle: 1,
             substeps: 8,
-            contact_frequency_hz: 1000.0,
+            contact_frequency_hz: 5000.0,
             contact_damping_ratio: 1.0,
             prediction_um: 1.0,
             allowed_error_um: 0.05,
@@ -160,14 +168,18 @@ pub struct ConfigError {
 impl SimConfig {
     /// Checks every field; a NaN, a negative size or an absurd numeric setting is an error.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let positive: [(&'static str, f64); 20] = [
+        let positive: [(&'static str, f64); 21] = [
+            ("position_stiffness_n_m", self.position_stiffness_n_m),
             ("bore_diameter_mm", self.bore_diameter_mm),
             ("bore_depth_mm", self.bore_depth_mm),
             ("peg_length_mm", self.peg_length_mm),
             ("plate_side_mm", self.plate_side_mm),
             ("steel_density_kg_m3", self.steel_density_kg_m3),
             ("wrist_stiffness_n_m", self.wrist_stiffness_n_m),
-            ("wrist_rot_stiffness_nm_rad", self.wrist_rot_stiffness_nm_rad),
+            (
+                "wrist_rot_stiffness_nm_rad",
+                self.wrist_rot_stiffness_nm_rad,
+            ),
             ("grip_height_mm", self.grip_height_mm),
             ("sensor_height_mm", self.sensor_height_mm),
             ("admittance_m_s_n", self.admittance_m_s_n),
@@ -196,7 +208,10 @@ impl SimConfig {
             ("peg_chamfer_mm", self.peg_chamfer_mm),
             ("friction", self.friction),
             ("wrist_damping_n_s_m", self.wrist_damping_n_s_m),
-            ("wrist_rot_damping_nm_s_rad", self.wrist_rot_damping_nm_s_rad),
+            (
+                "wrist_rot_damping_nm_s_rad",
+                self.wrist_rot_damping_nm_s_rad,
+            ),
             ("force_noise_n", self.force_noise_n),
             ("moment_noise_nm", self.moment_noise_nm),
             ("robot_accuracy_mm", self.robot_accuracy_mm),

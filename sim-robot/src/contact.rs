@@ -25,9 +25,10 @@ use rapier3d_f64::math::{Pose, Real, Rotation, Vector};
 use rapier3d_f64::parry::bounding_volume::{Aabb, BoundingSphere};
 use rapier3d_f64::parry::mass_properties::MassProperties;
 use rapier3d_f64::parry::query::{
-    ClosestPoints, Contact, ContactManifoldsWorkspace, NonlinearRigidMotion, PersistentQueryDispatcher,
-    PointProjection, PointQuery, QueryDispatcher, Ray, RayCast, RayIntersection, ShapeCastHit,
-    ShapeCastOptions, ShapeDistance, ShapeIntersection, TrackedContact, Unsupported,
+    ClosestPoints, Contact, ContactManifoldsWorkspace, NonlinearRigidMotion,
+    PersistentQueryDispatcher, PointProjection, PointQuery, QueryDispatcher, Ray, RayCast,
+    RayIntersection, ShapeCastHit, ShapeCastOptions, ShapeDistance, ShapeIntersection,
+    TrackedContact, Unsupported,
 };
 use rapier3d_f64::parry::shape::{
     Cylinder, FeatureId, PackedFeatureId, Shape, ShapeType, TypedShape,
@@ -41,6 +42,10 @@ const SAMPLES_PER_CIRCLE: usize = 32;
 /// Golden-section iterations per refined minimum: the bracket shrinks by 0.618³² ≈ 2e-7, which
 /// puts the refined angle within 1e-7 rad (2 nm of arc at the peg's radius).
 const REFINE_ITERATIONS: usize = 32;
+/// Spread of an edge circle's separations from a plane face below which the edge counts as
+/// flat on it: 2 µm (a tilt of 57 µrad across the peg). Below it the lowest point lies at most
+/// spread·(1 − cos(π/32))/2 ≈ 5 nm under the nearest sample, so refining it gains nothing.
+const FLAT_FACE_TOLERANCE: Real = 2e-6;
 /// At most this many local minima per edge circle on curved surfaces (the deepest ones).
 const MAX_CURVED_PER_CIRCLE: usize = 2;
 /// Samples each side of a curved local minimum that also become contacts (3 × 11.25° = ±34°).
@@ -72,7 +77,11 @@ impl BoredPlate {
 
     fn half_extents(&self) -> Vector {
         let g = &self.geometry;
-        Vector::new(g.plate_half_width, g.plate_half_width, self.thickness() / 2.0)
+        Vector::new(
+            g.plate_half_width,
+            g.plate_half_width,
+            self.thickness() / 2.0,
+        )
     }
 }
 
@@ -113,9 +122,8 @@ impl RayCast for BoredPlate {
             }
             if hit.dist.abs() < 1e-10 {
                 let inside_box = p.x.abs() <= aabb.maxs.x && p.y.abs() <= aabb.maxs.y;
-                return inside_box.then(|| {
-                    RayIntersection::new(t / len, hit.normal, FeatureId::Unknown)
-                });
+                return inside_box
+                    .then(|| RayIntersection::new(t / len, hit.normal, FeatureId::Unknown));
             }
             t += hit.dist.abs();
             if t > max_t {
@@ -227,17 +235,29 @@ pub fn peg_plate_contacts(
     } else {
         1
     };
+    // Sample angles start on the line from each part's axis toward the other's.
+    let bore_in_peg = peg_inv.translation;
+    let phase_peg = bore_in_peg.y.atan2(bore_in_peg.x);
+    let phase_plate = peg.translation.y.atan2(peg.translation.x);
     for (ci, &(rho, z)) in peg_circles[..n_peg].iter().enumerate() {
         let eval = |phi: Real| {
-            let local = Vector::new(rho * phi.cos(), rho * phi.sin(), z);
-            let p = peg.transform_point(local);
-            (query_surface(plate, p), p)
+            let (s, c) = (phi + phase_peg).sin_cos();
+            let p = peg.transform_point(Vector::new(rho * c, rho * s, z));
+            (
+                query_surface(plate, p),
+                p,
+                peg.rotation * Vector::new(-s, c, 0.0),
+            )
         };
-        circle_contacts(&eval, prediction, ci as u32, out, |hit: &SurfaceHit, p| {
-            PegPlateContact {
+        circle_contacts(
+            &eval,
+            prediction,
+            ci as u32,
+            out,
+            |hit: &SurfaceHit, p, tangent| PegPlateContact {
                 on_plate: hit.closest,
                 on_peg: p,
-                normal: hit.normal,
+                normal: edge_normal(hit, hit.normal, tangent, Vector::Z.cross(hit.closest)),
                 dist: hit.dist,
                 fid: 0,
                 group: if hit.planar {
@@ -245,8 +265,8 @@ pub fn peg_plate_contacts(
                 } else {
                     Group::Curved
                 },
-            }
-        });
+            },
+        );
     }
     // Plate edge circles against the peg.
     let mut plate_circles = [(g.bore_radius + g.bore_chamfer, 0.0), (0.0, 0.0)];
@@ -258,23 +278,35 @@ pub fn peg_plate_contacts(
     };
     for (ci, &(rho, z)) in plate_circles[..n_plate].iter().enumerate() {
         let eval = |phi: Real| {
-            let p = Vector::new(rho * phi.cos(), rho * phi.sin(), z);
-            (query_surface(peg_profile, peg_inv.transform_point(p)), p)
+            let (s, c) = (phi + phase_plate).sin_cos();
+            let p = Vector::new(rho * c, rho * s, z);
+            (
+                query_surface(peg_profile, peg_inv.transform_point(p)),
+                p,
+                Vector::new(-s, c, 0.0),
+            )
         };
-        circle_contacts(&eval, prediction, 8 + ci as u32, out, |hit: &SurfaceHit, p| {
-            PegPlateContact {
-                on_plate: p,
-                on_peg: peg.transform_point(hit.closest),
-                normal: -(peg.rotation * hit.normal),
-                dist: hit.dist,
-                fid: 0,
-                group: if hit.planar {
-                    Group::Plane(16 + hit.segment)
-                } else {
-                    Group::Curved
-                },
-            }
-        });
+        circle_contacts(
+            &eval,
+            prediction,
+            8 + ci as u32,
+            out,
+            |hit: &SurfaceHit, p, tangent| {
+                let other = peg.rotation * Vector::Z.cross(hit.closest);
+                PegPlateContact {
+                    on_plate: p,
+                    on_peg: peg.transform_point(hit.closest),
+                    normal: -edge_normal(hit, peg.rotation * hit.normal, tangent, other),
+                    dist: hit.dist,
+                    fid: 0,
+                    group: if hit.planar {
+                        Group::Plane(16 + hit.segment)
+                    } else {
+                        Group::Curved
+                    },
+                }
+            },
+        );
     }
 }
 
@@ -287,8 +319,8 @@ fn circle_contacts<E, M>(
     out: &mut Vec<PegPlateContact>,
     make: M,
 ) where
-    E: Fn(Real) -> (SurfaceHit, Vector),
-    M: Fn(&SurfaceHit, Vector) -> PegPlateContact,
+    E: Fn(Real) -> (SurfaceHit, Vector, Vector),
+    M: Fn(&SurfaceHit, Vector, Vector) -> PegPlateContact,
 {
     const N: usize = SAMPLES_PER_CIRCLE;
     let step = std::f64::consts::TAU / N as Real;
@@ -303,6 +335,7 @@ fn circle_contacts<E, M>(
             vertex: false,
         },
         Vector::ZERO,
+        Vector::ZERO,
     ); N];
     for k in 0..N {
         hits[k] = eval(k as Real * step);
@@ -312,27 +345,63 @@ fn circle_contacts<E, M>(
     // curvature; a generous bound keeps near-misses in play for refinement.
     let refine_margin = 1e-4;
     let fid_base = circle << 8;
-    for k in 0..N {
-        let (hit, p) = &hits[k];
-        if hit.planar && hit.dist < prediction {
-            let mut c = make(hit, *p);
-            c.fid = fid_base | k as u32;
-            out.push(c);
-        }
+    // Plane faces: three samples resting on the face, the two ends of the arc that rests on it
+    // and its middle (or a tripod when the whole edge rests on it). A rigid peg on more than
+    // three supports shares the load in a way the solver settles arbitrarily (measured: a
+    // pressed peg's moment turned 30–40° away from the hole with four points per face), while
+    // these support locations are statically determinate: the arcs' ends of both parts' edges
+    // meet at the two places where the edges cross, and both middles lie on the line between
+    // the axes. The samples are laid symmetrically about that line (`peg_plate_contacts`), so
+    // the support, and the pressed peg's moment, is as symmetric as the geometry.
+    let on_face: [bool; N] = std::array::from_fn(|k| hits[k].0.planar && d[k] < prediction);
+    let mut chosen = [usize::MAX; 3];
+    if on_face.iter().all(|&f| f) {
+        chosen = [0, N / 3, 2 * N / 3];
+    } else if let Some(start) = (0..N)
+        .filter(|&k| on_face[k] && !on_face[(k + N - 1) % N])
+        .max_by_key(|&k| (0..N).take_while(|&j| on_face[(k + j) % N]).count())
+    {
+        let len = (0..N).take_while(|&j| on_face[(start + j) % N]).count();
+        chosen = [start, (start + (len - 1) / 2) % N, (start + len - 1) % N];
     }
-    // Curved surfaces: the refined deepest point of each local minimum (the deepest few), and
-    // beside it the samples of its neighbourhood. A peg in a bore with micrometres of
-    // clearance touches the wall conformally: rim points ±30° around the deepest one lie within
-    // a micrometre of the wall, and a peg sliding around the wall within one step would
-    // penetrate there if only the deepest point carried a constraint.
-    let mut minima: [(Real, usize); MAX_CURVED_PER_CIRCLE] = [(Real::INFINITY, 0); MAX_CURVED_PER_CIRCLE];
+    let mut taken = [false; N];
+    for k in chosen.into_iter().filter(|&k| k != usize::MAX) {
+        if std::mem::replace(&mut taken[k], true) {
+            continue;
+        }
+        let (hit, p, t) = &hits[k];
+        let mut c = make(hit, *p, *t);
+        c.fid = fid_base | k as u32;
+        out.push(c);
+    }
+    // Local minima, the deepest few on curved surfaces and the deepest on a plane face (the
+    // lowest rim point of a tilted peg), kept apart so that neither crowds out the other.
+    let mut curved: [(Real, usize); MAX_CURVED_PER_CIRCLE] =
+        [(Real::INFINITY, 0); MAX_CURVED_PER_CIRCLE];
+    let mut planar: [(Real, usize); 1] = [(Real::INFINITY, 0)];
+    // A face minimum matters only where the edge is tilted against the face (a tilted peg
+    // resting on its rim: up to 2 µm below the samples at 1.6°). On a flat contact the
+    // minima are rounding noise, and refining them would break the support's symmetry.
+    let (lo, hi) = (0..N)
+        .filter(|&k| hits[k].0.planar)
+        .fold((Real::INFINITY, Real::NEG_INFINITY), |(lo, hi), k| {
+            (lo.min(d[k]), hi.max(d[k]))
+        });
+    let face_tilted = hi - lo > FLAT_FACE_TOLERANCE;
     for k in 0..N {
         let prev = d[(k + N - 1) % N];
         let next = d[(k + 1) % N];
-        if !(d[k] <= prev && d[k] < next && d[k] < prediction + refine_margin) || hits[k].0.planar {
+        if !(d[k] <= prev && d[k] < next && d[k] < prediction + refine_margin) {
             continue;
         }
-        if let Some(slot) = minima
+        let list: &mut [(Real, usize)] = if !hits[k].0.planar {
+            &mut curved
+        } else if face_tilted {
+            &mut planar
+        } else {
+            continue;
+        };
+        if let Some(slot) = list
             .iter_mut()
             .max_by(|a, b| a.0.total_cmp(&b.0))
             .filter(|slot| d[k] < slot.0)
@@ -340,23 +409,23 @@ fn circle_contacts<E, M>(
             *slot = (d[k], k);
         }
     }
-    for &(dk, k) in &minima {
+    for &(dk, k) in curved.iter().chain(planar.iter()) {
         if !dk.is_finite() {
             continue;
         }
-        let (hit, p) = golden_minimum(eval, (k as Real - 1.0) * step, (k as Real + 1.0) * step);
+        let (hit, p, t) = golden_minimum(eval, (k as Real - 1.0) * step, (k as Real + 1.0) * step);
         if hit.dist < prediction {
-            let mut c = make(&hit, p);
+            let mut c = make(&hit, p, t);
             c.fid = fid_base | 0x80 | k as u32;
             out.push(c);
         }
         for off in 1..=CURVED_NEIGHBOURS {
             for j in [(k + off) % N, (k + N - off) % N] {
-                let (hit, p) = &hits[j];
+                let (hit, p, t) = &hits[j];
                 // Edge against edge (a sample nearest the other part's edge circle) has its
                 // true normal, perpendicular to both edges, only at the refined minimum.
                 if !hit.planar && !hit.vertex && hit.dist < prediction {
-                    let mut c = make(hit, *p);
+                    let mut c = make(hit, *p, *t);
                     c.fid = fid_base | j as u32;
                     out.push(c);
                 }
@@ -365,10 +434,28 @@ fn circle_contacts<E, M>(
     }
 }
 
+/// The contact normal of an edge circle against the other part's edge circle: perpendicular
+/// to both edges (their tangents' cross product), oriented like the closest-point normal. The
+/// closest-point normal of a sampled point against a corner is right only at the exact
+/// crossing; a few nanometres off it, it tilts by tens of degrees when the edges are a
+/// fraction of a micrometre apart, and those lateral pushes make a pressed peg creep. For
+/// nearly parallel edges (coaxial rims) the closest-point normal is kept.
+fn edge_normal(hit: &SurfaceHit, normal: Vector, tangent: Vector, other_tangent: Vector) -> Vector {
+    if !hit.vertex {
+        return normal;
+    }
+    let n = tangent.cross(other_tangent.normalize_or_zero());
+    if n.length() < 0.05 {
+        return normal;
+    }
+    let n = n.normalize();
+    if n.dot(normal) < 0.0 { -n } else { n }
+}
+
 /// Golden-section search for the minimum separation on [a, b] (Kiefer 1953).
-fn golden_minimum<E>(eval: &E, mut a: Real, mut b: Real) -> (SurfaceHit, Vector)
+fn golden_minimum<E>(eval: &E, mut a: Real, mut b: Real) -> (SurfaceHit, Vector, Vector)
 where
-    E: Fn(Real) -> (SurfaceHit, Vector),
+    E: Fn(Real) -> (SurfaceHit, Vector, Vector),
 {
     const INV_PHI: Real = 0.618_033_988_749_894_9;
     let mut x1 = b - INV_PHI * (b - a);
@@ -417,7 +504,12 @@ impl QueryDispatcher for PegHoleDispatcher {
     ) -> Result<ShapeIntersection, Unsupported> {
         Err(Unsupported)
     }
-    fn distance(&self, _: &Pose, _: &dyn Shape, _: &dyn Shape) -> Result<ShapeDistance, Unsupported> {
+    fn distance(
+        &self,
+        _: &Pose,
+        _: &dyn Shape,
+        _: &dyn Shape,
+    ) -> Result<ShapeDistance, Unsupported> {
         Err(Unsupported)
     }
     fn contact(
@@ -498,8 +590,10 @@ impl PersistentQueryDispatcher<ContactManifoldData, ContactData> for PegHoleDisp
         );
 
         // Keep the solver's warm-start data of points that persist (same feature ids).
-        let old: Vec<TrackedContact<ContactData>> =
-            manifolds.iter().flat_map(|m| m.points.iter().copied()).collect();
+        let old: Vec<TrackedContact<ContactData>> = manifolds
+            .iter()
+            .flat_map(|m| m.points.iter().copied())
+            .collect();
         manifolds.clear();
 
         let plate_in_cyl = cyl_in_plate.inverse();

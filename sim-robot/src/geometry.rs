@@ -70,11 +70,7 @@ pub struct Profile {
 #[derive(Clone, Copy, Debug)]
 enum ProfileKind {
     /// Plate: inside when −depth < z < 0 and ρ > R(z).
-    Plate {
-        r: f64,
-        depth: f64,
-        chamfer: f64,
-    },
+    Plate { r: f64, depth: f64, chamfer: f64 },
     /// Peg: inside when 0 < z < length and ρ < r(z).
     Peg { r: f64, length: f64, chamfer: f64 },
 }

@@ -1,10 +1,15 @@
 //! The simulated cell against the paper, Whitney's quasi-static insertion theory and statics.
 //! Every assertion is on simulated numbers.
 
-use protocol::{Command, PegPreset, Robot, RobotError, SAMPLES_PER_STEP, Scenario, ScenarioKind, SensorSample};
+use protocol::{
+    Command, PegPreset, Robot, RobotError, SAMPLES_PER_STEP, Scenario, ScenarioKind, SensorSample,
+};
 use sim_robot::{SimConfig, SimRobot};
 
-const PRESS: Command = Command { force_n: [0.0, 0.0, -20.0], rotation_rad: [0.0, 0.0] };
+const PRESS: Command = Command {
+    force_n: [0.0, 0.0, -20.0],
+    rotation_rad: [0.0, 0.0],
+};
 
 /// The cell without random errors, so that a test sees the physics alone.
 fn exact() -> SimConfig {
@@ -19,7 +24,10 @@ fn exact() -> SimConfig {
 
 fn explicit(peg_diameter_m: f64, tip: [f64; 3]) -> Scenario {
     Scenario {
-        kind: ScenarioKind::Explicit { tip_position_m: tip, peg_tilt_rad: [0.0, 0.0] },
+        kind: ScenarioKind::Explicit {
+            tip_position_m: tip,
+            peg_tilt_rad: [0.0, 0.0],
+        },
         peg_diameter_m,
         plate_tilt_rad: 0.0,
         tilt_axis_rad: 0.0,
@@ -61,19 +69,24 @@ fn insert(r: &mut SimRobot, depth: f64, max_s: f64) -> (Option<f64>, f64) {
 fn aligned_s1_and_s2_insert_19mm_within_paper_time_and_wall_penetration_stays_sub_half_micron() {
     for peg in [PegPreset::S1, PegPreset::S2] {
         let mut r = SimRobot::new(exact()).expect("cell");
-        r.reset(&explicit(peg.diameter_m(), [0.0, 0.0, 0.0])).expect("reset");
+        r.reset(&explicit(peg.diameter_m(), [0.0, 0.0, 0.0]))
+            .expect("reset");
         let (t, worst_wall) = insert(&mut r, 19e-3, 3.0);
         let t = t.unwrap_or_else(|| panic!("{peg:?} did not reach 19 mm in 3 s"));
         // The paper's 0° insertions took 1.33–1.40 s.
         assert!((1.0..=1.6).contains(&t), "{peg:?}: 19 mm took {t:.3} s");
-        assert!(worst_wall < 0.5e-6, "{peg:?}: wall penetration {worst_wall:.3e} m");
+        assert!(
+            worst_wall < 0.5e-6,
+            "{peg:?}: wall penetration {worst_wall:.3e} m"
+        );
     }
 }
 
 #[test]
 fn peg_10um_oversize_never_enters_whatever_is_commanded() {
     let mut r = SimRobot::new(exact()).expect("cell");
-    r.reset(&explicit(35.010e-3, [0.0, 0.0, 0.1e-3])).expect("reset");
+    r.reset(&explicit(35.010e-3, [0.0, 0.0, 0.1e-3]))
+        .expect("reset");
     let commands = [
         PRESS,
         Command::new([0.0, 0.0, -60.0], [0.0, 0.0]),
@@ -83,24 +96,29 @@ fn peg_10um_oversize_never_enters_whatever_is_commanded() {
         Command::new([0.0, 0.0, -20.0], [0.0035, 0.0]),
         Command::new([0.0, 0.0, -20.0], [0.0, -0.0035]),
     ];
+    let r_peg = r.geometry().peg_radius;
     let mut lowest = f64::INFINITY;
     for k in 0..70 {
         let c = commands[k % commands.len()];
         r.send(&c).expect("command");
         for _ in 0..SAMPLES_PER_STEP {
             r.run_cycles(1).expect("cycle");
-            lowest = lowest.min(r.true_state().tip_in_plate.z);
+            lowest = lowest.min(rim_top(&r.true_state(), r_peg));
         }
     }
-    // Resting on the mouth the tip sits at the plate's top, less the contact's sub-µm give; a
-    // peg that entered would be far below.
-    assert!(lowest > -3e-6, "oversize peg tip reached {lowest:.3e} m");
+    // A peg that entered has its whole bottom rim below the mouth; tilting on the mouth dips
+    // one side of the rim but lifts the other.
+    assert!(
+        lowest > -1e-6,
+        "oversize peg's rim went {lowest:.3e} m below the mouth"
+    );
 }
 
 #[test]
 fn offset_peg_does_not_sink_and_drops_in_when_driven_to_the_hole() {
     let mut r = SimRobot::new(exact()).expect("cell");
-    r.reset(&Scenario::search(PegPreset::S1, 1e-3, 0, 9)).expect("reset");
+    r.reset(&Scenario::search(PegPreset::S1, 1e-3, 0, 9))
+        .expect("reset");
     let z0 = r.true_state().tip.z;
     let p0 = step(&mut r, &PRESS)[0].tip_position_m[2];
     let mut pz = p0;
@@ -108,7 +126,10 @@ fn offset_peg_does_not_sink_and_drops_in_when_driven_to_the_hole() {
         pz = mean(&step(&mut r, &PRESS), |s| s.tip_position_m[2]);
     }
     let sink = z0 - r.true_state().tip.z;
-    assert!(sink < 0.1e-3, "pressed 1 mm off the axis, the peg sank {sink:.3e} m");
+    assert!(
+        sink < 0.1e-3,
+        "pressed 1 mm off the axis, the peg sank {sink:.3e} m"
+    );
     assert!(p0 - pz < 0.1e-3, "Pz fell {:.3e} m without moving", p0 - pz);
     // Driven toward the hole (it lies at −x): the search succeeds, Pz falls ≥ 0.5 mm.
     let toward = Command::new([-20.0, 0.0, -20.0], [0.0, 0.0]);
@@ -120,16 +141,26 @@ fn offset_peg_does_not_sink_and_drops_in_when_driven_to_the_hole() {
             break;
         }
     }
-    assert!(fell >= 0.5e-3, "driven over the hole, Pz fell only {fell:.3e} m");
+    assert!(
+        fell >= 0.5e-3,
+        "driven over the hole, Pz fell only {fell:.3e} m"
+    );
     let st = r.true_state();
-    assert!(st.tip_in_plate.z < -0.3e-3 && st.tip.x.abs() < 10e-6, "peg not in the hole: {st:?}");
+    assert!(
+        st.tip_in_plate.z < -0.3e-3 && st.tip.x.abs() < 10e-6,
+        "peg not in the hole: {st:?}"
+    );
 }
 
 #[test]
 fn plate_penetration_stays_below_a_micron_at_30n() {
-    let cfg = SimConfig { press_force_n: 30.0, ..exact() };
+    let cfg = SimConfig {
+        press_force_n: 30.0,
+        ..exact()
+    };
     let mut r = SimRobot::new(cfg).expect("cell");
-    r.reset(&Scenario::search(PegPreset::S1, 5e-3, 3, 2)).expect("reset");
+    r.reset(&Scenario::search(PegPreset::S1, 5e-3, 3, 2))
+        .expect("reset");
     let press30 = Command::new([0.0, 0.0, -30.0], [0.0, 0.0]);
     let mut worst = 0.0f64;
     for _ in 0..10 {
@@ -143,9 +174,13 @@ fn plate_penetration_stays_below_a_micron_at_30n() {
 
 /// The moment measured pressed off-centre, averaged over a step.
 fn pressed_moment(cfg: SimConfig, offset: f64, direction: u8, force: f64) -> [f64; 2] {
-    let cfg = SimConfig { press_force_n: force, ..cfg };
+    let cfg = SimConfig {
+        press_force_n: force,
+        ..cfg
+    };
     let mut r = SimRobot::new(cfg).expect("cell");
-    r.reset(&Scenario::search(PegPreset::S1, offset, direction, 11)).expect("reset");
+    r.reset(&Scenario::search(PegPreset::S1, offset, direction, 11))
+        .expect("reset");
     let press = Command::new([0.0, 0.0, -force], [0.0, 0.0]);
     step(&mut r, &press);
     let s = step(&mut r, &press);
@@ -162,11 +197,22 @@ fn pressed_off_centre_the_moment_points_at_the_hole_in_all_16_directions() {
             let m = (mx * mx + my * my).sqrt();
             // Perpendicular to the offset...
             let along = (mx * ox + my * oy) / m;
-            assert!(along.abs() < 0.2, "offset {offset} dir {dir}: M ({mx:.4}, {my:.4}) not ⟂ offset");
-            // ...and M × z points at the hole, which lies at −offset.
-            let (hx, hy) = (my, -mx);
-            let err = ((hx * -ox + hy * -oy) / m).clamp(-1.0, 1.0).acos().to_degrees();
-            assert!(err <= 11.25, "offset {offset} dir {dir}: hole direction off by {err:.1}°");
+            assert!(
+                along.abs() < 0.2,
+                "offset {offset} dir {dir}: M ({mx:.4}, {my:.4}) not ⟂ offset"
+            );
+            // ...and z × M points at the hole, which lies at −offset: the plate pushes back on
+            // the side away from the hole, so the robot's moment about the sensor is
+            // offset × (−Fz ẑ), and z × (offset × −ẑ) = −offset.
+            let (hx, hy) = (-my, mx);
+            let err = ((hx * -ox + hy * -oy) / m)
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees();
+            assert!(
+                err <= 11.25,
+                "offset {offset} dir {dir}: hole direction off by {err:.1}°"
+            );
         }
     }
 }
@@ -181,13 +227,23 @@ fn the_moment_grows_with_the_pressing_force() {
                 (mx * mx + my * my).sqrt()
             })
             .collect();
-        assert!(m[0] < m[1] && m[1] < m[2], "dir {dir}: |M| at 10/20/30 N = {m:?}");
+        assert!(
+            m[0] < m[1] && m[1] < m[2],
+            "dir {dir}: |M| at 10/20/30 N = {m:?}"
+        );
     }
+}
+
+/// Height of the highest point of the peg's bottom rim above the mouth plane, plate frame.
+fn rim_top(st: &sim_robot::TrueState, r: f64) -> f64 {
+    let a = st.axis_in_plate;
+    st.tip_in_plate.z + r * (a.x * a.x + a.y * a.y).sqrt()
 }
 
 fn tilted_insertion(peg: PegPreset) -> SimRobot {
     let mut r = SimRobot::new(exact()).expect("cell");
-    r.reset(&Scenario::insertion(peg, 1.6f64.to_radians(), 0.0, 4)).expect("reset");
+    r.reset(&Scenario::insertion(peg, 1.6f64.to_radians(), 0.0, 4))
+        .expect("reset");
     r
 }
 
@@ -195,10 +251,19 @@ fn tilted_insertion(peg: PegPreset) -> SimRobot {
 fn whitney_s1_cannot_enter_a_plate_tilted_beyond_its_entry_limit() {
     // Entry limit arccos(d/D) = 1.37° for 10 µm; the plate is at 1.6°.
     let mut r = tilted_insertion(PegPreset::S1);
-    let (reached, _) = insert(&mut r, 1.0e-3, 2.0);
-    assert!(reached.is_none(), "the S1 peg went 1 mm deep at 1.6°");
-    let depth = -r.true_state().tip_in_plate.z;
-    assert!(depth < 0.3e-3, "S1 at 1.6° reached {depth:.3e} m");
+    let r_peg = r.geometry().peg_radius;
+    let mut lowest = f64::INFINITY;
+    for _ in 0..50 {
+        r.send(&PRESS).expect("command");
+        for _ in 0..SAMPLES_PER_STEP {
+            r.run_cycles(1).expect("cycle");
+            lowest = lowest.min(rim_top(&r.true_state(), r_peg));
+        }
+    }
+    assert!(
+        lowest > -1e-6,
+        "the S1 peg's whole rim went {lowest:.3e} m into the bore at 1.6°"
+    );
 }
 
 #[test]
@@ -218,16 +283,26 @@ fn whitney_s2_enters_jams_at_two_point_contact_and_finishes_when_rotated() {
         }
     }
     let d2 = first_two_point.expect("no two-point contact under pure downward force");
-    assert!((d2 - l2).abs() <= 0.2 * l2, "two-point contact at {d2:.4e} m, Whitney's l2 = {l2:.4e} m");
+    assert!(
+        (d2 - l2).abs() <= 0.2 * l2,
+        "two-point contact at {d2:.4e} m, Whitney's l2 = {l2:.4e} m"
+    );
     let stuck = -r.true_state().tip_in_plate.z;
-    assert!(stuck < 5e-3, "under pure downward force the peg went {stuck:.3e} m deep");
+    assert!(
+        stuck < 5e-3,
+        "under pure downward force the peg went {stuck:.3e} m deep"
+    );
     // Rotate the peg to the plate's tilt (1.6° about x, in eight 0.2° steps), keep pressing.
     let rd = 0.2f64.to_radians();
     for _ in 0..8 {
         step(&mut r, &Command::new([0.0, 0.0, -20.0], [rd, 0.0]));
     }
     let (t, _) = insert(&mut r, 19e-3, 3.0);
-    assert!(t.is_some(), "after rotating, the peg stopped at {:.3e} m", -r.true_state().tip_in_plate.z);
+    assert!(
+        t.is_some(),
+        "after rotating, the peg stopped at {:.3e} m",
+        -r.true_state().tip_in_plate.z
+    );
 }
 
 #[test]
@@ -235,8 +310,10 @@ fn statics_resting_pressed_the_sensor_reads_the_applied_load() {
     let cfg = SimConfig::default(); // with the sensor's noise
     let noise = cfg.force_noise_n;
     let mut r = SimRobot::new(cfg).expect("cell");
-    r.reset(&Scenario::search(PegPreset::S2, 6e-3, 7, 3)).expect("reset");
-    for _ in 0..5 {
+    // Far from the hole, the whole bottom face on the plate.
+    r.reset(&explicit(PegPreset::S2.diameter_m(), [38e-3, -5e-3, 0.0]))
+        .expect("reset");
+    for _ in 0..8 {
         step(&mut r, &PRESS);
     }
     let s = step(&mut r, &PRESS);
@@ -248,17 +325,25 @@ fn statics_resting_pressed_the_sensor_reads_the_applied_load() {
     assert!(fx.abs() < tol, "Fx = {fx} N on a flat plate");
     let mx = mean(&s, |s| s.moment_nm[0]);
     let my = mean(&s, |s| s.moment_nm[1]);
-    assert!(mx.abs() < 0.01 && my.abs() < 0.01, "flat plate, calibrated: M = ({mx}, {my})");
+    assert!(
+        mx.abs() < 0.01 && my.abs() < 0.01,
+        "flat plate, calibrated: M = ({mx}, {my})"
+    );
 }
 
 #[test]
 fn same_seed_gives_bit_identical_samples_and_another_seed_does_not() {
     let run = |seed: u64| {
         let mut r = SimRobot::new(SimConfig::default()).expect("cell");
-        r.reset(&Scenario::search(PegPreset::S1, 1e-3, 6, seed)).expect("reset");
+        r.reset(&Scenario::search(PegPreset::S1, 1e-3, 6, seed))
+            .expect("reset");
         let mut out = Vec::new();
         for k in 0..10 {
-            let c = if k % 2 == 0 { Command::new([20.0, 0.0, -20.0], [0.0, 0.0]) } else { Command::new([0.0, -20.0, -20.0], [0.0, 0.0]) };
+            let c = if k % 2 == 0 {
+                Command::new([20.0, 0.0, -20.0], [0.0, 0.0])
+            } else {
+                Command::new([0.0, -20.0, -20.0], [0.0, 0.0])
+            };
             out.extend(step(&mut r, &c));
         }
         out
@@ -266,7 +351,16 @@ fn same_seed_gives_bit_identical_samples_and_another_seed_does_not() {
     let a = run(77);
     let b = run(77);
     let bits = |v: &[SensorSample]| -> Vec<u64> {
-        v.iter().flat_map(|s| s.force_n.iter().chain(&s.moment_nm).chain(&s.tip_position_m).map(|x| x.to_bits()).collect::<Vec<_>>()).collect()
+        v.iter()
+            .flat_map(|s| {
+                s.force_n
+                    .iter()
+                    .chain(&s.moment_nm)
+                    .chain(&s.tip_position_m)
+                    .map(|x| x.to_bits())
+                    .collect::<Vec<_>>()
+            })
+            .collect()
     };
     assert_eq!(bits(&a), bits(&b));
     assert_ne!(bits(&a), bits(&run(78)));
@@ -275,21 +369,29 @@ fn same_seed_gives_bit_identical_samples_and_another_seed_does_not() {
 #[test]
 fn a_command_shows_two_cycles_after_it_is_issued() {
     let mut r = SimRobot::new(exact()).expect("cell");
-    r.reset(&Scenario::search(PegPreset::S1, 4e-3, 2, 1)).expect("reset");
+    r.reset(&Scenario::search(PegPreset::S1, 4e-3, 2, 1))
+        .expect("reset");
     let before = step(&mut r, &PRESS)[SAMPLES_PER_STEP - 1];
     let s = step(&mut r, &Command::new([20.0, 0.0, -20.0], [0.0, 0.0]));
     // Sample 0 (first cycle after issue) still shows the old state; sample 1 shows the move.
-    assert_eq!(s[0].tip_position_m[0].to_bits(), before.tip_position_m[0].to_bits());
+    assert_eq!(
+        s[0].tip_position_m[0].to_bits(),
+        before.tip_position_m[0].to_bits()
+    );
     assert!(s[1].tip_position_m[0] > before.tip_position_m[0]);
 }
 
 #[test]
 fn robot_error_is_within_accuracy_and_differs_by_seed() {
-    let cfg = SimConfig { encoder_noise_mm: 0.0, ..SimConfig::default() };
+    let cfg = SimConfig {
+        encoder_noise_mm: 0.0,
+        ..SimConfig::default()
+    };
     let mut errors = Vec::new();
     for seed in 0..8 {
         let mut r = SimRobot::new(cfg.clone()).expect("cell");
-        r.reset(&Scenario::search(PegPreset::S1, 2e-3, 0, seed)).expect("reset");
+        r.reset(&Scenario::search(PegPreset::S1, 2e-3, 0, seed))
+            .expect("reset");
         let s = step(&mut r, &PRESS);
         let believed = s[0].tip_position_m;
         let truth = r.true_state().tip;
@@ -306,15 +408,52 @@ fn bad_scenarios_and_commands_are_clear_errors() {
     let mut r = SimRobot::new(SimConfig::default()).expect("cell");
     let good = Scenario::search(PegPreset::S1, 1e-3, 0, 1);
     let cases = [
-        Scenario { peg_diameter_m: -0.035, ..good },
-        Scenario { peg_diameter_m: f64::NAN, ..good },
-        Scenario { peg_diameter_m: 0.2, ..good },
-        Scenario { plate_tilt_rad: 6f64.to_radians(), ..good },
-        Scenario { plate_tilt_rad: f64::INFINITY, ..good },
-        Scenario { kind: ScenarioKind::Search { offset_m: 11e-3, direction: 0 }, ..good },
-        Scenario { kind: ScenarioKind::Search { offset_m: f64::NAN, direction: 0 }, ..good },
-        Scenario { kind: ScenarioKind::Search { offset_m: 1e-3, direction: 16 }, ..good },
-        Scenario { kind: ScenarioKind::Insertion, peg_diameter_m: 35.01e-3, ..good },
+        Scenario {
+            peg_diameter_m: -0.035,
+            ..good
+        },
+        Scenario {
+            peg_diameter_m: f64::NAN,
+            ..good
+        },
+        Scenario {
+            peg_diameter_m: 0.2,
+            ..good
+        },
+        Scenario {
+            plate_tilt_rad: 6f64.to_radians(),
+            ..good
+        },
+        Scenario {
+            plate_tilt_rad: f64::INFINITY,
+            ..good
+        },
+        Scenario {
+            kind: ScenarioKind::Search {
+                offset_m: 11e-3,
+                direction: 0,
+            },
+            ..good
+        },
+        Scenario {
+            kind: ScenarioKind::Search {
+                offset_m: f64::NAN,
+                direction: 0,
+            },
+            ..good
+        },
+        Scenario {
+            kind: ScenarioKind::Search {
+                offset_m: 1e-3,
+                direction: 16,
+            },
+            ..good
+        },
+        Scenario {
+            kind: ScenarioKind::Insertion,
+            peg_diameter_m: 35.01e-3,
+            ..good
+        },
     ];
     for s in cases {
         match r.reset(&s) {
@@ -324,8 +463,17 @@ fn bad_scenarios_and_commands_are_clear_errors() {
     }
     assert!(matches!(r.send(&PRESS), Err(RobotError::NotReady(_))));
     r.reset(&good).expect("reset");
-    assert!(r.send(&Command::new([f64::NAN, 0.0, -20.0], [0.0, 0.0])).is_err());
-    assert!(r.send(&Command::new([0.0, 0.0, -500.0], [0.0, 0.0])).is_err());
-    let bad = SimConfig { wrist_stiffness_n_m: -1.0, ..SimConfig::default() };
+    assert!(
+        r.send(&Command::new([f64::NAN, 0.0, -20.0], [0.0, 0.0]))
+            .is_err()
+    );
+    assert!(
+        r.send(&Command::new([0.0, 0.0, -500.0], [0.0, 0.0]))
+            .is_err()
+    );
+    let bad = SimConfig {
+        wrist_stiffness_n_m: -1.0,
+        ..SimConfig::default()
+    };
     assert!(SimRobot::new(bad).is_err());
 }
