@@ -33,6 +33,8 @@ pub struct SimBenchReport {
     pub wall_s: f64,
     /// Wall milliseconds per reset (scenario placement and settling).
     pub ms_per_reset: f64,
+    /// Mean solver contact constraints at the end of a step (what the solver's cost scales with).
+    pub mean_solver_contacts: f64,
 }
 
 /// Runs `episodes` episodes (half search, half insertion) and reports the speed.
@@ -41,6 +43,7 @@ pub fn run(config: SimConfig, episodes: usize, seed: u64) -> Result<SimBenchRepo
     let mut rng = SplitMix64::new(seed, 99);
     let mut steps = 0u64;
     let mut reset_wall = 0.0;
+    let mut contacts = 0usize;
     let start = Instant::now();
     for e in 0..episodes {
         let case = (rng.next_u64() % 3) as usize;
@@ -86,6 +89,11 @@ pub fn run(config: SimConfig, episodes: usize, seed: u64) -> Result<SimBenchRepo
             robot.send(&cmd)?;
             let samples = robot.poll()?;
             steps += 1;
+            contacts += robot
+                .solver_manifolds()
+                .iter()
+                .map(|m| m.solver_contacts)
+                .sum::<usize>();
             let last = samples[samples.len() - 1];
             let p = last.tip_position_m;
             let z_start = *z0.get_or_insert(samples[0].tip_position_m[2]);
@@ -113,5 +121,6 @@ pub fn run(config: SimConfig, episodes: usize, seed: u64) -> Result<SimBenchRepo
         sim_s: sim,
         wall_s: wall,
         ms_per_reset: reset_wall * 1e3 / episodes.max(1) as f64,
+        mean_solver_contacts: contacts as f64 / steps.max(1) as f64,
     })
 }

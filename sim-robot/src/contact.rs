@@ -48,8 +48,9 @@ const REFINE_ITERATIONS: usize = 32;
 const FLAT_FACE_TOLERANCE: Real = 2e-6;
 /// At most this many local minima per edge circle on curved surfaces (the deepest ones).
 const MAX_CURVED_PER_CIRCLE: usize = 2;
-/// Samples each side of a curved local minimum that also become contacts (3 × 11.25° = ±34°).
-const CURVED_NEIGHBOURS: usize = 3;
+/// Samples each side of a curved local minimum that also become contacts (3 × 11.25° = ±34°;
+/// with ±11° and ±34° only, an S1 peg wedged its way into a 1.6° bore it cannot enter).
+const CURVED_NEIGHBOURS: &[usize] = &[1, 2, 3];
 
 /// The hole plate as a parry shape: a square slab, top face at z = 0, with the round
 /// (optionally chamfered) blind bore on the z axis, `bore_depth` deep.
@@ -419,7 +420,7 @@ fn circle_contacts<E, M>(
             c.fid = fid_base | 0x80 | k as u32;
             out.push(c);
         }
-        for off in 1..=CURVED_NEIGHBOURS {
+        for &off in CURVED_NEIGHBOURS {
             for j in [(k + off) % N, (k + N - off) % N] {
                 let (hit, p, t) = &hits[j];
                 // Edge against edge (a sample nearest the other part's edge circle) has its
