@@ -1,0 +1,348 @@
+//! Termination and reward (eqs. 5–7), and the episode loop of Algorithm 1.
+
+use protocol::{Robot, RobotError, STEP_PERIOD_S, Scenario, SensorSample};
+use serde::{Deserialize, Serialize};
+
+use crate::observation::{Observation, observe};
+use crate::spec::{Skill, SkillError, SkillSpec};
+
+/// How an episode ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum EpisodeOutcome {
+    /// Search: Pz fell Δzs; insertion: the peg went Z down.
+    Success,
+    /// kmax steps without success.
+    Timeout,
+    /// Search only: the peg left the safe boundary D.
+    OutOfBounds,
+}
+
+/// What one step's samples mean for the episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepResult {
+    /// The paper's single reward, non-zero only at the episode's end.
+    pub reward: f64,
+    pub done: bool,
+    pub outcome: Option<EpisodeOutcome>,
+}
+
+/// The termination and reward rules of one episode. Steps are counted from 1: after the k-th
+/// action, k ∈ [1, kmax], so that a success earns 1 − k/kmax < 1 (eq. 5; "the maximum reward
+/// is less than 1 because we cannot finish the task in zero steps").
+#[derive(Clone, Debug)]
+pub struct Episode {
+    spec: SkillSpec,
+    start: [f64; 3],
+    k: usize,
+    done: bool,
+}
+
+impl Episode {
+    /// Starts an episode at the position of the last sample of the initial poll.
+    pub fn new(spec: SkillSpec, initial: &SensorSample) -> Self {
+        Self {
+            spec,
+            start: initial.tip_position_m,
+            k: 0,
+            done: false,
+        }
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> usize {
+        self.k
+    }
+
+    /// Applies the rules to the samples of the step just taken.
+    pub fn step(&mut self, samples: &[SensorSample]) -> StepResult {
+        let Some(last) = samples.last() else {
+            return StepResult {
+                reward: 0.0,
+                done: self.done,
+                outcome: None,
+            };
+        };
+        if self.done {
+            return StepResult {
+                reward: 0.0,
+                done: true,
+                outcome: None,
+            };
+        }
+        self.k += 1;
+        let s = &self.spec;
+        let k = self.k as f64;
+        let k_max = s.k_max as f64;
+        let p = last.tip_position_m;
+        // Downward displacement from the start (eq. 7's z; the search's fall of Pz).
+        let z = self.start[2] - p[2];
+        let result = |reward: f64, outcome: EpisodeOutcome| StepResult {
+            reward,
+            done: true,
+            outcome: Some(outcome),
+        };
+        let r = match s.skill {
+            Skill::Search => {
+                // d: distance from the target (the hole as the robot believes it, the origin).
+                let d = (p[0] * p[0] + p[1] * p[1]).sqrt();
+                if z >= s.search_drop_m {
+                    result(1.0 - k / k_max, EpisodeOutcome::Success) // eq. (5)
+                } else if d > s.safe_boundary_m {
+                    result(-1.0, EpisodeOutcome::OutOfBounds)
+                } else if self.k >= s.k_max {
+                    // eq. (6)
+                    let r = if d <= s.d0_m {
+                        0.0
+                    } else {
+                        -(d - s.d0_m) / (s.safe_boundary_m - s.d0_m)
+                    };
+                    result(r, EpisodeOutcome::Timeout)
+                } else {
+                    StepResult {
+                        reward: 0.0,
+                        done: false,
+                        outcome: None,
+                    }
+                }
+            }
+            Skill::Insertion => {
+                if z >= s.goal_depth_m {
+                    result(1.0 - k / k_max, EpisodeOutcome::Success) // eq. (5)
+                } else if self.k >= s.k_max {
+                    // eq. (7); a peg stuck at the entry (z ≤ 0) gets −1.
+                    let z = z.max(0.0);
+                    result(
+                        -(s.goal_depth_m - z) / s.goal_depth_m,
+                        EpisodeOutcome::Timeout,
+                    )
+                } else {
+                    StepResult {
+                        reward: 0.0,
+                        done: false,
+                        outcome: None,
+                    }
+                }
+            }
+        };
+        self.done = r.done;
+        r
+    }
+}
+
+/// Chooses actions. The actor's ε-greedy LSTM policy implements it; tests script it.
+pub trait Policy {
+    /// Called before the first step of an episode (an LSTM policy zeroes its state here).
+    fn begin_episode(&mut self) {}
+    /// The action index for this state.
+    fn act(&mut self, observation: &Observation) -> usize;
+}
+
+/// One transition (s, a, r, s′) with the episode-end flag.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Step {
+    pub observation: Observation,
+    pub action: usize,
+    pub reward: f64,
+    pub next_observation: Observation,
+    pub done: bool,
+}
+
+/// A whole episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    pub skill: Skill,
+    pub steps: Vec<Step>,
+    pub outcome: EpisodeOutcome,
+    /// The episode's reward (its last step's).
+    pub reward: f64,
+    /// Simulated or real time of the episode's steps: steps × 40 ms.
+    pub duration_s: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError {
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    #[error(transparent)]
+    Skill(#[from] SkillError),
+    #[error("the robot returned a non-finite reading at step {step}")]
+    BadReading { step: usize },
+    #[error("the robot returned no samples at step {step}")]
+    NoSamples { step: usize },
+}
+
+/// Algorithm 1's inner loop: reset the robot to `scenario`, read the initial state, then act,
+/// poll and apply the rules until the episode ends.
+pub fn run_episode<R: Robot + ?Sized, P: Policy + ?Sized>(
+    robot: &mut R,
+    spec: &SkillSpec,
+    policy: &mut P,
+    scenario: &Scenario,
+) -> Result<EpisodeRecord, EpisodeError> {
+    spec.validate()?;
+    robot.reset(scenario)?;
+    policy.begin_episode();
+    let samples = robot.poll()?;
+    let first = samples.last().ok_or(EpisodeError::NoSamples { step: 0 })?;
+    let mut episode = Episode::new(spec.clone(), first);
+    let mut observation = observe(spec, &samples).ok_or(EpisodeError::BadReading { step: 0 })?;
+    let mut steps = Vec::with_capacity(spec.k_max);
+    loop {
+        let action = policy.act(&observation);
+        robot.send(&spec.command(action)?)?;
+        let samples = robot.poll()?;
+        let k = steps.len() + 1;
+        let next = observe(spec, &samples).ok_or(EpisodeError::BadReading { step: k })?;
+        let r = episode.step(&samples);
+        steps.push(Step {
+            observation,
+            action,
+            reward: r.reward,
+            next_observation: next,
+            done: r.done,
+        });
+        observation = next;
+        if let Some(outcome) = r.outcome {
+            let duration_s = steps.len() as f64 * STEP_PERIOD_S;
+            return Ok(EpisodeRecord {
+                skill: spec.skill,
+                steps,
+                outcome,
+                reward: r.reward,
+                duration_s,
+            });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(p: [f64; 3]) -> SensorSample {
+        SensorSample {
+            tip_position_m: p,
+            ..SensorSample::default()
+        }
+    }
+
+    #[test]
+    fn search_success_when_pz_fell_half_a_millimetre_earns_eq_5() {
+        let spec = SkillSpec::search(1e-3);
+        let mut e = Episode::new(spec, &at([1e-3, 0.0, 2e-3]));
+        for _ in 0..9 {
+            assert!(!e.step(&[at([0.5e-3, 0.0, 1.6e-3])]).done);
+        }
+        // Exactly 0.5 mm below the start at step 10.
+        let r = e.step(&[at([0.0, 0.0, 1.5e-3])]);
+        assert_eq!(r.outcome, Some(EpisodeOutcome::Success));
+        assert!((r.reward - (1.0 - 10.0 / 100.0)).abs() < 1e-12);
+        // Nothing after the end.
+        assert_eq!(e.step(&[at([0.0; 3])]).reward, 0.0);
+    }
+
+    #[test]
+    fn search_leaving_the_safe_boundary_ends_with_minus_one() {
+        let spec = SkillSpec::search(3e-3);
+        let mut e = Episode::new(spec, &at([3e-3, 0.0, 0.0]));
+        assert!(!e.step(&[at([9.999e-3, 0.0, 0.0])]).done);
+        let r = e.step(&[at([7.1e-3, 7.1e-3, 0.0])]); // d = 10.04 mm
+        assert_eq!(r.outcome, Some(EpisodeOutcome::OutOfBounds));
+        assert_eq!(r.reward, -1.0);
+    }
+
+    #[test]
+    fn search_timeout_reward_is_eq_6() {
+        for (d_end, expected) in [(0.5e-3, 0.0), (1e-3, 0.0), (5.5e-3, -0.5), (10e-3, -1.0)] {
+            let spec = SkillSpec::search(1e-3);
+            let mut e = Episode::new(spec, &at([1e-3, 0.0, 0.0]));
+            let mut last = None;
+            for _ in 0..100 {
+                last = Some(e.step(&[at([0.0, d_end, 0.0])]));
+            }
+            let r = last.unwrap();
+            assert_eq!(r.outcome, Some(EpisodeOutcome::Timeout));
+            assert!(
+                (r.reward - expected).abs() < 1e-12,
+                "d {d_end}: {}",
+                r.reward
+            );
+            assert_eq!(e.steps(), 100);
+        }
+    }
+
+    #[test]
+    fn insertion_success_at_19mm_and_timeout_reward_is_eq_7() {
+        let spec = SkillSpec::insertion();
+        let mut e = Episode::new(spec.clone(), &at([0.0, 0.0, -0.5e-3]));
+        let r = e.step(&[at([0.0, 0.0, -19.5e-3])]);
+        assert_eq!(r.outcome, Some(EpisodeOutcome::Success));
+        assert!((r.reward - (1.0 - 1.0 / 300.0)).abs() < 1e-12);
+        for (z, expected) in [(9.5e-3, -0.5), (0.0, -1.0), (-0.2e-3, -1.0)] {
+            let mut e = Episode::new(spec.clone(), &at([0.0; 3]));
+            let mut last = None;
+            for _ in 0..300 {
+                last = Some(e.step(&[at([0.0, 0.0, -z])]));
+            }
+            let r = last.unwrap();
+            assert_eq!(r.outcome, Some(EpisodeOutcome::Timeout));
+            assert!((r.reward - expected).abs() < 1e-12, "z {z}: {}", r.reward);
+        }
+    }
+
+    #[test]
+    fn rewards_stay_in_the_papers_range() {
+        let spec = SkillSpec::search(1e-3);
+        let mut e = Episode::new(spec, &at([0.0; 3]));
+        let r = e.step(&[at([0.0, 0.0, -1e-3])]);
+        assert!(r.reward < 1.0 && r.reward >= -1.0);
+    }
+
+    #[test]
+    fn action_tables_are_the_papers() {
+        let s = SkillSpec::search(1e-3);
+        let forces: Vec<[f64; 3]> = (0..4).map(|i| s.command(i).unwrap().force_n).collect();
+        assert_eq!(
+            forces,
+            vec![
+                [20.0, 0.0, -20.0],
+                [-20.0, 0.0, -20.0],
+                [0.0, 20.0, -20.0],
+                [0.0, -20.0, -20.0]
+            ]
+        );
+        assert!((0..4).all(|i| s.command(i).unwrap().rotation_rad == [0.0, 0.0]));
+        assert!(s.command(4).is_err());
+        let ins = SkillSpec::insertion();
+        let rd = ins.rotation_rad;
+        let rots: Vec<[f64; 2]> = (0..5)
+            .map(|i| ins.command(i).unwrap().rotation_rad)
+            .collect();
+        assert_eq!(
+            rots,
+            vec![[0.0, 0.0], [rd, 0.0], [-rd, 0.0], [0.0, rd], [0.0, -rd]]
+        );
+        assert!((0..5).all(|i| ins.command(i).unwrap().force_n == [0.0, 0.0, -20.0]));
+        assert!(ins.command(5).is_err());
+    }
+
+    #[test]
+    fn bad_parameters_are_refused() {
+        let mut s = SkillSpec::search(1e-3);
+        s.grid_m = f64::NAN;
+        assert!(s.validate().is_err());
+        let mut s = SkillSpec::search(11e-3);
+        s.grid_m = 3e-3;
+        assert!(s.validate().is_err());
+        let mut s = SkillSpec::insertion();
+        s.k_max = 0;
+        assert!(s.validate().is_err());
+        let mut s = SkillSpec::insertion();
+        s.force_n = 500.0;
+        assert!(s.validate().is_err());
+        assert!(SkillSpec::search(1e-3).validate().is_ok());
+        assert!(SkillSpec::search(3e-3).validate().is_ok());
+        assert_eq!(SkillSpec::search(3e-3).grid_m, 5e-3);
+        assert_eq!(SkillSpec::search(1e-3).grid_m, 3e-3);
+    }
+}

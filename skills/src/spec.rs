@@ -1,0 +1,175 @@
+//! The two skills' parameters and action tables (PAPER.md, "State, actions, rewards").
+
+use protocol::Command;
+use serde::{Deserialize, Serialize};
+
+/// Which of the paper's two skills.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Skill {
+    Search,
+    Insertion,
+}
+
+impl Skill {
+    pub fn name(self) -> &'static str {
+        match self {
+            Skill::Search => "search",
+            Skill::Insertion => "insertion",
+        }
+    }
+}
+
+impl std::str::FromStr for Skill {
+    type Err = SkillError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "search" => Ok(Skill::Search),
+            "insertion" => Ok(Skill::Insertion),
+            other => Err(SkillError::Invalid(format!(
+                "unknown skill {other:?}: expected \"search\" or \"insertion\""
+            ))),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SkillError {
+    #[error("invalid skill parameters: {0}")]
+    Invalid(String),
+    #[error("action {index} does not exist: the {skill} skill has {count} actions")]
+    NoSuchAction {
+        skill: &'static str,
+        index: usize,
+        count: usize,
+    },
+}
+
+/// A skill with its parameters. The defaults are the paper's values.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SkillSpec {
+    pub skill: Skill,
+    /// Desired force magnitude Fd of every action, N (20 in the paper: Fig. 8 study).
+    pub force_n: f64,
+    /// Rotation step Rd of the insertion's rotating actions, radians. Left open by the paper;
+    /// 0.2° turns a 1.6° misalignment in eight steps.
+    pub rotation_rad: f64,
+    /// Most steps in an episode: kmax (100 for search, 300 for insertion).
+    pub k_max: usize,
+    /// Search: the initial offset d0, metres (1 or 3 mm).
+    pub d0_m: f64,
+    /// Search: grid size c of the rounded position P̃, metres (Fig. 3: 3 mm for d0 = 1 mm,
+    /// 5 mm for d0 = 3 mm).
+    pub grid_m: f64,
+    /// Search: safe boundary D, metres (10 mm).
+    pub safe_boundary_m: f64,
+    /// Search: success when Pz has fallen this far below its start, metres (Δzs = 0.5 mm).
+    pub search_drop_m: f64,
+    /// Insertion: goal depth Z as a downward displacement from the start, metres (19 mm).
+    pub goal_depth_m: f64,
+}
+
+impl SkillSpec {
+    /// The search skill for initial offset `d0_m`, with the paper's grid for it (Fig. 3).
+    pub fn search(d0_m: f64) -> Self {
+        let grid_m = if d0_m > 2e-3 { 5e-3 } else { 3e-3 };
+        Self {
+            skill: Skill::Search,
+            force_n: 20.0,
+            rotation_rad: 0.0,
+            k_max: 100,
+            d0_m,
+            grid_m,
+            safe_boundary_m: 10e-3,
+            search_drop_m: 0.5e-3,
+            goal_depth_m: 19e-3,
+        }
+    }
+
+    /// The insertion skill with the paper's parameters.
+    pub fn insertion() -> Self {
+        Self {
+            skill: Skill::Insertion,
+            force_n: 20.0,
+            rotation_rad: 0.2f64.to_radians(),
+            k_max: 300,
+            d0_m: 0.0,
+            grid_m: 3e-3,
+            safe_boundary_m: 10e-3,
+            search_drop_m: 0.5e-3,
+            goal_depth_m: 19e-3,
+        }
+    }
+
+    /// Checks every parameter; NaN, negative or contradictory values are errors.
+    pub fn validate(&self) -> Result<(), SkillError> {
+        let bad = |m: String| Err(SkillError::Invalid(m));
+        let finite_positive = [
+            ("force_n", self.force_n),
+            ("grid_m", self.grid_m),
+            ("safe_boundary_m", self.safe_boundary_m),
+            ("search_drop_m", self.search_drop_m),
+            ("goal_depth_m", self.goal_depth_m),
+        ];
+        for (name, v) in finite_positive {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("{name} = {v} must be finite and greater than zero"));
+            }
+        }
+        if !(self.rotation_rad.is_finite() && self.rotation_rad >= 0.0) {
+            return bad(format!(
+                "rotation_rad = {} must be finite and ≥ 0",
+                self.rotation_rad
+            ));
+        }
+        if !(self.d0_m.is_finite() && self.d0_m >= 0.0 && self.d0_m < self.safe_boundary_m) {
+            return bad(format!(
+                "d0_m = {} must be at least 0 and inside the safe boundary {}",
+                self.d0_m, self.safe_boundary_m
+            ));
+        }
+        if self.k_max == 0 || self.k_max > 100_000 {
+            return bad(format!("k_max = {} must be 1 to 100000", self.k_max));
+        }
+        Command::new([self.force_n, 0.0, 0.0], [self.rotation_rad, 0.0])
+            .validate()
+            .map_err(|e| SkillError::Invalid(e.to_string()))?;
+        Ok(())
+    }
+
+    /// Number of actions: 4 for search, 5 for insertion.
+    pub fn actions(&self) -> usize {
+        match self.skill {
+            Skill::Search => 4,
+            Skill::Insertion => 5,
+        }
+    }
+
+    /// The robot command of action `index` (eq. 2, a = [Fdx, Fdy, Fdz, Rdx, Rdy]):
+    /// - search: 0 [+Fdx, 0, −Fdz, 0, 0], 1 [−Fdx, 0, −Fdz, 0, 0], 2 [0, +Fdy, −Fdz, 0, 0],
+    ///   3 [0, −Fdy, −Fdz, 0, 0];
+    /// - insertion: 0 [0, 0, −Fdz, 0, 0], 1 [0, 0, −Fdz, +Rdx, 0], 2 [0, 0, −Fdz, −Rdx, 0],
+    ///   3 [0, 0, −Fdz, 0, +Rdy], 4 [0, 0, −Fdz, 0, −Rdy].
+    pub fn command(&self, index: usize) -> Result<Command, SkillError> {
+        let f = self.force_n;
+        let r = self.rotation_rad;
+        let c = match (self.skill, index) {
+            (Skill::Search, 0) => Command::new([f, 0.0, -f], [0.0, 0.0]),
+            (Skill::Search, 1) => Command::new([-f, 0.0, -f], [0.0, 0.0]),
+            (Skill::Search, 2) => Command::new([0.0, f, -f], [0.0, 0.0]),
+            (Skill::Search, 3) => Command::new([0.0, -f, -f], [0.0, 0.0]),
+            (Skill::Insertion, 0) => Command::new([0.0, 0.0, -f], [0.0, 0.0]),
+            (Skill::Insertion, 1) => Command::new([0.0, 0.0, -f], [r, 0.0]),
+            (Skill::Insertion, 2) => Command::new([0.0, 0.0, -f], [-r, 0.0]),
+            (Skill::Insertion, 3) => Command::new([0.0, 0.0, -f], [0.0, r]),
+            (Skill::Insertion, 4) => Command::new([0.0, 0.0, -f], [0.0, -r]),
+            _ => {
+                return Err(SkillError::NoSuchAction {
+                    skill: self.skill.name(),
+                    index,
+                    count: self.actions(),
+                });
+            }
+        };
+        Ok(c)
+    }
+}

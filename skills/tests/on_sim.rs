@@ -1,0 +1,123 @@
+//! The skills driving the simulated cell through the `Robot` trait.
+
+use protocol::{PegPreset, Scenario};
+use sim_robot::{SimConfig, SimRobot};
+use skills::{EpisodeOutcome, Observation, Policy, SkillSpec, run_episode};
+
+/// Always the same action.
+struct Fixed(usize);
+impl Policy for Fixed {
+    fn act(&mut self, _: &Observation) -> usize {
+        self.0
+    }
+}
+
+/// Follows the search's moment signal: the hole lies along z × M = (−My, Mx); move along the
+/// larger component (actions: 0 +x, 1 −x, 2 +y, 3 −y).
+struct FollowMoment;
+impl Policy for FollowMoment {
+    fn act(&mut self, o: &Observation) -> usize {
+        let (hx, hy) = (-o[4], o[3]);
+        if hx.abs() >= hy.abs() {
+            if hx > 0.0 { 0 } else { 1 }
+        } else if hy > 0.0 {
+            2
+        } else {
+            3
+        }
+    }
+}
+
+fn robot() -> SimRobot {
+    SimRobot::new(SimConfig::default()).expect("cell")
+}
+
+/// The cell without the robot's ±60 µm error: a straight pass over the hole then crosses its
+/// centre (with the error across the path, the stiff wrist lets the peg slide over it).
+fn exact_robot() -> SimRobot {
+    SimRobot::new(SimConfig {
+        robot_accuracy_mm: 0.0,
+        ..SimConfig::default()
+    })
+    .expect("cell")
+}
+
+#[test]
+fn driving_toward_the_hole_succeeds_with_eq_5_reward() {
+    let spec = SkillSpec::search(1e-3);
+    let mut r = exact_robot();
+    let rec = run_episode(
+        &mut r,
+        &spec,
+        &mut Fixed(1),
+        &Scenario::search(PegPreset::S1, 1e-3, 0, 3),
+    )
+    .expect("episode");
+    assert_eq!(rec.outcome, EpisodeOutcome::Success);
+    let k = rec.steps.len() as f64;
+    assert!((rec.reward - (1.0 - k / 100.0)).abs() < 1e-12);
+    assert!(rec.steps.last().is_some_and(|s| s.done));
+    assert!(
+        rec.steps[..rec.steps.len() - 1]
+            .iter()
+            .all(|s| !s.done && s.reward == 0.0)
+    );
+}
+
+#[test]
+fn driving_away_leaves_the_safe_boundary_with_minus_one() {
+    let spec = SkillSpec::search(1e-3);
+    let mut r = robot();
+    let rec = run_episode(
+        &mut r,
+        &spec,
+        &mut Fixed(0),
+        &Scenario::search(PegPreset::S1, 1e-3, 0, 3),
+    )
+    .expect("episode");
+    assert_eq!(rec.outcome, EpisodeOutcome::OutOfBounds);
+    assert_eq!(rec.reward, -1.0);
+}
+
+#[test]
+fn the_first_state_points_the_moment_follower_at_the_hole_from_every_direction() {
+    // Through the whole pipeline (sensor, 20-sample average, eq. 1 scaling), the moment of the
+    // search start tells which way to move.
+    let spec = SkillSpec::search(1e-3);
+    let mut r = robot();
+    for dir in 0..16u8 {
+        let sc = Scenario::search(PegPreset::S1, 1e-3, dir, 40 + dir as u64);
+        protocol::Robot::reset(&mut r, &sc).expect("reset");
+        let samples = protocol::Robot::poll(&mut r).expect("poll");
+        let o = skills::observe(&spec, &samples).expect("state");
+        let a = FollowMoment.act(&o);
+        let angle = dir as f64 * std::f64::consts::TAU / 16.0;
+        let (hx, hy) = (-angle.cos(), -angle.sin());
+        let along = [hx, -hx, hy, -hy][a];
+        // The chosen axis carries at least cos 45° of the way to the hole.
+        assert!(
+            along > 0.70,
+            "dir {dir}: action {a} moves {along:.2} of the way to the hole; state {o:?}"
+        );
+    }
+}
+
+#[test]
+fn pressing_straight_down_inserts_an_aligned_peg() {
+    let spec = SkillSpec::insertion();
+    let mut r = robot();
+    let rec = run_episode(
+        &mut r,
+        &spec,
+        &mut Fixed(0),
+        &Scenario::insertion(PegPreset::S1, 0.0, 0.0, 8),
+    )
+    .expect("episode");
+    assert_eq!(rec.outcome, EpisodeOutcome::Success);
+    // 19 mm at about 14 mm/s: the paper's 1.33-1.40 s.
+    assert!(
+        (1.0..=1.7).contains(&rec.duration_s),
+        "{} s",
+        rec.duration_s
+    );
+}
