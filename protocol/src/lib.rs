@@ -2,6 +2,9 @@
 //! on rapier, or a real controller behind the UDP bridge), the commands a skill sends, the
 //! sensor samples it gets back, and the scenarios an episode starts from.
 //!
+//! It also holds the messages between actors, the learner and anyone watching ([`wire`]), and
+//! the one codec they are encoded with ([`codec`]).
+//!
 //! The crate holds formats and contracts only, no I/O policy. Units are SI inside (metres,
 //! newtons, seconds, radians); field names say so where a user may be surprised.
 //!
@@ -13,7 +16,11 @@
 //! assert_eq!(SAMPLES_PER_STEP, 20);
 //! ```
 
+pub mod codec;
 pub mod robot;
+pub mod wire;
+
+pub use wire::Skill;
 
 pub use robot::{
     Command, PegPreset, Robot, RobotError, SAMPLE_PERIOD_S, SAMPLES_PER_STEP, STEP_PERIOD_S,

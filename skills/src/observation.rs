@@ -5,7 +5,7 @@ use protocol::SensorSample;
 use crate::spec::{Skill, SkillSpec};
 
 /// Length of the state vector: [Fx, Fy, Fz, Mx, My, P̃x, P̃y].
-pub const OBSERVATION_DIM: usize = 7;
+pub use protocol::wire::OBSERVATION_DIM;
 
 /// Forces enter the network divided by this (the paper's desired force, 20 N), so that a
 /// pressed peg reads Fz ≈ −1.

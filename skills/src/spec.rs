@@ -1,36 +1,8 @@
 //! The two skills' parameters and action tables (PAPER.md, "State, actions, rewards").
 
 use protocol::Command;
+pub use protocol::Skill;
 use serde::{Deserialize, Serialize};
-
-/// Which of the paper's two skills.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum Skill {
-    Search,
-    Insertion,
-}
-
-impl Skill {
-    pub fn name(self) -> &'static str {
-        match self {
-            Skill::Search => "search",
-            Skill::Insertion => "insertion",
-        }
-    }
-}
-
-impl std::str::FromStr for Skill {
-    type Err = SkillError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "search" => Ok(Skill::Search),
-            "insertion" => Ok(Skill::Insertion),
-            other => Err(SkillError::Invalid(format!(
-                "unknown skill {other:?}: expected \"search\" or \"insertion\""
-            ))),
-        }
-    }
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum SkillError {
