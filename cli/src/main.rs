@@ -51,6 +51,16 @@ enum Bench {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// The acting network's hand-written forward pass: one greedy step at batch 1 with the LSTM
+    /// state carried (the paper's network: 7 inputs, LSTM 20 and 15, 5 actions).
+    Policy {
+        /// Print the report as one JSON line (the default).
+        #[arg(long)]
+        json: bool,
+        /// Greedy steps to time.
+        #[arg(long, default_value_t = 200_000)]
+        steps: u64,
+    },
 }
 
 fn load_sim_config(path: Option<&PathBuf>) -> Result<SimConfig> {
@@ -65,6 +75,33 @@ fn load_sim_config(path: Option<&PathBuf>) -> Result<SimConfig> {
     };
     config.validate()?;
     Ok(config)
+}
+
+/// Times greedy steps of the acting network on changing inputs.
+fn bench_policy(steps: u64) -> Result<serde_json::Value> {
+    use protocol::wire::{NetworkShape, Skill};
+    use skills::network::{LstmState, QNetwork};
+    let shape = NetworkShape::paper(Skill::Insertion);
+    let net = QNetwork::random(shape, 1)?;
+    let mut state = LstmState::zeros(&shape);
+    let mut x = [0.1f32, -0.2, -1.0, 0.3, -0.4, 0.0, 0.0];
+    let mut checksum = 0usize;
+    let start = std::time::Instant::now();
+    for k in 0..steps {
+        x[3] = (k % 17) as f32 * 0.05 - 0.4;
+        checksum += net.greedy(&mut state, std::hint::black_box(&x));
+        if k % 300 == 299 {
+            state = LstmState::zeros(&shape); // an episode's end
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    Ok(serde_json::json!({
+        "bench": "policy",
+        "act_us": wall * 1e6 / steps as f64,
+        "steps": steps,
+        "network": {"inputs": shape.inputs, "h1": shape.h1, "h2": shape.h2, "actions": shape.actions},
+        "action_sum": checksum,
+    }))
 }
 
 fn main() -> Result<()> {
@@ -90,6 +127,12 @@ fn main() -> Result<()> {
                 let config = load_sim_config(config.as_ref())?;
                 let report = sim_robot::bench::run(config, episodes, seed)?;
                 println!("{}", serde_json::to_string(&report)?);
+            }
+            Bench::Policy { json: _, steps } => {
+                if steps == 0 {
+                    bail!("--steps must be at least 1");
+                }
+                println!("{}", serde_json::to_string(&bench_policy(steps)?)?);
             }
         },
     }
