@@ -17,6 +17,7 @@
 //! ```
 
 pub mod codec;
+pub mod rng;
 pub mod robot;
 pub mod wire;
 

@@ -11,7 +11,8 @@ use std::time::Instant;
 use protocol::{Command, PegPreset, Robot, RobotError, STEP_PERIOD_S, Scenario};
 use serde::Serialize;
 
-use crate::{SimConfig, SimRobot, rng::SplitMix64};
+use crate::{SimConfig, SimRobot};
+use protocol::rng::SplitMix64;
 
 /// Rotation step of the insertion actions used by the benchmark, radians (0.2°).
 const BENCH_ROTATION_RAD: f64 = 0.2 * std::f64::consts::PI / 180.0;

@@ -19,7 +19,7 @@ use rapier3d_f64::prelude::*;
 use crate::config::SimConfig;
 use crate::contact::{BoredPlate, PegHoleDispatcher, peg_plate_contacts, tip_from_cylinder};
 use crate::geometry::{CellGeometry, Profile};
-use crate::rng::SplitMix64;
+use protocol::rng::SplitMix64;
 
 const GRAVITY: f64 = 9.81;
 /// Largest lateral travel of the peg per physics step at the mouth, metres (see `entry_split`).

@@ -26,7 +26,6 @@ pub mod cell;
 pub mod config;
 pub mod contact;
 pub mod geometry;
-pub mod rng;
 
 pub use cell::{SimRobot, TrueState};
 pub use config::{ConfigError, SimConfig};

@@ -145,15 +145,8 @@ impl QNetwork {
     /// a seeded generator: the same seed gives the same network.
     pub fn random(shape: NetworkShape, seed: u64) -> Result<Self, NetworkError> {
         let mut net = Self::zeros(shape)?;
-        let mut s = seed ^ 0x9e37_79b9_7f4a_7c15;
-        let mut uniform = move |a: f32| {
-            s = s.wrapping_add(0x9e37_79b9_7f4a_7c15);
-            let mut z = s;
-            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-            z ^= z >> 31;
-            ((z >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * a
-        };
+        let mut rng = protocol::rng::SplitMix64::new(seed, 0x5eed);
+        let mut uniform = move |a: f32| rng.symmetric(a as f64) as f32;
         for l in [&mut net.l1, &mut net.l2] {
             let a = 1.0 / (l.hidden as f32).sqrt();
             for v in l

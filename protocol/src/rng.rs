@@ -1,6 +1,7 @@
-//! A small seeded generator (SplitMix64, Steele, Lea & Flood 2014) so that every random draw
-//! of an episode follows from its scenario's seed, on every machine, with no dependency whose
-//! stream could change under a version bump.
+//! The seeded generator every part of tenon draws from (SplitMix64, Steele, Lea & Flood 2014):
+//! a scenario's errors and noise, a network's initial weights, an actor's exploration. The
+//! same seed gives the same stream on every machine, with no dependency whose stream could
+//! change under a version bump. Not for cryptography.
 
 #[derive(Clone, Debug)]
 pub struct SplitMix64 {
@@ -23,6 +24,11 @@ impl SplitMix64 {
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, n) (n ≥ 1), by Lemire's multiply-shift (bias below 2⁻⁶⁴·n).
+    pub fn below(&mut self, n: usize) -> usize {
+        ((self.next_u64() as u128 * n.max(1) as u128) >> 64) as usize
     }
 
     /// Uniform in [0, 1).
