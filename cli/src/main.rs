@@ -51,6 +51,22 @@ enum Bench {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Full learner updates at the paper's size: batch 64 × 40-step sequences, LSTM 20 and
+    /// 15, 5 actions, online and target forward, double-DQN target, Huber loss, backward, Adam.
+    Learner {
+        /// Print the report as one JSON line (the default).
+        #[arg(long)]
+        json: bool,
+        /// Updates to time.
+        #[arg(long, default_value_t = 200)]
+        updates: usize,
+        /// Sequences per minibatch (the paper's P_batch = 64).
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Steps per sequence.
+        #[arg(long, default_value_t = 40)]
+        length: usize,
+    },
     /// The acting network's hand-written forward pass: one greedy step at batch 1 with the LSTM
     /// state carried (the paper's network: 7 inputs, LSTM 20 and 15, 5 actions).
     Policy {
@@ -126,6 +142,21 @@ fn main() -> Result<()> {
                 }
                 let config = load_sim_config(config.as_ref())?;
                 let report = sim_robot::bench::run(config, episodes, seed)?;
+                println!("{}", serde_json::to_string(&report)?);
+            }
+            Bench::Learner {
+                json: _,
+                updates,
+                batch,
+                length,
+            } => {
+                if updates == 0 || batch == 0 || length == 0 || length > 512 {
+                    bail!("--updates and --batch must be at least 1, --length 1 to 512");
+                }
+                let shape = protocol::wire::NetworkShape::paper(protocol::Skill::Insertion);
+                let init = skills::network::QNetwork::random(shape, 1)?.to_flat();
+                let report = learner::bench::run(shape, init, updates, batch, length)
+                    .context("could not set up the learner benchmark")?;
                 println!("{}", serde_json::to_string(&report)?);
             }
             Bench::Policy { json: _, steps } => {

@@ -2,8 +2,10 @@
 //! that trains on it.
 //!
 //! Built so far: [`replay`], the pool of whole episodes assembled from the actors' experience
-//! chunks, its R2D2 sequence sampling, and Reverb's samples-per-insert rate limiter. The candle
-//! Q-network, the update and the Zenoh service are the rest of the learner's issue.
+//! chunks, its R2D2 sequence sampling, and Reverb's samples-per-insert rate limiter;
+//! [`recurrent`], the training network's fused forward and backward passes; [`update`], the
+//! double-DQN update with a target network, n-step returns, Huber loss, clipping and Adam.
+//! The Zenoh service, checkpoints and `tenon learner` are the rest of the learner's issue.
 //!
 //! ```
 //! use learner::replay::{ReplayConfig, ReplayPool};
@@ -12,4 +14,7 @@
 //! assert!(!pool.ready()); // learning starts after E_threshold = 10 episodes
 //! ```
 
+pub mod bench;
+pub mod recurrent;
 pub mod replay;
+pub mod update;

@@ -218,6 +218,42 @@ impl QNetwork {
         best
     }
 
+    /// All parameters in one vector, tensor after tensor in the order of the table above
+    /// (lstm1 w_ih, w_hh, b_ih, b_hh; lstm2 likewise; head weight, bias), each row-major.
+    pub fn to_flat(&self) -> Vec<f32> {
+        self.tensors()
+            .into_iter()
+            .flat_map(|(_, _, d)| d.iter().copied())
+            .collect()
+    }
+
+    /// The inverse of [`QNetwork::to_flat`]; the length must match the shape and every number
+    /// be finite.
+    pub fn from_flat(shape: NetworkShape, flat: &[f32]) -> Result<Self, NetworkError> {
+        let mut net = Self::zeros(shape)?;
+        let names: Vec<String> = net.tensors().into_iter().map(|(n, _, _)| n).collect();
+        let total: usize = net.tensors().iter().map(|(_, _, d)| d.len()).sum();
+        if flat.len() != total {
+            return Err(NetworkError::Shape(format!(
+                "{} parameters given, the shape has {total}",
+                flat.len()
+            )));
+        }
+        if !flat.iter().all(|v| v.is_finite()) {
+            return Err(NetworkError::Shape("a parameter is not finite".into()));
+        }
+        let mut at = 0;
+        for name in names {
+            let slot = net
+                .slot_mut(&name)
+                .ok_or_else(|| NetworkError::Shape(format!("no tensor {name}")))?;
+            let n = slot.len();
+            slot.copy_from_slice(&flat[at..at + n]);
+            at += n;
+        }
+        Ok(net)
+    }
+
     fn tensors(&self) -> Vec<(String, Vec<usize>, &[f32])> {
         let mut out = Vec::new();
         for (name, l) in [("lstm1", &self.l1), ("lstm2", &self.l2)] {

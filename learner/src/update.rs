@@ -1,0 +1,232 @@
+//! The learning step of Algorithm 2 on a minibatch of sequences: Q-learning (the paper's
+//! eqs. 8–12, Watkins 1989) with a target network (Mnih et al. 2015), double-DQN action
+//! selection (van Hasselt et al. 2016), optional n-step returns, the Huber loss, gradient
+//! clipping by global norm and Adam (Kingma & Ba 2015).
+
+use protocol::wire::NetworkShape;
+
+use crate::recurrent::{Layout, time_major};
+use crate::replay::Sequence;
+
+/// Every knob of the update, with its default. The paper leaves γ, the optimiser, the
+/// learning rate and the target network open (PAPER.md, "Left open").
+#[derive(Clone, Debug, PartialEq)]
+pub struct UpdateConfig {
+    /// Discount γ of eq. (4).
+    pub gamma: f32,
+    /// Adam's step size.
+    pub learning_rate: f32,
+    pub adam_beta1: f32,
+    pub adam_beta2: f32,
+    pub adam_epsilon: f32,
+    /// Updates between copies of the online weights into the target network.
+    pub target_period: u64,
+    /// Pick the bootstrap action with the online network, value it with the target one.
+    pub double_dqn: bool,
+    /// Steps of the return before bootstrapping (1: the paper's one-step Q-learning).
+    pub n_step: usize,
+    /// Huber loss threshold κ (quadratic inside, linear outside).
+    pub huber_kappa: f32,
+    /// Global gradient norm above which the gradient is scaled down.
+    pub max_grad_norm: f32,
+}
+
+impl Default for UpdateConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.99,
+            learning_rate: 1e-3,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_epsilon: 1e-8,
+            target_period: 100,
+            double_dqn: true,
+            n_step: 1,
+            huber_kappa: 1.0,
+            max_grad_norm: 10.0,
+        }
+    }
+}
+
+/// What one update did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UpdateStats {
+    pub loss: f32,
+    /// Mean Q(s, a) of the trained steps.
+    pub mean_q: f32,
+    /// Gradient norm before clipping.
+    pub grad_norm: f32,
+    /// Steps that carried a loss.
+    pub trained_steps: usize,
+}
+
+/// The online and target networks and the optimiser's state.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QLearner {
+    pub config: UpdateConfig,
+    layout: Layout,
+    shape: NetworkShape,
+    pub params: Vec<f32>,
+    pub target: Vec<f32>,
+    adam_m: Vec<f32>,
+    adam_v: Vec<f32>,
+    pub updates: u64,
+}
+
+impl QLearner {
+    /// Starts from `params` (flat, `skills::network` order), the target a copy of them.
+    pub fn new(shape: NetworkShape, params: Vec<f32>, config: UpdateConfig) -> Option<Self> {
+        let layout = Layout::new(&shape);
+        if params.len() != layout.total || !params.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        Some(Self {
+            config,
+            layout,
+            shape,
+            target: params.clone(),
+            adam_m: vec![0.0; params.len()],
+            adam_v: vec![0.0; params.len()],
+            params,
+            updates: 0,
+        })
+    }
+
+    pub fn shape(&self) -> NetworkShape {
+        self.shape
+    }
+
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    /// The loss of a batch and its gradient with respect to the online parameters.
+    pub fn loss_and_gradient(&self, batch: &[Sequence]) -> (UpdateStats, Vec<f32>) {
+        let c = &self.config;
+        let b_len = batch.len();
+        let t_len = batch.iter().map(|s| s.actions.len()).max().unwrap_or(0);
+        let a_len = self.layout.actions;
+        if b_len == 0 || t_len == 0 {
+            let stats = UpdateStats {
+                loss: 0.0,
+                mean_q: 0.0,
+                grad_norm: 0.0,
+                trained_steps: 0,
+            };
+            return (stats, vec![0.0; self.layout.total]);
+        }
+        // Inputs s_0 … s_{T−1} and s_T (the last step's next state): Q at input t+1 is the
+        // bootstrap value of step t, from the LSTM state the sequence itself built.
+        let inputs: Vec<Vec<[f32; 7]>> = batch
+            .iter()
+            .map(|s| {
+                let mut v = s.observations.clone();
+                v.resize(t_len, [0.0; 7]);
+                v.push(s.next_observations.last().copied().unwrap_or([0.0; 7]));
+                v
+            })
+            .collect();
+        let x = time_major(&inputs, t_len + 1);
+        let states: Vec<Vec<f32>> = batch.iter().map(|s| s.initial_state.clone()).collect();
+        let online = self
+            .layout
+            .forward(&self.params, &x, t_len + 1, b_len, &states);
+        let target = self
+            .layout
+            .forward(&self.target, &x, t_len + 1, b_len, &states);
+
+        let argmax =
+            |q: &[f32]| (0..q.len()).fold(0, |best, a| if q[a] > q[best] { a } else { best });
+        let mut dq = vec![0.0f32; (t_len + 1) * b_len * a_len];
+        let (mut loss, mut sum_q, mut count) = (0.0f64, 0.0f64, 0usize);
+        let mut deltas = Vec::new();
+        for (b, s) in batch.iter().enumerate() {
+            let len = s.actions.len();
+            for t in 0..len {
+                if s.loss_mask[t] == 0.0 {
+                    continue;
+                }
+                // n-step return G = Σ γ^k r_{t+k}, stopping at the episode's end, then the
+                // bootstrap γ^n Q_target(s_{t+n}, a*) (eqs. 8–10).
+                let (mut g, mut disc, mut j, mut bootstrap) = (0.0f32, 1.0f32, t, true);
+                loop {
+                    g += disc * s.rewards[j];
+                    disc *= c.gamma;
+                    if s.dones[j] != 0.0 || s.valid[j] == 0.0 {
+                        bootstrap = false;
+                        break;
+                    }
+                    j += 1;
+                    if j == t + c.n_step.max(1) || j == len {
+                        break;
+                    }
+                }
+                let y = if bootstrap {
+                    let q_next = target.q(j, b);
+                    let a_star = if c.double_dqn {
+                        argmax(online.q(j, b))
+                    } else {
+                        argmax(q_next)
+                    };
+                    g + disc * q_next[a_star]
+                } else {
+                    g
+                };
+                let a = s.actions[t] as usize;
+                let q = online.q(t, b)[a];
+                let delta = q - y;
+                let k = c.huber_kappa;
+                loss += if delta.abs() <= k {
+                    0.5 * (delta * delta) as f64
+                } else {
+                    (k * (delta.abs() - 0.5 * k)) as f64
+                };
+                sum_q += q as f64;
+                count += 1;
+                deltas.push(((t * b_len + b) * a_len + a, delta.clamp(-k, k)));
+            }
+        }
+        let n = count.max(1) as f32;
+        for (i, d) in deltas {
+            dq[i] += d / n;
+        }
+        let grad = self.layout.backward(&self.params, &online, &dq);
+        let grad_norm = grad.iter().map(|g| (g * g) as f64).sum::<f64>().sqrt() as f32;
+        (
+            UpdateStats {
+                loss: (loss / count.max(1) as f64) as f32,
+                mean_q: (sum_q / count.max(1) as f64) as f32,
+                grad_norm,
+                trained_steps: count,
+            },
+            grad,
+        )
+    }
+
+    /// One update: loss, gradient, clipping, Adam, and the target network's period.
+    pub fn update(&mut self, batch: &[Sequence]) -> UpdateStats {
+        let (stats, mut grad) = self.loss_and_gradient(batch);
+        if stats.trained_steps == 0 || !stats.grad_norm.is_finite() {
+            return stats;
+        }
+        let c = &self.config;
+        if stats.grad_norm > c.max_grad_norm {
+            let s = c.max_grad_norm / stats.grad_norm;
+            grad.iter_mut().for_each(|g| *g *= s);
+        }
+        self.updates += 1;
+        let t = self.updates as i32;
+        let (b1, b2) = (c.adam_beta1, c.adam_beta2);
+        let lr = c.learning_rate * (1.0 - b2.powi(t)).sqrt() / (1.0 - b1.powi(t));
+        let moments = self.adam_m.iter_mut().zip(self.adam_v.iter_mut());
+        for ((p, g), (m, v)) in self.params.iter_mut().zip(&grad).zip(moments) {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= lr * *m / (v.sqrt() + c.adam_epsilon);
+        }
+        if self.updates.is_multiple_of(c.target_period.max(1)) {
+            self.target.copy_from_slice(&self.params);
+        }
+        stats
+    }
+}
