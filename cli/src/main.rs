@@ -9,6 +9,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use sim_robot::SimConfig;
 
+mod train;
+
 #[derive(Parser)]
 #[command(
     name = "tenon",
@@ -26,6 +28,42 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Learn the search and insertion skills on the simulated cell: the paper's curriculum
+    /// (search at 1 mm, search at 3 mm from those weights, insertion), with periodic greedy
+    /// evaluations, writing DIR/metrics.jsonl, DIR/<stage>.safetensors and DIR/summary.json.
+    Train {
+        /// Simulated robots. Today 1: more actors need the Zenoh transport (not built yet).
+        #[arg(long, default_value_t = 1)]
+        actors: usize,
+        /// Output folder.
+        #[arg(long, default_value = "runs/train")]
+        out: PathBuf,
+        /// Seed of every draw (scenarios, exploration, initial weights).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Training episodes per stage (the paper's M).
+        #[arg(long, default_value_t = 230)]
+        episodes: usize,
+        /// Training episodes between greedy evaluations.
+        #[arg(long, default_value_t = 10)]
+        eval_every: usize,
+        /// Greedy episodes per evaluation.
+        #[arg(long, default_value_t = 100)]
+        eval_episodes: usize,
+        /// Learner updates per training episode.
+        #[arg(long, default_value_t = 16)]
+        updates_per_episode: usize,
+        /// Sequences per minibatch (the paper's P_batch).
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Only these stages (comma-separated: search-1mm, search-3mm, insertion).
+        #[arg(long, value_delimiter = ',')]
+        stages: Vec<String>,
+        /// sim-robot configuration in TOML: any subset of `SimConfig`'s fields, over the
+        /// training cell (the default cell with a 0.5 mm bore chamfer).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Measure a component's speed; prints one JSON line.
     Bench {
         #[command(subcommand)]
@@ -79,18 +117,41 @@ enum Bench {
     },
 }
 
-fn load_sim_config(path: Option<&PathBuf>) -> Result<SimConfig> {
+/// A sim-robot configuration: `base` with the fields a TOML file sets replaced.
+fn load_sim_config_over(base: SimConfig, path: Option<&PathBuf>) -> Result<SimConfig> {
     let config = match path {
-        None => SimConfig::default(),
+        None => base,
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("reading sim-robot configuration {}", p.display()))?;
-            toml::from_str(&text)
-                .with_context(|| format!("parsing sim-robot configuration {}", p.display()))?
+            let overrides: toml::Table = toml::from_str(&text)
+                .with_context(|| format!("parsing sim-robot configuration {}", p.display()))?;
+            let mut merged = toml::Table::try_from(&base)?;
+            for (k, v) in overrides {
+                merged.insert(k, v);
+            }
+            merged
+                .try_into()
+                .with_context(|| format!("in sim-robot configuration {}", p.display()))?
         }
     };
     config.validate()?;
     Ok(config)
+}
+
+fn load_sim_config(path: Option<&PathBuf>) -> Result<SimConfig> {
+    load_sim_config_over(SimConfig::default(), path)
+}
+
+/// The cell `tenon train` learns on: the default cell with a 0.5 mm chamfer on the bore. With
+/// a sharp edge and the robot's ±60 µm error, a peg sliding over the hole drops in only when
+/// its path crosses the centre within micrometres (measured: 1 of 48 random-action search
+/// episodes succeeded); the chamfer catches it within half a millimetre (27 of 48).
+fn training_cell() -> SimConfig {
+    SimConfig {
+        bore_chamfer_mm: 0.5,
+        ..SimConfig::default()
+    }
 }
 
 /// Times greedy steps of the acting network on changing inputs.
@@ -120,7 +181,18 @@ fn bench_policy(steps: u64) -> Result<serde_json::Value> {
     }))
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // The cause chain on one line, no backtrace: this is for a person.
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
+fn run() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -130,6 +202,39 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
+        Command::Train {
+            actors,
+            out,
+            seed,
+            episodes,
+            eval_every,
+            eval_episodes,
+            updates_per_episode,
+            batch,
+            stages,
+            config,
+        } => {
+            if actors != 1 {
+                bail!(
+                    "--actors {actors}: only one in-process actor exists today; several actors need the Zenoh transport, which is not built yet"
+                );
+            }
+            let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+            let opts = train::TrainOptions {
+                out,
+                seed,
+                episodes,
+                eval_every,
+                eval_episodes,
+                updates_per_episode,
+                batch,
+                sim,
+                update: learner::update::UpdateConfig::default(),
+                stages,
+            };
+            let summary = train::run(&opts)?;
+            println!("summary: {}", summary.display());
+        }
         Command::Bench { what } => match what {
             Bench::Sim {
                 json: _,

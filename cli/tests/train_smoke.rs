@@ -1,0 +1,77 @@
+//! `tenon train` end to end on a short run: it learns (updates happen), evaluates, and writes
+//! its outputs.
+
+use std::process::Command;
+
+#[test]
+fn a_short_training_run_writes_metrics_weights_and_summary() {
+    let out = std::env::temp_dir().join(format!("tenon-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let status = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "train",
+            "--stages",
+            "search-1mm",
+            "--episodes",
+            "12",
+            "--eval-every",
+            "6",
+        ])
+        .args([
+            "--eval-episodes",
+            "2",
+            "--updates-per-episode",
+            "2",
+            "--batch",
+            "4",
+            "--seed",
+            "3",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .expect("run tenon");
+    assert!(status.success());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["actors"], 1);
+    let stage = &summary["stages"][0];
+    assert_eq!(stage["stage"], "search-1mm");
+    assert_eq!(stage["episodes"], 12);
+    assert!(
+        stage["greedy_success"]
+            .as_f64()
+            .is_some_and(|r| (0.0..=1.0).contains(&r))
+    );
+    // E_threshold = 10 episodes, then 2 updates per episode.
+    assert_eq!(stage["updates"], 6);
+    let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.iter().filter(|l| l["kind"] == "train").count(), 12);
+    assert_eq!(lines.iter().filter(|l| l["kind"] == "eval").count(), 2);
+    let weights = std::fs::read(out.join("search-1mm.safetensors")).unwrap();
+    let shape = protocol::wire::NetworkShape::paper(protocol::Skill::Search);
+    assert!(skills::network::QNetwork::from_safetensors(shape, &weights).is_ok());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn bad_arguments_are_clear_errors() {
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args(args)
+            .output()
+            .expect("run tenon")
+    };
+    let o = run(&["train", "--actors", "3"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--actors 3"));
+    let o = run(&["train", "--stages", "dance"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no stage selected"));
+    let o = run(&["bench", "sim", "--episodes", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+}
