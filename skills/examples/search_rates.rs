@@ -1,0 +1,70 @@
+//! Success rates of scripted search policies on the simulated cell (a study, not a test):
+//! `cargo run --release -p skills --example search_rates -- [wrist_rot_stiffness] [robot_accuracy_mm] [bore_chamfer_mm]`.
+use protocol::rng::SplitMix64;
+use protocol::{PegPreset, Scenario};
+use sim_robot::{SimConfig, SimRobot};
+use skills::{EpisodeOutcome, Observation, Policy, SkillSpec, run_episode};
+
+struct FollowMoment;
+impl Policy for FollowMoment {
+    fn act(&mut self, o: &Observation) -> usize {
+        let (hx, hy) = (-o[4], o[3]);
+        if hx.abs() >= hy.abs() {
+            if hx > 0.0 { 0 } else { 1 }
+        } else if hy > 0.0 {
+            2
+        } else {
+            3
+        }
+    }
+}
+struct Random(SplitMix64);
+impl Policy for Random {
+    fn act(&mut self, _: &Observation) -> usize {
+        self.0.below(4)
+    }
+}
+
+fn main() {
+    let kr: f64 = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(8000.0);
+    let acc: f64 = std::env::args()
+        .nth(2)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.06);
+    let chamfer: f64 = std::env::args()
+        .nth(3)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.0);
+    let cfg = SimConfig {
+        bore_chamfer_mm: chamfer,
+        wrist_rot_stiffness_nm_rad: kr,
+        wrist_rot_damping_nm_s_rad: 2.0 * (kr / 8000.0f64).sqrt(),
+        robot_accuracy_mm: acc,
+        ..SimConfig::default()
+    };
+    let mut r = SimRobot::new(cfg).unwrap();
+    let spec = SkillSpec::search(1e-3);
+    for name in ["moment", "random"] {
+        let mut ok = 0;
+        let mut steps = 0;
+        for e in 0..48u64 {
+            let sc = Scenario::search(PegPreset::S1, 1e-3, (e % 16) as u8, 1000 + e);
+            let rec = match name {
+                "moment" => run_episode(&mut r, &spec, &mut FollowMoment, &sc),
+                _ => run_episode(&mut r, &spec, &mut Random(SplitMix64::new(e, 3)), &sc),
+            }
+            .unwrap();
+            if rec.outcome == EpisodeOutcome::Success {
+                ok += 1;
+                steps += rec.steps.len();
+            }
+        }
+        println!(
+            "kr {kr} acc {acc} chamfer {chamfer} {name}: {ok}/48 succeed, mean steps {:.1}",
+            steps as f64 / ok.max(1) as f64
+        );
+    }
+}
