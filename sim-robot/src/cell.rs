@@ -593,16 +593,7 @@ impl SimRobot {
         let inv = self.plate_pose.inverse();
         let tip_in_plate = inv.transform_point(tip);
         let axis_in_plate = inv.rotation * axis;
-        let mut contacts = Vec::new();
-        let peg_in_plate = inv * peg_pose;
-        peg_plate_contacts(
-            &Profile::plate(&self.geometry),
-            &Profile::peg(&self.geometry),
-            &self.geometry,
-            &peg_in_plate,
-            0.5e-6,
-            &mut contacts,
-        );
+        let contacts = self.contacts(0.5e-6);
         let deepest = contacts.iter().min_by(|a, b| a.dist.total_cmp(&b.dist));
         let lateral: Vec<Vector> = contacts
             .iter()
@@ -667,18 +658,13 @@ fn insertion_start(
     let inv = plate.inverse();
     let downhill = Vector::new(-tilt_axis.sin(), tilt_axis.cos(), 0.0);
     let mut contacts = Vec::new();
-    let mut clearance = |x: f64, z: f64| {
-        let tip = Pose::from_translation(downhill * x + Vector::new(0.0, 0.0, z));
-        peg_plate_contacts(
-            &plate_profile,
-            &peg_profile,
-            g,
-            &(inv * tip),
-            1e-3,
-            &mut contacts,
-        );
+    // Smallest separation (up to 1 mm) of a vertical peg with its tip at `tip`, world frame.
+    let mut clearance_at = |tip: Vector| {
+        let pose = inv * Pose::from_translation(tip);
+        peg_plate_contacts(&plate_profile, &peg_profile, g, &pose, 1e-3, &mut contacts);
         contacts.iter().map(|c| c.dist).fold(1e-3, f64::min)
     };
+    let mut clearance = |x: f64, z: f64| clearance_at(downhill * x + Vector::new(0.0, 0.0, z));
     // Best lateral position at a given height, by golden section (the clearance is unimodal
     // in x along the downhill direction).
     let mut best_at = |z: f64| {
@@ -724,16 +710,7 @@ fn insertion_start(
     let mut shift = 0.0;
     for frac in [1.0, 0.5, 0.25, 0.1, 0.0] {
         let s = e * frac;
-        let tip = Pose::from_translation(downhill * x + across * s + Vector::new(0.0, 0.0, z));
-        peg_plate_contacts(
-            &plate_profile,
-            &peg_profile,
-            g,
-            &(inv * tip),
-            1e-3,
-            &mut contacts,
-        );
-        if contacts.iter().map(|c| c.dist).fold(1e-3, f64::min) >= margin {
+        if clearance_at(downhill * x + across * s + Vector::new(0.0, 0.0, z)) >= margin {
             shift = s;
             break;
         }
