@@ -37,8 +37,9 @@ pub struct SimConfig {
     pub wrist_damping_n_s_m: f64,
     /// Rotational stiffness about every axis, N·m/rad: arm and grip at the tool, in the
     /// 1e3–1e4 range of SIM-PHYSICS.md. It sets how flat the pressed peg stays, and so the
-    /// search's moment signal: 8e3 gives |M| ≈ 0.12 N·m at 1 mm offset under 20 N (1e3 gives
-    /// ≈ 0.01 N·m, below what 20 averaged samples resolve reliably).
+    /// search's moment signal (`examples/figures.rs`: My ≈ 0.019 N·m at 1 mm offset under
+    /// 20 N, growing with Fz); much softer wrists let the signal vanish and let an S1 peg
+    /// self-align into a 1.6° bore it must not enter.
     pub wrist_rot_stiffness_nm_rad: f64,
     /// Rotational damping, N·m·s/rad.
     pub wrist_rot_damping_nm_s_rad: f64,

@@ -10,8 +10,9 @@ pub use protocol::wire::OBSERVATION_DIM;
 /// Forces enter the network divided by this (the paper's desired force, 20 N), so that a
 /// pressed peg reads Fz ≈ −1.
 pub const FORCE_SCALE_N: f64 = 20.0;
-/// Moments enter the network divided by this: the search's moment signal is 0.05–0.2 N·m at
-/// 20 N (sim-robot's Fig. 8 study), jams reach the sensor's 4 N·m.
+/// Moments enter the network divided by this: the search's moment signal is about 0.02 N·m
+/// at 1 mm and 20 N on the simulated cell (sim-robot's `figures` example), jams reach the
+/// sensor's 4 N·m.
 pub const MOMENT_SCALE_NM: f64 = 0.2;
 
 /// A state as the network sees it: the paper's state, scaled. Position entries are in grid
