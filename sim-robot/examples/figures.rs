@@ -69,6 +69,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let m = s.iter().map(|s| s.moment_nm[1]).sum::<f64>() / 20.0;
         println!("1 mm offset, Fz {f} N: My = {m:.4} N·m");
     }
+    let mut worst: f64 = 0.0;
+    for d0 in [1e-3, 3e-3] {
+        for dir in 0..16u8 {
+            let mut r = SimRobot::new(exact())?;
+            r.reset(&Scenario::search(PegPreset::S1, d0, dir, 11))?;
+            r.send(&press)?;
+            r.poll()?;
+            r.send(&press)?;
+            let s = r.poll()?;
+            let mx = s.iter().map(|s| s.moment_nm[0]).sum::<f64>() / 20.0;
+            let my = s.iter().map(|s| s.moment_nm[1]).sum::<f64>() / 20.0;
+            let a = dir as f64 * std::f64::consts::TAU / 16.0;
+            // z × M points at the hole, at −offset.
+            let cos = (-my * -a.cos() + mx * -a.sin()) / (mx * mx + my * my).sqrt();
+            worst = worst.max(cos.clamp(-1.0, 1.0).acos().to_degrees());
+        }
+    }
+    println!(
+        "hole direction from the moment, 16 directions at 1 and 3 mm: worst error {worst:.2}°"
+    );
     let mut r = SimRobot::new(exact())?;
     r.reset(&Scenario::search(PegPreset::S1, 1e-3, 0, 11))?;
     let mut line = String::new();
