@@ -71,9 +71,9 @@ impl Command {
 pub struct SensorSample {
     /// Time since the episode's reset, seconds.
     pub time_s: f64,
-    /// Force of the robot on the environment, newtons, world axes, at the sensor.
+    /// Force of the robot on the environment, newtons, sensor axes.
     pub force_n: [f64; 3],
-    /// Moment at the sensor origin, N·m, world axes.
+    /// Moment at the sensor origin, N·m, sensor axes.
     pub moment_nm: [f64; 3],
     /// Peg tip position from forward kinematics, metres, world frame (hole mouth at origin).
     pub tip_position_m: [f64; 3],
@@ -107,8 +107,9 @@ pub enum ScenarioKind {
     Search { offset_m: f64, direction: u8 },
     /// The insertion start: the peg just inside the mouth, as a successful search leaves it.
     Insertion,
-    /// The peg tip (robot's belief) at an explicit position, with an explicit peg tilt about
-    /// world x and y (radians), the robot pressing with no force yet. For studies and tests.
+    /// The peg tip physically at an explicit position (the robot's belief then differs by its
+    /// accuracy error), with an explicit peg tilt about world x and y (radians), the robot
+    /// holding it with no force commanded yet. For studies and tests.
     Explicit {
         tip_position_m: [f64; 3],
         peg_tilt_rad: [f64; 2],
