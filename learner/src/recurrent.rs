@@ -126,23 +126,43 @@ fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
     }
 }
 
-/// `a · b` with eight partial sums, so the reduction vectorises without reassociating a
-/// single accumulator (which the compiler may not do for floats).
+/// `out[r] += Σ_j v[j] · wt[j][r]` for r in 0..g, with `wt` row-major [v.len()][g]: the
+/// gates' pre-activations from the stacked input [x; h]. Eight outputs at a time stay in
+/// registers across the whole sum, so each weight is loaded once per use.
 #[inline(always)]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
+fn gemv_t(out: &mut [f32], v: &[f32], wt: &[f32], g: usize) {
+    let mut r = 0;
+    while r + 8 <= g {
+        let mut acc = [0.0f32; 8];
+        acc.copy_from_slice(&out[r..r + 8]);
+        for (j, &vj) in v.iter().enumerate() {
+            let w = &wt[j * g + r..j * g + r + 8];
+            for l in 0..8 {
+                acc[l] += vj * w[l];
+            }
         }
+        out[r..r + 8].copy_from_slice(&acc);
+        r += 8;
     }
-    let mut s: f32 = acc.iter().sum();
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
+    while r + 4 <= g {
+        let mut acc = [0.0f32; 4];
+        acc.copy_from_slice(&out[r..r + 4]);
+        for (j, &vj) in v.iter().enumerate() {
+            let w = &wt[j * g + r..j * g + r + 4];
+            for l in 0..4 {
+                acc[l] += vj * w[l];
+            }
+        }
+        out[r..r + 4].copy_from_slice(&acc);
+        r += 4;
     }
-    s
+    for rr in r..g {
+        let mut a = out[rr];
+        for (j, &vj) in v.iter().enumerate() {
+            a += vj * wt[j * g + rr];
+        }
+        out[rr] = a;
+    }
 }
 
 /// Activations of one layer over a batch, time-major: index [t][b][k].
@@ -238,23 +258,20 @@ impl LayerLayout {
         };
         tr.h[..b_len * n].copy_from_slice(h0);
         tr.c[..b_len * n].copy_from_slice(c0);
+        // [W_ih; W_hh] transposed and stacked: row j < m is input j, row m + j is h_j.
+        let mut stacked = Vec::with_capacity((m + n) * g);
+        stacked.extend_from_slice(&wt.w_ih_t);
+        stacked.extend_from_slice(&wt.w_hh_t);
+        let bias: Vec<f32> = b_ih.iter().zip(b_hh).map(|(a, b)| a + b).collect();
         let mut pre = vec![0.0f32; g];
+        let mut v = vec![0.0f32; m + n];
         for t in 0..t_len {
             for b in 0..b_len {
-                for (r, v) in pre.iter_mut().enumerate() {
-                    *v = b_ih[r] + b_hh[r];
-                }
-                let xb = &x[(t * b_len + b) * m..(t * b_len + b + 1) * m];
-                for (j, &xj) in xb.iter().enumerate() {
-                    if xj != 0.0 {
-                        axpy(&mut pre, xj, &wt.w_ih_t[j * g..(j + 1) * g]);
-                    }
-                }
+                pre.copy_from_slice(&bias);
                 let hp = (t * b_len + b) * n;
-                for j in 0..n {
-                    let hj = tr.h[hp + j];
-                    axpy(&mut pre, hj, &wt.w_hh_t[j * g..(j + 1) * g]);
-                }
+                v[..m].copy_from_slice(&x[(t * b_len + b) * m..(t * b_len + b + 1) * m]);
+                v[m..].copy_from_slice(&tr.h[hp..hp + n]);
+                gemv_t(&mut pre, &v, &stacked, g);
                 let gi = (t * b_len + b) * g;
                 let hc = ((t + 1) * b_len + b) * n;
                 for k in 0..n {
@@ -328,9 +345,18 @@ impl LayerLayout {
     ) -> Vec<f32> {
         let (m, n) = (self.inputs, self.hidden);
         let g = 4 * n;
-        // dx = dgates · W_ih and dh = dgates · W_hh as dot products along the gates, over the
-        // transposed weights' contiguous rows.
-        let wt = self.transposed(p);
+        // [dx; dh] = dgates · [W_ih W_hh]: rows r of both weights side by side, so one
+        // register-accumulated pass (`gemv_t`) gives both.
+        let (w_ih, w_hh) = (
+            &p[self.w_ih..self.w_ih + g * m],
+            &p[self.w_hh..self.w_hh + g * n],
+        );
+        let mut wide = Vec::with_capacity(g * (m + n));
+        for r in 0..g {
+            wide.extend_from_slice(&w_ih[r * m..(r + 1) * m]);
+            wide.extend_from_slice(&w_hh[r * n..(r + 1) * n]);
+        }
+        let mut back = vec![0.0f32; m + n];
         // Gradients of the weights accumulated transposed ([inputs][4H]), as axpy rows.
         let mut dw_ih_t = vec![0.0f32; m * g];
         let mut dw_hh_t = vec![0.0f32; n * g];
@@ -369,13 +395,10 @@ impl LayerLayout {
                     let hj = tr.h[hp + j];
                     axpy(&mut dw_hh_t[j * g..(j + 1) * g], hj, &dgates);
                 }
-                let dxb = &mut dx[(t * b_len + b) * m..(t * b_len + b + 1) * m];
-                for (j, v) in dxb.iter_mut().enumerate() {
-                    *v = dot(&wt.w_ih_t[j * g..(j + 1) * g], &dgates);
-                }
-                for j in 0..n {
-                    dh_next[sb + j] = dot(&wt.w_hh_t[j * g..(j + 1) * g], &dgates);
-                }
+                back.iter_mut().for_each(|v| *v = 0.0);
+                gemv_t(&mut back, &dgates, &wide, m + n);
+                dx[(t * b_len + b) * m..(t * b_len + b + 1) * m].copy_from_slice(&back[..m]);
+                dh_next[sb..sb + n].copy_from_slice(&back[m..]);
             }
         }
         for r in 0..g {
