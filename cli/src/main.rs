@@ -59,6 +59,10 @@ enum Command {
         /// Only these stages (comma-separated: search-1mm, search-3mm, insertion).
         #[arg(long, value_delimiter = ',')]
         stages: Vec<String>,
+        /// Rotation step Rd of the insertion's rotating actions, degrees (the paper leaves it
+        /// open).
+        #[arg(long, default_value_t = 0.2)]
+        rotation_step_deg: f64,
         /// sim-robot configuration in TOML: any subset of `SimConfig`'s fields, over the
         /// training cell (the default cell with a 0.5 mm bore chamfer).
         #[arg(long)]
@@ -212,6 +216,7 @@ fn run() -> Result<()> {
             updates_per_episode,
             batch,
             stages,
+            rotation_step_deg,
             config,
         } => {
             if actors != 1 {
@@ -231,6 +236,7 @@ fn run() -> Result<()> {
                 sim,
                 update: learner::update::UpdateConfig::default(),
                 stages,
+                rotation_step_deg,
             };
             let summary = train::run(&opts)?;
             println!("summary: {}", summary.display());

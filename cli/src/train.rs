@@ -41,6 +41,8 @@ pub struct TrainOptions {
     pub update: UpdateConfig,
     /// Only these stages, in curriculum order.
     pub stages: Vec<String>,
+    /// Rotation step Rd of the insertion's rotating actions, degrees (left open by the paper).
+    pub rotation_step_deg: f64,
 }
 
 /// The paper's three Table II cases: (peg, plate tilt).
@@ -174,7 +176,12 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     let mut robot = SimRobot::new(opts.sim.clone())?;
     let mut summaries = Vec::new();
     let mut search_weights: Option<Vec<f32>> = None;
-    let stages: Vec<Stage> = curriculum()
+    let mut all = curriculum();
+    for s in all.iter_mut().filter(|s| s.spec.skill == Skill::Insertion) {
+        s.spec.rotation_rad = opts.rotation_step_deg.to_radians();
+        s.spec.validate()?;
+    }
+    let stages: Vec<Stage> = all
         .into_iter()
         .filter(|s| opts.stages.is_empty() || opts.stages.iter().any(|n| n == s.name))
         .collect();
