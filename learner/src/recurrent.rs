@@ -133,36 +133,31 @@ fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
 fn gemv_t(out: &mut [f32], v: &[f32], wt: &[f32], g: usize) {
     let mut r = 0;
     while r + 8 <= g {
-        let mut acc = [0.0f32; 8];
-        acc.copy_from_slice(&out[r..r + 8]);
-        for (j, &vj) in v.iter().enumerate() {
-            let w = &wt[j * g + r..j * g + r + 8];
-            for l in 0..8 {
-                acc[l] += vj * w[l];
-            }
-        }
-        out[r..r + 8].copy_from_slice(&acc);
+        gemv_t_block::<8>(out, v, wt, g, r);
         r += 8;
     }
     while r + 4 <= g {
-        let mut acc = [0.0f32; 4];
-        acc.copy_from_slice(&out[r..r + 4]);
-        for (j, &vj) in v.iter().enumerate() {
-            let w = &wt[j * g + r..j * g + r + 4];
-            for l in 0..4 {
-                acc[l] += vj * w[l];
-            }
-        }
-        out[r..r + 4].copy_from_slice(&acc);
+        gemv_t_block::<4>(out, v, wt, g, r);
         r += 4;
     }
-    for rr in r..g {
-        let mut a = out[rr];
-        for (j, &vj) in v.iter().enumerate() {
-            a += vj * wt[j * g + rr];
-        }
-        out[rr] = a;
+    while r < g {
+        gemv_t_block::<1>(out, v, wt, g, r);
+        r += 1;
     }
+}
+
+/// Outputs r..r+W of [`gemv_t`], accumulated in W registers.
+#[inline(always)]
+fn gemv_t_block<const W: usize>(out: &mut [f32], v: &[f32], wt: &[f32], g: usize, r: usize) {
+    let mut acc = [0.0f32; W];
+    acc.copy_from_slice(&out[r..r + W]);
+    for (j, &vj) in v.iter().enumerate() {
+        let w = &wt[j * g + r..j * g + r + W];
+        for l in 0..W {
+            acc[l] += vj * w[l];
+        }
+    }
+    out[r..r + W].copy_from_slice(&acc);
 }
 
 /// Activations of one layer over a batch, time-major: index [t][b][k].
