@@ -4,13 +4,7 @@ use protocol::{Command, PegPreset, Robot, SAMPLES_PER_STEP, Scenario, ScenarioKi
 use sim_robot::{SimConfig, SimRobot};
 
 fn exact() -> SimConfig {
-    SimConfig {
-        robot_accuracy_mm: 0.0,
-        encoder_noise_mm: 0.0,
-        force_noise_n: 0.0,
-        moment_noise_nm: 0.0,
-        ..SimConfig::default()
-    }
+    SimConfig::without_errors()
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

@@ -167,6 +167,18 @@ pub struct ConfigError {
 }
 
 impl SimConfig {
+    /// The default cell without its random errors (robot accuracy, encoder and sensor noise),
+    /// so that a study or a test sees the physics alone.
+    pub fn without_errors() -> Self {
+        Self {
+            robot_accuracy_mm: 0.0,
+            encoder_noise_mm: 0.0,
+            force_noise_n: 0.0,
+            moment_noise_nm: 0.0,
+            ..Self::default()
+        }
+    }
+
     /// Checks every field; a NaN, a negative size or an absurd numeric setting is an error.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let positive: [(&'static str, f64); 21] = [

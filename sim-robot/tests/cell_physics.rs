@@ -13,13 +13,7 @@ const PRESS: Command = Command {
 
 /// The cell without random errors, so that a test sees the physics alone.
 fn exact() -> SimConfig {
-    SimConfig {
-        robot_accuracy_mm: 0.0,
-        encoder_noise_mm: 0.0,
-        force_noise_n: 0.0,
-        moment_noise_nm: 0.0,
-        ..SimConfig::default()
-    }
+    SimConfig::without_errors()
 }
 
 fn explicit(peg_diameter_m: f64, tip: [f64; 3]) -> Scenario {

@@ -3,21 +3,9 @@
 use protocol::rng::SplitMix64;
 use protocol::{PegPreset, Scenario};
 use sim_robot::{SimConfig, SimRobot};
+use skills::baseline::FollowMoment;
 use skills::{EpisodeOutcome, Observation, Policy, SkillSpec, run_episode};
 
-struct FollowMoment;
-impl Policy for FollowMoment {
-    fn act(&mut self, o: &Observation) -> usize {
-        let (hx, hy) = (-o[4], o[3]);
-        if hx.abs() >= hy.abs() {
-            if hx > 0.0 { 0 } else { 1 }
-        } else if hy > 0.0 {
-            2
-        } else {
-            3
-        }
-    }
-}
 struct Random(SplitMix64);
 impl Policy for Random {
     fn act(&mut self, _: &Observation) -> usize {

@@ -23,6 +23,7 @@
 //! Architecture invariant: no I/O and no learning framework here; pure functions of samples,
 //! plus the loop that drives a `Robot` through a `Policy`.
 
+pub mod baseline;
 mod episode;
 pub mod network;
 mod observation;

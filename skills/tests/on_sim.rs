@@ -2,6 +2,7 @@
 
 use protocol::{PegPreset, Scenario};
 use sim_robot::{SimConfig, SimRobot};
+use skills::baseline::FollowMoment;
 use skills::{EpisodeOutcome, Observation, Policy, SkillSpec, run_episode};
 
 /// Always the same action.
@@ -9,22 +10,6 @@ struct Fixed(usize);
 impl Policy for Fixed {
     fn act(&mut self, _: &Observation) -> usize {
         self.0
-    }
-}
-
-/// Follows the search's moment signal: the hole lies along z × M = (−My, Mx); move along the
-/// larger component (actions: 0 +x, 1 −x, 2 +y, 3 −y).
-struct FollowMoment;
-impl Policy for FollowMoment {
-    fn act(&mut self, o: &Observation) -> usize {
-        let (hx, hy) = (-o[4], o[3]);
-        if hx.abs() >= hy.abs() {
-            if hx > 0.0 { 0 } else { 1 }
-        } else if hy > 0.0 {
-            2
-        } else {
-            3
-        }
     }
 }
 

@@ -1,0 +1,40 @@
+//! A scripted search policy for comparison and studies: follow the moment.
+//!
+//! Pressed off-centre, the peg rests on the side of the plate away from the hole, so the moment
+//! the robot exerts about its sensor is offset × (−Fz ẑ) and z × M points at the hole
+//! (PAPER.md, Fig. 8; `sim-robot`'s moment tests). This policy moves along the larger component
+//! of z × M = (−My, Mx). It knows nothing else: no memory, no position.
+
+use crate::episode::Policy;
+use crate::observation::Observation;
+
+/// Moves toward the hole as the search state's moment says (actions 0 +x, 1 −x, 2 +y, 3 −y).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct FollowMoment;
+
+impl Policy for FollowMoment {
+    fn act(&mut self, o: &Observation) -> usize {
+        let (hx, hy) = (-o[4], o[3]);
+        if hx.abs() >= hy.abs() {
+            if hx > 0.0 { 0 } else { 1 }
+        } else if hy > 0.0 {
+            2
+        } else {
+            3
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moves_along_z_cross_m() {
+        let mut p = FollowMoment;
+        // Hole at −x: offset +x gives My > 0, z × M = (−My, Mx) = −x.
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0]), 1);
+        // Hole at +y: offset −y gives Mx > 0.
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.5, 0.1, 0.0, 0.0]), 2);
+    }
+}
