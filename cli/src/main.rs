@@ -64,7 +64,7 @@ enum Command {
         #[arg(long, default_value_t = 0.2)]
         rotation_step_deg: f64,
         /// sim-robot configuration in TOML: any subset of `SimConfig`'s fields, over the
-        /// training cell (the default cell with a 0.5 mm bore chamfer).
+        /// training cell (the default cell with a 1.25e-4 (m/s)/N lateral force gain).
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -147,13 +147,17 @@ fn load_sim_config(path: Option<&PathBuf>) -> Result<SimConfig> {
     load_sim_config_over(SimConfig::default(), path)
 }
 
-/// The cell `tenon train` learns on: the default cell with a 0.5 mm chamfer on the bore. With
-/// a sharp edge and the robot's ±60 µm error, a peg sliding over the hole drops in only when
-/// its path crosses the centre within micrometres (measured: 1 of 48 random-action search
-/// episodes succeeded); the chamfer catches it within half a millimetre (27 of 48).
+/// The cell `tenon train` learns on: the default (sharp-edged) cell with the lateral force
+/// gain the paper's search times imply. With the default gain (the z axis's, 7e-4 (m/s)/N) a
+/// 20 N lateral command slides the peg 0.45 mm per step, past a hole it can drop into only
+/// within micrometres of the centre, and friction's lever about the sensor swamps the offset's
+/// moment. At 1.25e-4 (m/s)/N (about 2 mm/s) a memoryless policy on the moment about the tip
+/// (`skills::baseline::FollowTipMoment`) finds the sharp hole in 48 of 48 episodes, in 22
+/// steps (0.89 s) from 1 mm and 55 steps (2.2 s) from 3 mm; the paper took 0.97 s and 2.26 s
+/// (`cargo run --release -p skills --example search_rates -- 8000 0.06 0 1.25e-4 1`).
 fn training_cell() -> SimConfig {
     SimConfig {
-        bore_chamfer_mm: 0.5,
+        lateral_admittance_m_s_n: 1.25e-4,
         ..SimConfig::default()
     }
 }

@@ -445,7 +445,14 @@ impl SimRobot {
             } else {
                 -c.position_stiffness_n_m * (self.flange_set.translation[i] - self.hold[i])
             };
-            delta[i] = (c.admittance_m_s_n * (wanted - f_meas[i]) * dt).clamp(-vmax, vmax);
+            // A force-controlled lateral axis has its own gain; held axes keep the
+            // impedance dynamics of `admittance_m_s_n`.
+            let gain = if i < 2 && fd != 0.0 {
+                c.lateral_admittance_m_s_n
+            } else {
+                c.admittance_m_s_n
+            };
+            delta[i] = (gain * (wanted - f_meas[i]) * dt).clamp(-vmax, vmax);
         }
         self.flange_set.translation += delta;
 

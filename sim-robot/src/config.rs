@@ -52,6 +52,12 @@ pub struct SimConfig {
     /// Admittance gain of force-controlled axes, (m/s)/N. The paper's aligned insertions
     /// (19 mm in 1.33–1.40 s under 20 N) imply about 14 mm/s under a 20 N force error.
     pub admittance_m_s_n: f64,
+    /// Admittance gain of a force-controlled lateral axis (x, y), (m/s)/N; a position-held
+    /// lateral axis keeps `admittance_m_s_n`. The paper's searches (1 mm in
+    /// 0.97 s, 3 mm in 2.26 s, Table II) imply lateral speeds of a few mm/s under its 20 N
+    /// commands; the same gain as along z would slide the peg 0.45 mm per step, past a hole
+    /// it could only drop into within micrometres of the centre.
+    pub lateral_admittance_m_s_n: f64,
     /// Stiffness of the position-controlled translational axes, N/m: the impedance that
     /// holds them at their set point (industrial force-control modes are impedance-controlled
     /// on the axes they do not force-control).
@@ -130,6 +136,7 @@ impl Default for SimConfig {
             grip_height_mm: 45.0,
             sensor_height_mm: 100.0,
             admittance_m_s_n: 7.0e-4,
+            lateral_admittance_m_s_n: 7.0e-4,
             position_stiffness_n_m: 2.0e4,
             max_speed_m_s: 0.05,
             force_resolution_n: 0.024,
@@ -181,7 +188,7 @@ impl SimConfig {
 
     /// Checks every field; a NaN, a negative size or an absurd numeric setting is an error.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let positive: [(&'static str, f64); 21] = [
+        let positive: [(&'static str, f64); 22] = [
             ("position_stiffness_n_m", self.position_stiffness_n_m),
             ("bore_diameter_mm", self.bore_diameter_mm),
             ("bore_depth_mm", self.bore_depth_mm),
@@ -196,6 +203,7 @@ impl SimConfig {
             ("grip_height_mm", self.grip_height_mm),
             ("sensor_height_mm", self.sensor_height_mm),
             ("admittance_m_s_n", self.admittance_m_s_n),
+            ("lateral_admittance_m_s_n", self.lateral_admittance_m_s_n),
             ("max_speed_m_s", self.max_speed_m_s),
             ("force_resolution_n", self.force_resolution_n),
             ("moment_resolution_nm", self.moment_resolution_nm),

@@ -1,9 +1,9 @@
 //! Success rates of scripted search policies on the simulated cell (a study, not a test):
-//! `cargo run --release -p skills --example search_rates -- [wrist_rot_stiffness] [robot_accuracy_mm] [bore_chamfer_mm]`.
+//! `cargo run --release -p skills --example search_rates -- [wrist_rot_stiffness] [robot_accuracy_mm] [bore_chamfer_mm] [lateral_admittance_m_s_n] [d0_mm]`.
 use protocol::rng::SplitMix64;
 use protocol::{PegPreset, Scenario};
 use sim_robot::{SimConfig, SimRobot};
-use skills::baseline::FollowMoment;
+use skills::baseline::{FollowMoment, FollowTipMoment};
 use skills::{EpisodeOutcome, Observation, Policy, SkillSpec, run_episode};
 
 struct Random(SplitMix64);
@@ -26,22 +26,39 @@ fn main() {
         .nth(3)
         .and_then(|s| s.parse().ok())
         .unwrap_or(0.0);
+    let lateral: f64 = std::env::args()
+        .nth(4)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1.25e-4);
+    let d0_mm: f64 = std::env::args()
+        .nth(5)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1.0);
     let cfg = SimConfig {
+        lateral_admittance_m_s_n: lateral,
         bore_chamfer_mm: chamfer,
         wrist_rot_stiffness_nm_rad: kr,
         wrist_rot_damping_nm_s_rad: 2.0 * (kr / 8000.0f64).sqrt(),
         robot_accuracy_mm: acc,
         ..SimConfig::default()
     };
-    let mut r = SimRobot::new(cfg).unwrap();
-    let spec = SkillSpec::search(1e-3);
-    for name in ["moment", "random"] {
+    let mut r = SimRobot::new(cfg.clone()).unwrap();
+    let spec = SkillSpec::search(d0_mm * 1e-3);
+    for name in ["moment", "tip-moment", "random"] {
         let mut ok = 0;
         let mut steps = 0;
         for e in 0..48u64 {
-            let sc = Scenario::search(PegPreset::S1, 1e-3, (e % 16) as u8, 1000 + e);
+            let sc = Scenario::search(PegPreset::S1, d0_mm * 1e-3, (e % 16) as u8, 1000 + e);
             let rec = match name {
                 "moment" => run_episode(&mut r, &spec, &mut FollowMoment, &sc),
+                "tip-moment" => run_episode(
+                    &mut r,
+                    &spec,
+                    &mut FollowTipMoment {
+                        sensor_height_m: cfg.sensor_height_mm * 1e-3,
+                    },
+                    &sc,
+                ),
                 _ => run_episode(&mut r, &spec, &mut Random(SplitMix64::new(e, 3)), &sc),
             }
             .unwrap();
@@ -51,7 +68,7 @@ fn main() {
             }
         }
         println!(
-            "kr {kr} acc {acc} chamfer {chamfer} {name}: {ok}/48 succeed, mean steps {:.1}",
+            "kr {kr} acc {acc} chamfer {chamfer} lateral {lateral} d0 {d0_mm} mm {name}: {ok}/48 succeed, mean steps {:.1}",
             steps as f64 / ok.max(1) as f64
         );
     }

@@ -25,6 +25,27 @@ impl Policy for FollowMoment {
     }
 }
 
+/// Like [`FollowMoment`], but on the moment about the peg tip: the sensor's moment less the
+/// lever of the measured force about it, M_tip = M − r × F with r = (0, 0, −h) from the sensor
+/// to the tip (h = `sensor_height_m`). While the peg slides, friction at the tip loads the
+/// sensor with h·|F| (0.38 N·m at h = 0.1 m, μ·Fz = 3.8 N), twenty times the offset's own
+/// moment; taking it out leaves the offset's sign.
+#[derive(Clone, Copy, Debug)]
+pub struct FollowTipMoment {
+    /// Sensor origin above the peg tip, metres.
+    pub sensor_height_m: f64,
+}
+
+impl Policy for FollowTipMoment {
+    fn act(&mut self, o: &Observation) -> usize {
+        use crate::observation::{FORCE_SCALE_N, MOMENT_SCALE_NM};
+        let k = (self.sensor_height_m * FORCE_SCALE_N / MOMENT_SCALE_NM) as f32;
+        // r × F = (h·Fy, −h·Fx, 0) in the scaled units of the state.
+        let (mx, my) = (o[3] - k * o[1], o[4] + k * o[0]);
+        FollowMoment.act(&[o[0], o[1], o[2], mx, my, o[5], o[6]])
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
