@@ -1,0 +1,266 @@
+//! tenon's Zenoh sessions, in one place: how a process opens its session (peer mode, no
+//! multicast scouting, fast reconnects), and the few typed operations every service uses
+//! (publish a protocol message reliably, fetch the newest value of a key from its queryable,
+//! wait until a publisher has a subscriber). Everything else of zenoh is re-exported as is.
+//!
+//! Peers need no router: the learner listens, actors connect (STACK.md). All calls here are
+//! synchronous (`zenoh::Wait`), so callers need no async runtime of their own.
+
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+pub use zenoh;
+pub use zenoh::Session;
+
+/// What can go wrong opening or using a session.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("bad endpoint {endpoint:?}: expected tcp/<ip>:<port> or unixsock-stream/<path>")]
+    BadEndpoint { endpoint: String },
+    #[error("zenoh configuration {key}: {why}")]
+    Config { key: &'static str, why: String },
+    #[error("opening the zenoh session: {0}")]
+    Open(String),
+    #[error("zenoh {what}: {why}")]
+    Zenoh { what: &'static str, why: String },
+    #[error(transparent)]
+    Codec(#[from] protocol::codec::CodecError),
+    #[error("timed out after {0:?} waiting for {1}")]
+    Timeout(Duration, &'static str),
+}
+
+fn zerr(what: &'static str) -> impl FnOnce(zenoh::Error) -> BusError {
+    move |e| BusError::Zenoh {
+        what,
+        why: e.to_string(),
+    }
+}
+
+/// Checks an endpoint's shape before zenoh sees it, so a typo is a clear error.
+pub fn check_endpoint(endpoint: &str) -> Result<(), BusError> {
+    let bad = || BusError::BadEndpoint {
+        endpoint: endpoint.to_string(),
+    };
+    if let Some(addr) = endpoint.strip_prefix("tcp/") {
+        addr.parse::<std::net::SocketAddr>().map_err(|_| bad())?;
+        Ok(())
+    } else if let Some(path) = endpoint.strip_prefix("unixsock-stream/") {
+        if path.is_empty() { Err(bad()) } else { Ok(()) }
+    } else {
+        Err(bad())
+    }
+}
+
+/// How a process joins: endpoints it listens on and endpoints it connects to.
+#[derive(Clone, Debug, Default)]
+pub struct Endpoints {
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+}
+
+impl Endpoints {
+    pub fn listen(endpoint: &str) -> Self {
+        Self {
+            listen: vec![endpoint.to_string()],
+            connect: Vec::new(),
+        }
+    }
+
+    pub fn connect(endpoint: &str) -> Self {
+        Self {
+            listen: Vec::new(),
+            connect: vec![endpoint.to_string()],
+        }
+    }
+}
+
+/// Opens a peer session on these endpoints: multicast scouting off (these machines have none,
+/// and parallel tests must not find each other), reconnects every 100–200 ms instead of the
+/// default back-off (3.5 s measured), short open timeouts so a teardown never hangs.
+pub fn open(endpoints: &Endpoints) -> Result<Session, BusError> {
+    for e in endpoints.listen.iter().chain(&endpoints.connect) {
+        check_endpoint(e)?;
+    }
+    let mut config = zenoh::Config::default();
+    let mut set = |key: &'static str, value: String| {
+        config
+            .insert_json5(key, &value)
+            .map_err(|e| BusError::Config {
+                key,
+                why: e.to_string(),
+            })
+    };
+    set("mode", "\"peer\"".into())?;
+    set("scouting/multicast/enabled", "false".into())?;
+    set(
+        "listen/endpoints",
+        serde_json::to_string(&endpoints.listen).unwrap_or_default(),
+    )?;
+    set(
+        "connect/endpoints",
+        serde_json::to_string(&endpoints.connect).unwrap_or_default(),
+    )?;
+    set(
+        "connect/retry",
+        "{period_init_ms: 100, period_max_ms: 200, period_increase_factor: 2}".into(),
+    )?;
+    set("transport/unicast/open_timeout", "2000".into())?;
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| BusError::Open(e.to_string()))
+}
+
+/// A free TCP port on the loopback, as an endpoint (bind port 0, read it, release it).
+pub fn free_loopback_endpoint() -> Result<String, BusError> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").map_err(|e| BusError::Open(e.to_string()))?;
+    let port = l
+        .local_addr()
+        .map_err(|e| BusError::Open(e.to_string()))?
+        .port();
+    Ok(format!("tcp/127.0.0.1:{port}"))
+}
+
+/// A publisher that never drops: congestion control `Block` (zenoh's default for put drops
+/// under load, which would lose experience).
+pub fn reliable_publisher(
+    session: &Session,
+    key: String,
+) -> Result<zenoh::pubsub::Publisher<'static>, BusError> {
+    session
+        .declare_publisher(key)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(zerr("declaring a publisher"))
+}
+
+/// Encodes with the protocol codec and publishes.
+pub fn put_bin<T: Serialize>(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    value: &T,
+) -> Result<usize, BusError> {
+    let bytes = protocol::codec::encode(value)?;
+    let n = bytes.len();
+    publisher.put(bytes).wait().map_err(zerr("publishing"))?;
+    Ok(n)
+}
+
+/// Publishes JSON (metrics: any zenoh client can read them).
+pub fn put_json<T: Serialize>(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    value: &T,
+) -> Result<(), BusError> {
+    let bytes = protocol::codec::to_json(value)?;
+    publisher.put(bytes).wait().map_err(zerr("publishing"))
+}
+
+/// Asks a key's queryable for its value and decodes the first reply that decodes; `None` when
+/// nobody answered within `timeout`.
+pub fn get_bin<T: DeserializeOwned>(
+    session: &Session,
+    key: &str,
+    timeout: Duration,
+) -> Result<Option<T>, BusError> {
+    let replies = session
+        .get(key)
+        .timeout(timeout)
+        .wait()
+        .map_err(zerr("querying"))?;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            match protocol::codec::decode::<T>(&sample.payload().to_bytes()) {
+                Ok(v) => return Ok(Some(v)),
+                Err(e) => tracing::warn!(key, error = %e, "undecodable reply ignored"),
+            }
+        }
+    }
+    Ok(None)
+}
+
+/// Polls until the publisher has at least one matching subscriber (declarations propagate
+/// asynchronously; STACK.md: poll, don't sleep a fixed time).
+pub fn wait_matching(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    timeout: Duration,
+) -> Result<(), BusError> {
+    let start = Instant::now();
+    loop {
+        let status = publisher
+            .matching_status()
+            .wait()
+            .map_err(zerr("matching status"))?;
+        if status.matching() {
+            return Ok(());
+        }
+        if start.elapsed() > timeout {
+            return Err(BusError::Timeout(timeout, "a matching subscriber"));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn endpoints_are_checked_before_zenoh_sees_them() {
+        assert!(check_endpoint("tcp/127.0.0.1:7447").is_ok());
+        assert!(check_endpoint("tcp/[::1]:7447").is_ok());
+        assert!(check_endpoint("unixsock-stream//tmp/x.sock").is_ok());
+        for bad in ["", "127.0.0.1:7447", "tcp/localhost", "tcp/1.2.3.4", "udp/1.2.3.4:1", "unixsock-stream/"] {
+            assert!(check_endpoint(bad).is_err(), "{bad} accepted");
+        }
+        assert!(matches!(
+            open(&Endpoints::connect("tcp/nonsense")),
+            Err(BusError::BadEndpoint { .. })
+        ));
+    }
+
+    #[test]
+    fn publish_subscribe_and_query_on_loopback() {
+        let ep = free_loopback_endpoint().expect("port");
+        let a = open(&Endpoints::listen(&ep)).expect("listener");
+        let b = open(&Endpoints::connect(&ep)).expect("connector");
+        let sub = b
+            .declare_subscriber("tenon/test/x")
+            .wait()
+            .expect("subscriber");
+        let p = reliable_publisher(&a, "tenon/test/x".into()).expect("publisher");
+        wait_matching(&p, Duration::from_secs(10)).expect("matching");
+        put_bin(&p, &vec![1u32, 2, 3]).expect("put");
+        let s = sub
+            .recv_timeout(Duration::from_secs(10))
+            .expect("recv")
+            .expect("a sample");
+        let v: Vec<u32> = protocol::codec::decode(&s.payload().to_bytes()).expect("decode");
+        assert_eq!(v, vec![1, 2, 3]);
+
+        let bytes = protocol::codec::encode(&42u64).expect("encode");
+        let _q = a
+            .declare_queryable("tenon/test/latest")
+            .callback(move |q| {
+                let _ = q.reply(q.key_expr().clone(), bytes.clone()).wait();
+            })
+            .wait()
+            .expect("queryable");
+        let start = Instant::now();
+        let got = loop {
+            if let Some(v) = get_bin::<u64>(&b, "tenon/test/latest", Duration::from_millis(500))
+                .expect("get")
+            {
+                break v;
+            }
+            assert!(start.elapsed() < Duration::from_secs(10), "no reply");
+        };
+        assert_eq!(got, 42);
+        // Nobody serves this key: None, not a hang.
+        assert_eq!(
+            get_bin::<u64>(&b, "tenon/test/nobody", Duration::from_millis(200)).expect("get"),
+            None
+        );
+    }
+}
