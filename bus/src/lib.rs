@@ -116,7 +116,8 @@ pub fn open(endpoints: &Endpoints) -> Result<Session, BusError> {
 
 /// A free TCP port on the loopback, as an endpoint (bind port 0, read it, release it).
 pub fn free_loopback_endpoint() -> Result<String, BusError> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").map_err(|e| BusError::Open(e.to_string()))?;
+    let l =
+        std::net::TcpListener::bind("127.0.0.1:0").map_err(|e| BusError::Open(e.to_string()))?;
     let port = l
         .local_addr()
         .map_err(|e| BusError::Open(e.to_string()))?
@@ -180,6 +181,26 @@ pub fn get_bin<T: DeserializeOwned>(
     Ok(None)
 }
 
+/// Asks a key's queryable for its value: the first reply's bytes, `None` when nobody answered
+/// within `timeout`.
+pub fn get_raw(
+    session: &Session,
+    key: &str,
+    timeout: Duration,
+) -> Result<Option<Vec<u8>>, BusError> {
+    let replies = session
+        .get(key)
+        .timeout(timeout)
+        .wait()
+        .map_err(zerr("querying"))?;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            return Ok(Some(sample.payload().to_bytes().into_owned()));
+        }
+    }
+    Ok(None)
+}
+
 /// Polls until the publisher has at least one matching subscriber (declarations propagate
 /// asynchronously; STACK.md: poll, don't sleep a fixed time).
 pub fn wait_matching(
@@ -211,7 +232,14 @@ mod tests {
         assert!(check_endpoint("tcp/127.0.0.1:7447").is_ok());
         assert!(check_endpoint("tcp/[::1]:7447").is_ok());
         assert!(check_endpoint("unixsock-stream//tmp/x.sock").is_ok());
-        for bad in ["", "127.0.0.1:7447", "tcp/localhost", "tcp/1.2.3.4", "udp/1.2.3.4:1", "unixsock-stream/"] {
+        for bad in [
+            "",
+            "127.0.0.1:7447",
+            "tcp/localhost",
+            "tcp/1.2.3.4",
+            "udp/1.2.3.4:1",
+            "unixsock-stream/",
+        ] {
             assert!(check_endpoint(bad).is_err(), "{bad} accepted");
         }
         assert!(matches!(
@@ -249,8 +277,8 @@ mod tests {
             .expect("queryable");
         let start = Instant::now();
         let got = loop {
-            if let Some(v) = get_bin::<u64>(&b, "tenon/test/latest", Duration::from_millis(500))
-                .expect("get")
+            if let Some(v) =
+                get_bin::<u64>(&b, "tenon/test/latest", Duration::from_millis(500)).expect("get")
             {
                 break v;
             }

@@ -13,17 +13,18 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use actor::{EpsilonGreedy, EpsilonSchedule, chunk_episode};
+use actor::curriculum::{STAGE_NAMES, Stage, curriculum};
+use actor::{EpsilonGreedy, chunk_episode};
 use anyhow::{Context, Result, bail};
 use learner::replay::{RateLimiter, ReplayConfig, ReplayPool, SequenceSpec, StartState};
 use learner::update::{QLearner, UpdateConfig};
+use protocol::Skill;
 use protocol::rng::SplitMix64;
 use protocol::wire::NetworkShape;
-use protocol::{PegPreset, Scenario, Skill};
 use serde::Serialize;
 use sim_robot::{SimConfig, SimRobot};
 use skills::network::QNetwork;
-use skills::{EpisodeOutcome, SkillSpec, run_episode};
+use skills::{EpisodeOutcome, run_episode};
 
 /// The options of one run.
 #[derive(Clone, Debug)]
@@ -43,60 +44,6 @@ pub struct TrainOptions {
     pub stages: Vec<String>,
     /// Rotation step Rd of the insertion's rotating actions, degrees (left open by the paper).
     pub rotation_step_deg: f64,
-}
-
-/// The paper's three Table II cases: (peg, plate tilt).
-const CASES: [(PegPreset, f64); 3] = [
-    (PegPreset::S1, 0.0),
-    (PegPreset::S1, 0.0),
-    (PegPreset::S2, 1.6),
-];
-
-struct Stage {
-    name: &'static str,
-    spec: SkillSpec,
-    schedule: EpsilonSchedule,
-    /// Which Table II cases the stage draws from.
-    cases: &'static [usize],
-    d0_m: f64,
-}
-
-fn curriculum() -> Vec<Stage> {
-    vec![
-        Stage {
-            name: "search-1mm",
-            spec: SkillSpec::search(1e-3),
-            schedule: EpsilonSchedule::paper(),
-            cases: &[0, 2],
-            d0_m: 1e-3,
-        },
-        Stage {
-            name: "search-3mm",
-            spec: SkillSpec::search(3e-3),
-            schedule: EpsilonSchedule::later_stage(),
-            cases: &[1],
-            d0_m: 3e-3,
-        },
-        Stage {
-            name: "insertion",
-            spec: SkillSpec::insertion(),
-            schedule: EpsilonSchedule::paper(),
-            cases: &[0, 1, 2],
-            d0_m: 0.0,
-        },
-    ]
-}
-
-fn scenario(stage: &Stage, rng: &mut SplitMix64) -> Scenario {
-    let case = stage.cases[rng.below(stage.cases.len())];
-    let (peg, tilt_deg) = CASES[case];
-    let axis = rng.uniform() * std::f64::consts::TAU;
-    let seed = rng.next_u64();
-    match stage.spec.skill {
-        Skill::Search => Scenario::search(peg, stage.d0_m, rng.below(16) as u8, seed)
-            .with_tilt(tilt_deg.to_radians(), axis),
-        Skill::Insertion => Scenario::insertion(peg, tilt_deg.to_radians(), axis, seed),
-    }
 }
 
 #[derive(Serialize)]
@@ -144,7 +91,7 @@ fn evaluate(
     let mut policy = EpsilonGreedy::new(net.clone(), 0.0, rng.next_u64(), 40);
     let (mut ok, mut time) = (0usize, 0.0);
     for _ in 0..episodes {
-        let sc = scenario(stage, rng);
+        let sc = stage.scenario(rng);
         let rec = run_episode(robot, &stage.spec, &mut policy, &sc)?;
         if rec.outcome == EpisodeOutcome::Success {
             ok += 1;
@@ -176,9 +123,8 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     let mut robot = SimRobot::new(opts.sim.clone())?;
     let mut summaries = Vec::new();
     let mut search_weights: Option<Vec<f32>> = None;
-    let mut all = curriculum();
-    for s in all.iter_mut().filter(|s| s.spec.skill == Skill::Insertion) {
-        s.spec.rotation_rad = opts.rotation_step_deg.to_radians();
+    let all = curriculum(opts.rotation_step_deg.to_radians());
+    for s in &all {
         s.spec.validate()?;
     }
     let stages: Vec<Stage> = all
@@ -186,7 +132,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         .filter(|s| opts.stages.is_empty() || opts.stages.iter().any(|n| n == s.name))
         .collect();
     if stages.is_empty() {
-        bail!("no stage selected: choose from search-1mm, search-3mm, insertion");
+        bail!("no stage selected: choose from {STAGE_NAMES}");
     }
     for stage in &stages {
         let stage_start = Instant::now();
@@ -222,7 +168,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         for ep in 0..opts.episodes {
             let eps = stage.schedule.epsilon(ep as u64);
             policy.update(QNetwork::from_flat(shape, &learner.params)?, eps);
-            let sc = scenario(stage, &mut rng);
+            let sc = stage.scenario(&mut rng);
             let rec = run_episode(&mut robot, &stage.spec, &mut policy, &sc)?;
             let success = rec.outcome == EpisodeOutcome::Success;
             let chunks = chunk_episode(

@@ -17,4 +17,5 @@
 pub mod bench;
 pub mod recurrent;
 pub mod replay;
+pub mod service;
 pub mod update;

@@ -368,6 +368,11 @@ impl Keys {
         format!("{}/weights/{skill}", self.prefix)
     }
 
+    /// All skills' weights.
+    pub fn weights_all(&self) -> String {
+        format!("{}/weights/*", self.prefix)
+    }
+
     pub fn metrics_episode(&self) -> String {
         format!("{}/metrics/episode", self.prefix)
     }

@@ -39,7 +39,11 @@ fn main() {
             t.tip_in_plate.x * 1e3,
             t.tip_in_plate.y * 1e3,
             t.tip_in_plate.z * 1e3,
-            o[0], o[1], o[2], o[3], o[4]
+            o[0],
+            o[1],
+            o[2],
+            o[3],
+            o[4]
         );
         if res.outcome.is_some() {
             println!("{:?}", res.outcome);

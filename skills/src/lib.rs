@@ -35,4 +35,4 @@ pub use episode::{
 pub use observation::{
     FORCE_SCALE_N, MOMENT_SCALE_NM, OBSERVATION_DIM, Observation, grid_round, observe,
 };
-pub use spec::{Skill, SkillError, SkillSpec};
+pub use spec::{EpsilonSchedule, Skill, SkillError, SkillSpec};

@@ -145,3 +145,37 @@ impl SkillSpec {
         Ok(c)
     }
 }
+
+/// The paper's exploration schedule: ε starts at 1.0 (a later stage, trained from the earlier
+/// stage's weights, at 0.5), falls by 0.005 per episode, and never goes below 0.1. Episodes
+/// are counted over all actors of the stage (the learner owns the count).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpsilonSchedule {
+    pub start: f64,
+    pub decay_per_episode: f64,
+    pub floor: f64,
+}
+
+impl EpsilonSchedule {
+    /// The first stage: 1.0, −0.005 per episode, floor 0.1.
+    pub fn paper() -> Self {
+        Self {
+            start: 1.0,
+            decay_per_episode: 0.005,
+            floor: 0.1,
+        }
+    }
+
+    /// A later stage (search at d0 = 3 mm after 1 mm): starts at 0.5.
+    pub fn later_stage() -> Self {
+        Self {
+            start: 0.5,
+            ..Self::paper()
+        }
+    }
+
+    /// ε after `episodes` episodes of the stage.
+    pub fn epsilon(&self, episodes: u64) -> f64 {
+        (self.start - self.decay_per_episode * episodes as f64).max(self.floor)
+    }
+}

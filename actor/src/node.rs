@@ -1,0 +1,294 @@
+//! One robot's actor over Zenoh (Algorithm 1 as a process): it follows the learner's
+//! `control` (stage, ε, stop) and `weights`, runs episodes on its robot, and publishes their
+//! experience chunks (reliably: congestion control Block) and episode metrics. Its liveliness
+//! token `alive/actor/<id>` tells the learner it is there.
+//!
+//! The newest weights are taken at each episode's start (Algorithm 1); a late joiner asks the
+//! learner's queryables for the newest weights and control instead of waiting for the next
+//! publication. The stop signal, or the caller's stop flag, ends the loop after the current
+//! episode, whose chunks are all published first.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use bus::zenoh::Wait;
+use bus::zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use bus::zenoh::pubsub::Subscriber;
+use bus::zenoh::sample::Sample;
+use bus::{BusError, Session};
+use protocol::codec;
+use protocol::rng::SplitMix64;
+use protocol::wire::{Control, EpisodeMetrics, Keys, SCHEMA_VERSION, WeightsMessage};
+use protocol::{Robot, RobotError};
+use skills::network::QNetwork;
+use skills::{EpisodeError, EpisodeOutcome, run_episode};
+
+use crate::curriculum::{STAGE_NAMES, stage};
+use crate::{ChunkError, EpsilonGreedy, chunk_episode};
+
+/// How one actor runs.
+#[derive(Clone, Debug)]
+pub struct NodeConfig {
+    pub run: String,
+    /// This actor's id (its experience key and liveliness token).
+    pub actor: String,
+    pub seed: u64,
+    /// Steps per experience chunk.
+    pub chunk_len: usize,
+    /// The insertion's rotation step Rd, radians.
+    pub rotation_step_rad: f64,
+    /// How long to wait for a learner before giving up.
+    pub wait_for_learner: Duration,
+    /// Stop after this many episodes of this actor (None: until the learner says stop).
+    pub max_episodes: Option<u64>,
+}
+
+impl NodeConfig {
+    pub fn new(run: &str, actor: &str, seed: u64) -> Self {
+        Self {
+            run: run.to_string(),
+            actor: actor.to_string(),
+            seed,
+            chunk_len: 40,
+            rotation_step_rad: 0.2f64.to_radians(),
+            wait_for_learner: Duration::from_secs(30),
+            max_episodes: None,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("bad run or actor name: {0}")]
+    Wire(#[from] protocol::wire::WireError),
+    #[error("no learner answered within {0:?} (is `tenon learner` running on that endpoint?)")]
+    NoLearner(Duration),
+    #[error("the learner names stage {0:?}, which this actor does not know ({STAGE_NAMES})")]
+    UnknownStage(String),
+    #[error("robot: {0}")]
+    Robot(#[from] RobotError),
+    #[error("episode: {0}")]
+    Episode(#[from] EpisodeError),
+    #[error("chunking: {0}")]
+    Chunk(#[from] ChunkError),
+}
+
+/// What an actor did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ActorReport {
+    pub episodes: u64,
+    pub successes: u64,
+    pub chunks: u64,
+    /// Weight messages that failed validation or did not fit, ignored.
+    pub bad_weights: u64,
+}
+
+type Fifo = Subscriber<FifoChannelHandler<Sample>>;
+
+/// The newest valid control and weights seen.
+struct Follow {
+    control: Option<Control>,
+    weights: Option<(u64, protocol::Skill, QNetwork)>,
+    bad_weights: u64,
+}
+
+impl Follow {
+    fn take_control(&mut self, bytes: &[u8]) {
+        match codec::decode::<Control>(bytes)
+            .map_err(|e| e.to_string())
+            .and_then(|c| {
+                c.validate().map_err(|e| e.to_string())?;
+                Ok(c)
+            }) {
+            Ok(c) => self.control = Some(c),
+            Err(e) => tracing::warn!(error = %e, "control message ignored"),
+        }
+    }
+
+    fn take_weights(&mut self, bytes: &[u8]) {
+        let msg = match codec::decode::<WeightsMessage>(bytes) {
+            Ok(m) => m,
+            Err(e) => {
+                self.bad_weights += 1;
+                tracing::warn!(error = %e, "undecodable weights ignored");
+                return;
+            }
+        };
+        if let Err(e) = msg.validate() {
+            self.bad_weights += 1;
+            tracing::warn!(error = %e, "invalid weights ignored");
+            return;
+        }
+        if self
+            .weights
+            .as_ref()
+            .is_some_and(|(v, skill, _)| *skill == msg.skill && *v >= msg.version)
+        {
+            return;
+        }
+        match QNetwork::from_safetensors(msg.shape, &msg.safetensors) {
+            Ok(net) => self.weights = Some((msg.version, msg.skill, net)),
+            Err(e) => {
+                self.bad_weights += 1;
+                tracing::warn!(error = %e, "weights that do not load ignored");
+            }
+        }
+    }
+
+    fn drain(&mut self, control: &Fifo, weights: &Fifo) {
+        while let Ok(Some(s)) = control.try_recv() {
+            self.take_control(&s.payload().to_bytes());
+        }
+        while let Ok(Some(s)) = weights.try_recv() {
+            self.take_weights(&s.payload().to_bytes());
+        }
+    }
+}
+
+fn zerr(what: &'static str) -> impl FnOnce(bus::zenoh::Error) -> BusError {
+    move |e| BusError::Zenoh {
+        what,
+        why: e.to_string(),
+    }
+}
+
+/// Episode ids start from the wall clock in microseconds, so an actor restarted under the
+/// same id never repeats an id the learner has seen (it would refuse them as stale).
+fn first_episode_id() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+/// Runs episodes on `robot` until the learner's stop, `stop`, or `max_episodes`.
+pub fn run_actor<R: Robot + ?Sized>(
+    session: &Session,
+    robot: &mut R,
+    config: &NodeConfig,
+    stop: &AtomicBool,
+) -> Result<ActorReport, NodeError> {
+    let keys = Keys::new(&config.run)?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive_actor(&config.actor)?)
+        .wait()
+        .map_err(zerr("declaring the actor's token"))?;
+    let experience = bus::reliable_publisher(session, keys.experience(&config.actor)?)?;
+    let metrics = bus::reliable_publisher(session, keys.metrics_episode())?;
+    let control_sub = session
+        .declare_subscriber(keys.control())
+        .with(FifoChannel::new(256))
+        .wait()
+        .map_err(zerr("declaring the control subscriber"))?;
+    let weights_sub = session
+        .declare_subscriber(keys.weights_all())
+        .with(FifoChannel::new(64))
+        .wait()
+        .map_err(zerr("declaring the weights subscriber"))?;
+    let mut follow = Follow {
+        control: None,
+        weights: None,
+        bad_weights: 0,
+    };
+    // A late joiner asks for what it missed.
+    let start = Instant::now();
+    while follow.control.is_none() {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(ActorReport::default());
+        }
+        if start.elapsed() > config.wait_for_learner {
+            return Err(NodeError::NoLearner(config.wait_for_learner));
+        }
+        follow.drain(&control_sub, &weights_sub);
+        if follow.control.is_none()
+            && let Some(bytes) = bus::get_raw(session, &keys.control(), Duration::from_millis(300))?
+        {
+            follow.take_control(&bytes);
+        }
+    }
+    let mut rng = SplitMix64::new(config.seed, 0xac70);
+    let mut report = ActorReport::default();
+    let mut episode_id = first_episode_id();
+    let mut policy: Option<EpsilonGreedy> = None;
+    loop {
+        follow.drain(&control_sub, &weights_sub);
+        let Some(control) = follow.control.clone() else {
+            break;
+        };
+        if control.stop || stop.load(Ordering::Relaxed) {
+            break;
+        }
+        if config.max_episodes.is_some_and(|m| report.episodes >= m) {
+            break;
+        }
+        let st = stage(&control.stage, config.rotation_step_rad)
+            .ok_or_else(|| NodeError::UnknownStage(control.stage.clone()))?;
+        let have_weights = follow.weights.as_ref().is_some_and(|(_, skill, n)| {
+            *skill == control.skill && n.shape().actions as usize == st.spec.actions()
+        });
+        if !have_weights {
+            follow.weights = None;
+            if let Some(bytes) = bus::get_raw(
+                session,
+                &keys.weights(control.skill),
+                Duration::from_millis(300),
+            )? {
+                follow.take_weights(&bytes);
+            }
+            if start.elapsed() > config.wait_for_learner && follow.weights.is_none() {
+                return Err(NodeError::NoLearner(config.wait_for_learner));
+            }
+            continue;
+        }
+        let Some((version, _, net)) = follow.weights.clone() else {
+            continue;
+        };
+        let p = policy.get_or_insert_with(|| {
+            EpsilonGreedy::new(
+                net.clone(),
+                control.epsilon as f64,
+                rng.next_u64(),
+                config.chunk_len,
+            )
+        });
+        p.update(net, control.epsilon as f64);
+        let scenario = st.scenario(&mut rng);
+        let rec = run_episode(robot, &st.spec, p, &scenario)?;
+        let chunks = chunk_episode(
+            &rec,
+            p.chunk_states(),
+            &config.actor,
+            episode_id,
+            version,
+            config.chunk_len,
+        )?;
+        for c in &chunks {
+            bus::put_bin(&experience, c)?;
+            report.chunks += 1;
+        }
+        let success = rec.outcome == EpisodeOutcome::Success;
+        let m = EpisodeMetrics {
+            schema: SCHEMA_VERSION,
+            actor: config.actor.clone(),
+            episode: episode_id,
+            skill: control.skill,
+            stage: control.stage.clone(),
+            epsilon: control.epsilon,
+            steps: rec.steps.len() as u32,
+            reward: rec.reward,
+            success,
+            duration_s: rec.duration_s,
+            weight_version: version,
+            greedy: control.epsilon == 0.0,
+        };
+        bus::put_json(&metrics, &m)?;
+        report.episodes += 1;
+        report.successes += success as u64;
+        episode_id += 1;
+    }
+    report.bad_weights = follow.bad_weights;
+    Ok(report)
+}

@@ -1,0 +1,489 @@
+//! The learner as a Zenoh service (Algorithm 2 over the network): experience in, weights,
+//! control and metrics out.
+//!
+//! - `experience/*`: every payload is decoded with the protocol codec (size-limited, whole
+//!   input) and handed to the [`ReplayPool`], which validates it; what fails either is counted
+//!   by reason and logged, never a panic.
+//! - `weights/<skill>`: published every `publish_every` updates, and the newest served on a
+//!   queryable so that a late-joining actor need not wait for the next publication.
+//! - `control`: the stage, ε from the paper's schedule counted over the episodes of all actors,
+//!   and stop (the paper's termination signal); republished on change and every metrics period,
+//!   and served on a queryable.
+//! - `metrics/learner`: JSON every metrics period.
+//! - `alive/actor/*`: the actors in view, from their liveliness tokens; `alive/learner` is ours.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use bus::zenoh::Wait;
+use bus::zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use bus::zenoh::liveliness::LivelinessToken;
+use bus::zenoh::pubsub::{Publisher, Subscriber};
+use bus::zenoh::query::Queryable;
+use bus::zenoh::sample::{Sample, SampleKind};
+use bus::{BusError, Session};
+use protocol::rng::SplitMix64;
+use protocol::wire::{
+    Control, ExperienceChunk, Keys, LearnerMetrics, NetworkShape, SCHEMA_VERSION, WeightsMessage,
+};
+use protocol::{Skill, codec};
+use skills::EpsilonSchedule;
+use skills::network::QNetwork;
+
+use crate::replay::{RateLimiter, Rejection, ReplayConfig, ReplayPool, SequenceSpec, StartState};
+use crate::update::{QLearner, UpdateConfig};
+
+/// Every knob of the service.
+#[derive(Clone, Debug)]
+pub struct ServiceConfig {
+    /// The run's name: keys live under `tenon/<run>/`.
+    pub run: String,
+    pub skill: Skill,
+    /// The curriculum stage, passed to the actors in `control`.
+    pub stage: String,
+    pub shape: NetworkShape,
+    pub schedule: EpsilonSchedule,
+    pub replay: ReplayConfig,
+    pub update: UpdateConfig,
+    /// Sequences per minibatch (P_batch).
+    pub batch: usize,
+    pub sequence: SequenceSpec,
+    /// Updates allowed per inserted episode (Reverb's samples per insert): results do not
+    /// depend on how fast the actors run.
+    pub updates_per_episode: f64,
+    /// Updates between weight publications.
+    pub publish_every: u64,
+    pub metrics_period: Duration,
+    /// Stop (send the termination signal) after this many episodes of all actors.
+    pub max_episodes: Option<u64>,
+    pub seed: u64,
+}
+
+impl ServiceConfig {
+    /// The paper's defaults for a skill: P_batch 64, whole-episode sequences, 16 updates per
+    /// episode, weights after every episode's worth of updates.
+    pub fn paper(run: &str, skill: Skill, stage: &str) -> Self {
+        Self {
+            run: run.to_string(),
+            skill,
+            stage: stage.to_string(),
+            shape: NetworkShape::paper(skill),
+            schedule: EpsilonSchedule::paper(),
+            replay: ReplayConfig::default(),
+            update: UpdateConfig::default(),
+            batch: 64,
+            sequence: SequenceSpec {
+                burn_in: 0,
+                length: None,
+                start: StartState::Zero,
+            },
+            updates_per_episode: 16.0,
+            publish_every: 16,
+            metrics_period: Duration::from_millis(500),
+            max_episodes: None,
+            seed: 1,
+        }
+    }
+}
+
+/// What stops the service from starting or running.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("bad run or actor name: {0}")]
+    Wire(#[from] protocol::wire::WireError),
+    #[error("the initial weights do not fit the {0:?} network")]
+    Weights(NetworkShape),
+    #[error("network: {0}")]
+    Network(#[from] skills::network::NetworkError),
+    #[error("configuration: {0}")]
+    Config(String),
+}
+
+/// Experience payloads refused, by reason.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Refusals {
+    /// Payloads the codec could not decode (garbage, truncated, oversize, trailing bytes).
+    pub undecodable: u64,
+    /// Chunks the pool refused, by reason.
+    pub by_pool: BTreeMap<String, u64>,
+}
+
+impl Refusals {
+    pub fn total(&self) -> u64 {
+        self.undecodable + self.by_pool.values().sum::<u64>()
+    }
+}
+
+type Fifo = Subscriber<FifoChannelHandler<Sample>>;
+
+/// The running learner.
+pub struct LearnerService {
+    config: ServiceConfig,
+    keys: Keys,
+    learner: QLearner,
+    pool: ReplayPool,
+    limiter: RateLimiter,
+    rng: SplitMix64,
+    experience: Fifo,
+    alive: Fifo,
+    weights_pub: Publisher<'static>,
+    control_pub: Publisher<'static>,
+    metrics_pub: Publisher<'static>,
+    latest_weights: Arc<Mutex<Option<Vec<u8>>>>,
+    latest_control: Arc<Mutex<Option<Vec<u8>>>>,
+    _weights_queryable: Queryable<()>,
+    _control_queryable: Queryable<()>,
+    _token: LivelinessToken,
+    actors: BTreeSet<String>,
+    refusals: Refusals,
+    received: u64,
+    version: u64,
+    last_control: Option<Control>,
+    stopping: bool,
+    last_metrics: Instant,
+    last_loss: f64,
+    last_q: f64,
+    started: Instant,
+}
+
+fn serve_latest(
+    session: &Session,
+    key: String,
+    latest: Arc<Mutex<Option<Vec<u8>>>>,
+) -> Result<Queryable<()>, BusError> {
+    session
+        .declare_queryable(key)
+        .callback(move |query| {
+            let bytes = latest.lock().ok().and_then(|g| g.clone());
+            if let Some(bytes) = bytes
+                && let Err(e) = query.reply(query.key_expr().clone(), bytes).wait()
+            {
+                tracing::warn!(error = %e, "reply to a query failed");
+            }
+        })
+        .wait()
+        .map_err(|e| BusError::Zenoh {
+            what: "declaring a queryable",
+            why: e.to_string(),
+        })
+}
+
+fn zerr(what: &'static str) -> impl FnOnce(bus::zenoh::Error) -> BusError {
+    move |e| BusError::Zenoh {
+        what,
+        why: e.to_string(),
+    }
+}
+
+impl LearnerService {
+    /// Declares everything and publishes the initial weights and control.
+    pub fn start(
+        session: &Session,
+        config: ServiceConfig,
+        init: Vec<f32>,
+    ) -> Result<Self, ServiceError> {
+        if config.batch == 0 || config.publish_every == 0 {
+            return Err(ServiceError::Config(
+                "batch and publish_every must be at least 1".into(),
+            ));
+        }
+        if !(config.updates_per_episode.is_finite() && config.updates_per_episode >= 0.0) {
+            return Err(ServiceError::Config(
+                "updates_per_episode must be a finite number ≥ 0".into(),
+            ));
+        }
+        let keys = Keys::new(&config.run)?;
+        let shape = config.shape;
+        let learner = QLearner::new(shape, init, config.update.clone())
+            .ok_or(ServiceError::Weights(shape))?;
+        let experience = session
+            .declare_subscriber(keys.experience_all())
+            .with(FifoChannel::new(16_384))
+            .wait()
+            .map_err(zerr("declaring the experience subscriber"))?;
+        let alive = session
+            .liveliness()
+            .declare_subscriber(keys.alive_actors_all())
+            .history(true)
+            .with(FifoChannel::new(1024))
+            .wait()
+            .map_err(zerr("declaring the liveliness subscriber"))?;
+        let token = session
+            .liveliness()
+            .declare_token(keys.alive_learner())
+            .wait()
+            .map_err(zerr("declaring the learner's token"))?;
+        let latest_weights = Arc::new(Mutex::new(None));
+        let latest_control = Arc::new(Mutex::new(None));
+        let wq = serve_latest(session, keys.weights(config.skill), latest_weights.clone())?;
+        let cq = serve_latest(session, keys.control(), latest_control.clone())?;
+        let mut service = Self {
+            weights_pub: bus::reliable_publisher(session, keys.weights(config.skill))?,
+            control_pub: bus::reliable_publisher(session, keys.control())?,
+            metrics_pub: bus::reliable_publisher(session, keys.metrics_learner())?,
+            pool: ReplayPool::new(config.replay.clone(), config.skill, shape),
+            limiter: RateLimiter::new(config.updates_per_episode, 0.0),
+            rng: SplitMix64::new(config.seed, 0x1ea7),
+            learner,
+            keys,
+            experience,
+            alive,
+            latest_weights,
+            latest_control,
+            _weights_queryable: wq,
+            _control_queryable: cq,
+            _token: token,
+            actors: BTreeSet::new(),
+            refusals: Refusals::default(),
+            received: 0,
+            version: 0,
+            last_control: None,
+            stopping: false,
+            last_metrics: Instant::now(),
+            last_loss: 0.0,
+            last_q: 0.0,
+            started: Instant::now(),
+            config,
+        };
+        service.publish_weights()?;
+        service.publish_control(true)?;
+        Ok(service)
+    }
+
+    pub fn keys(&self) -> &Keys {
+        &self.keys
+    }
+
+    /// Actors in view (their liveliness tokens).
+    pub fn actors(&self) -> &BTreeSet<String> {
+        &self.actors
+    }
+
+    pub fn refusals(&self) -> &Refusals {
+        &self.refusals
+    }
+
+    /// Experience payloads received, good or bad.
+    pub fn received(&self) -> u64 {
+        self.received
+    }
+
+    pub fn pool(&self) -> &ReplayPool {
+        &self.pool
+    }
+
+    pub fn learner(&self) -> &QLearner {
+        &self.learner
+    }
+
+    /// Episodes of the stage completed in the pool, all actors together.
+    pub fn episodes(&self) -> u64 {
+        self.pool.inserted_episodes()
+    }
+
+    pub fn weight_version(&self) -> u64 {
+        self.version
+    }
+
+    /// The current weights as the acting network.
+    pub fn network(&self) -> Result<QNetwork, ServiceError> {
+        Ok(QNetwork::from_flat(
+            self.config.shape,
+            &self.learner.params,
+        )?)
+    }
+
+    /// Whether the termination signal has gone out.
+    pub fn stopping(&self) -> bool {
+        self.stopping
+    }
+
+    fn publish_weights(&mut self) -> Result<(), ServiceError> {
+        self.version += 1;
+        let net = self.network()?;
+        let msg = WeightsMessage::new(
+            self.config.skill,
+            self.version,
+            self.config.shape,
+            net.to_safetensors()?,
+        );
+        let bytes = codec::encode(&msg).map_err(BusError::from)?;
+        if let Ok(mut g) = self.latest_weights.lock() {
+            *g = Some(bytes.clone());
+        }
+        self.weights_pub
+            .put(bytes)
+            .wait()
+            .map_err(zerr("publishing weights"))?;
+        Ok(())
+    }
+
+    fn control(&self) -> Control {
+        let episodes = self.episodes();
+        Control {
+            schema: SCHEMA_VERSION,
+            skill: self.config.skill,
+            stage: self.config.stage.clone(),
+            epsilon: self.config.schedule.epsilon(episodes) as f32,
+            episodes,
+            stop: self.stopping,
+        }
+    }
+
+    fn publish_control(&mut self, force: bool) -> Result<(), ServiceError> {
+        let c = self.control();
+        if !force && self.last_control.as_ref() == Some(&c) {
+            return Ok(());
+        }
+        let bytes = codec::encode(&c).map_err(BusError::from)?;
+        if let Ok(mut g) = self.latest_control.lock() {
+            *g = Some(bytes.clone());
+        }
+        self.control_pub
+            .put(bytes)
+            .wait()
+            .map_err(zerr("publishing control"))?;
+        self.last_control = Some(c);
+        Ok(())
+    }
+
+    fn take_experience(&mut self, sample: Sample) {
+        self.received += 1;
+        let bytes = sample.payload().to_bytes();
+        match codec::decode::<ExperienceChunk>(&bytes) {
+            Err(e) => {
+                self.refusals.undecodable += 1;
+                tracing::warn!(key = %sample.key_expr(), error = %e, "undecodable experience refused");
+            }
+            Ok(chunk) => {
+                if let Err(why) = self.pool.insert(chunk) {
+                    *self.refusals.by_pool.entry(format!("{why:?}")).or_insert(0) += 1;
+                    if why != Rejection::Duplicate {
+                        tracing::warn!(key = %sample.key_expr(), ?why, "experience chunk refused");
+                    }
+                }
+            }
+        }
+    }
+
+    fn take_liveliness(&mut self, sample: Sample) {
+        let key = sample.key_expr().as_str();
+        let prefix = format!("{}/", self.keys.alive_actors_all().trim_end_matches("/*"));
+        let Some(id) = key.strip_prefix(&prefix) else {
+            return;
+        };
+        match sample.kind() {
+            SampleKind::Put => {
+                if self.actors.insert(id.to_string()) {
+                    tracing::info!(actor = id, "actor joined");
+                }
+            }
+            SampleKind::Delete => {
+                if self.actors.remove(id) {
+                    tracing::info!(actor = id, "actor left");
+                }
+            }
+        }
+    }
+
+    /// One turn of the loop: take what arrived (waiting up to `wait` when there is nothing to
+    /// do), train as the rate limiter allows, publish. Returns false once stopped.
+    pub fn poll(&mut self, wait: Duration) -> Result<bool, ServiceError> {
+        while let Ok(Some(s)) = self.alive.try_recv() {
+            self.take_liveliness(s);
+        }
+        let mut took = 0;
+        while took < 4096 {
+            match self.experience.try_recv() {
+                Ok(Some(s)) => {
+                    self.take_experience(s);
+                    took += 1;
+                }
+                _ => break,
+            }
+        }
+        let can_train =
+            self.pool.ready() && self.limiter.may_sample(1, self.pool.inserted_episodes());
+        if can_train && !self.stopping {
+            let batch = self
+                .pool
+                .sample(&self.config.sequence, self.config.batch, |n| {
+                    self.rng.below(n)
+                });
+            let stats = self.learner.update(&batch);
+            self.limiter.sampled(1);
+            self.last_loss = stats.loss as f64;
+            self.last_q = stats.mean_q as f64;
+            if self
+                .learner
+                .updates
+                .is_multiple_of(self.config.publish_every)
+            {
+                self.publish_weights()?;
+            }
+        } else if took == 0
+            && let Ok(Some(s)) = self.experience.recv_timeout(wait)
+        {
+            self.take_experience(s);
+        }
+        if let Some(max) = self.config.max_episodes
+            && self.episodes() >= max
+            && !self.stopping
+        {
+            self.stopping = true;
+            self.publish_weights()?;
+            tracing::info!(
+                episodes = self.episodes(),
+                "stage done: termination signal sent"
+            );
+        }
+        let periodic = self.last_metrics.elapsed() >= self.config.metrics_period;
+        self.publish_control(periodic)?;
+        if periodic {
+            self.publish_metrics()?;
+        }
+        Ok(!self.stopping)
+    }
+
+    fn publish_metrics(&mut self) -> Result<(), ServiceError> {
+        let t = self.started.elapsed().as_secs_f64().max(1e-9);
+        let m = LearnerMetrics {
+            schema: SCHEMA_VERSION,
+            skill: self.config.skill,
+            updates: self.learner.updates,
+            loss: self.last_loss,
+            mean_q: self.last_q,
+            replay_steps: self.pool.steps() as u64,
+            replay_episodes: self.pool.episodes() as u64,
+            inserts_per_s: self.pool.inserted_steps() as f64 / t,
+            samples_per_s: self.limiter.total_sampled() * self.config.batch as f64 / t,
+            weight_version: self.version,
+            rejected: self.refusals.total(),
+            actors: self.actors.len() as u32,
+        };
+        bus::put_json(&self.metrics_pub, &m)?;
+        self.last_metrics = Instant::now();
+        Ok(())
+    }
+
+    /// Sends the termination signal now (Ctrl-C, or the orchestrator ending a stage).
+    pub fn stop_actors(&mut self) -> Result<(), ServiceError> {
+        self.stopping = true;
+        self.publish_control(true)
+    }
+
+    /// Runs until the stage's episodes are done or `stop` is raised.
+    pub fn run(&mut self, stop: &AtomicBool) -> Result<(), ServiceError> {
+        while !stop.load(Ordering::Relaxed) {
+            if !self.poll(Duration::from_millis(5))? {
+                break;
+            }
+        }
+        self.stop_actors()?;
+        self.publish_metrics()
+    }
+}

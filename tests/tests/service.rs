@@ -1,0 +1,248 @@
+//! The learner service and actor nodes over loopback Zenoh, in one process (threads), each
+//! with its own session as separate processes would have.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use actor::node::{NodeConfig, run_actor};
+use bus::Endpoints;
+use learner::service::{LearnerService, ServiceConfig};
+use protocol::Skill;
+use protocol::rng::SplitMix64;
+use protocol::wire::NetworkShape;
+use sim_robot::{SimConfig, SimRobot};
+use skills::network::QNetwork;
+
+fn listener() -> (String, bus::Session) {
+    let ep = bus::free_loopback_endpoint().expect("free port");
+    let s = bus::open(&Endpoints::listen(&ep)).expect("learner session");
+    (ep, s)
+}
+
+fn service(session: &bus::Session, run: &str, max_episodes: Option<u64>) -> LearnerService {
+    let mut cfg = ServiceConfig::paper(run, Skill::Search, "search-1mm");
+    cfg.replay.min_episodes = 2;
+    cfg.batch = 4;
+    cfg.updates_per_episode = 2.0;
+    cfg.publish_every = 2;
+    cfg.max_episodes = max_episodes;
+    let init = QNetwork::random(NetworkShape::paper(Skill::Search), 3)
+        .expect("net")
+        .to_flat();
+    LearnerService::start(session, cfg, init).expect("service")
+}
+
+/// Polls the service until `done` or the deadline; panics with `what` at the deadline.
+fn poll_until(svc: &mut LearnerService, what: &str, mut done: impl FnMut(&LearnerService) -> bool) {
+    let start = Instant::now();
+    while !done(svc) {
+        svc.poll(Duration::from_millis(5)).expect("poll");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "timed out: {what}"
+        );
+    }
+}
+
+#[test]
+fn actors_learn_through_the_service_and_stop_on_its_signal() {
+    let (ep, ls) = listener();
+    let mut svc = service(&ls, "t1", Some(10));
+    let stop = Arc::new(AtomicBool::new(false));
+    // Both actors start together once their sessions are open (opening takes up to ~0.5 s).
+    let ready = Arc::new(std::sync::Barrier::new(3));
+    let handles: Vec<_> = (0..2)
+        .map(|i| {
+            let ep = ep.clone();
+            let stop = stop.clone();
+            let ready = ready.clone();
+            std::thread::spawn(move || {
+                let s = bus::open(&Endpoints::connect(&ep)).expect("actor session");
+                ready.wait();
+                let mut robot = SimRobot::new(SimConfig::default()).expect("robot");
+                let cfg = NodeConfig::new("t1", &format!("sim-{i}"), 10 + i);
+                run_actor(&s, &mut robot, &cfg, &stop).expect("actor")
+            })
+        })
+        .collect();
+    ready.wait();
+    let start = Instant::now();
+    while svc.actors().len() < 2 {
+        svc.poll(Duration::from_millis(5)).expect("poll");
+        // An actor that ended early failed: surface its panic.
+        if handles.iter().any(|h| h.is_finished()) {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "actors never in view"
+        );
+    }
+    assert!(
+        svc.actors().len() == 2,
+        "an actor ended before both were in view: {:?}",
+        handles
+            .into_iter()
+            .map(|h| h.join().map_err(|e| format!("{e:?}")))
+            .collect::<Vec<_>>()
+    );
+    poll_until(&mut svc, "the stage's episodes", |s| s.stopping());
+    let reports: Vec<_> = handles
+        .into_iter()
+        .map(|h| h.join().expect("actor thread"))
+        .collect();
+    let episodes: u64 = reports.iter().map(|r| r.episodes).sum();
+    assert!(episodes >= 10, "actors ran {episodes} episodes");
+    // Every chunk the actors sent arrived and was taken: reliable publication, no refusals.
+    let chunks: u64 = reports.iter().map(|r| r.chunks).sum();
+    let start = Instant::now();
+    while svc.received() < chunks {
+        svc.poll(Duration::from_millis(5)).expect("poll");
+        assert!(start.elapsed() < Duration::from_secs(20), "chunks lost");
+    }
+    assert_eq!(svc.received(), chunks);
+    assert_eq!(svc.refusals().total(), 0, "{:?}", svc.refusals());
+    assert!(svc.learner().updates > 0, "no update ran");
+    assert!(svc.weight_version() > 1, "weights never republished");
+    // Both actors left the view once their sessions closed.
+    poll_until(&mut svc, "actors leaving", |s| s.actors().is_empty());
+}
+
+#[test]
+fn a_late_joiner_gets_the_newest_weights_by_query() {
+    let (ep, ls) = listener();
+    let mut svc = service(&ls, "t2", None);
+    // Nobody was subscribed when the weights were published; a late session asks for them.
+    let late = bus::open(&Endpoints::connect(&ep)).expect("late session");
+    let keys = svc.keys().clone();
+    let start = Instant::now();
+    let bytes = loop {
+        svc.poll(Duration::from_millis(1)).expect("poll");
+        if let Some(b) = bus::get_raw(
+            &late,
+            &keys.weights(Skill::Search),
+            Duration::from_millis(300),
+        )
+        .expect("query")
+        {
+            break b;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "no reply to the query"
+        );
+    };
+    let msg: protocol::wire::WeightsMessage = protocol::codec::decode(&bytes).expect("decode");
+    msg.validate().expect("valid weights");
+    assert_eq!(msg.version, svc.weight_version());
+    let net = QNetwork::from_safetensors(msg.shape, &msg.safetensors).expect("loads");
+    assert_eq!(net.to_flat(), svc.learner().params);
+}
+
+/// Random bytes and mutated valid chunks on the experience topic: every one is counted as
+/// refused, nothing panics, and the learner goes on training on the good experience.
+#[test]
+fn garbage_on_the_experience_topic_is_refused_and_counted() {
+    let (ep, ls) = listener();
+    let mut svc = service(&ls, "t3", None);
+    let keys = svc.keys().clone();
+    let evil = bus::open(&Endpoints::connect(&ep)).expect("evil session");
+    let p = bus::reliable_publisher(&evil, keys.experience("evil").expect("key")).expect("pub");
+    bus::wait_matching(&p, Duration::from_secs(20)).expect("matching");
+
+    // A valid chunk to mutate: one real episode, chunked as an actor would.
+    let mut robot = SimRobot::new(SimConfig::default()).expect("robot");
+    let spec = skills::SkillSpec::search(1e-3);
+    let net = QNetwork::random(NetworkShape::paper(Skill::Search), 9).expect("net");
+    let mut policy = actor::EpsilonGreedy::new(net, 1.0, 4, 40);
+    let sc = protocol::Scenario::search(protocol::PegPreset::S1, 1e-3, 3, 77);
+    let rec = skills::run_episode(&mut robot, &spec, &mut policy, &sc).expect("episode");
+    let chunks =
+        actor::chunk_episode(&rec, policy.chunk_states(), "evil", 1, 0, 40).expect("chunks");
+    let good = protocol::codec::encode(&chunks[0]).expect("encode");
+
+    let mut rng = SplitMix64::new(5, 1);
+    let n = 10_000u64;
+    for i in 0..n {
+        let bytes = if i % 2 == 0 {
+            let len = rng.below(600);
+            (0..len).map(|_| rng.below(256) as u8).collect::<Vec<u8>>()
+        } else {
+            // Flip, truncate or extend a valid payload.
+            let mut b = good.clone();
+            match rng.below(3) {
+                0 => {
+                    let k = rng.below(b.len());
+                    b[k] ^= 1 + rng.below(255) as u8;
+                }
+                1 => b.truncate(rng.below(b.len())),
+                _ => b.extend((0..1 + rng.below(8)).map(|_| rng.below(256) as u8)),
+            }
+            b
+        };
+        p.put(bytes).wait().expect("put");
+        if i % 500 == 0 {
+            svc.poll(Duration::ZERO).expect("poll");
+        }
+    }
+    let start = Instant::now();
+    while svc.received() < n {
+        svc.poll(Duration::from_millis(5)).expect("poll");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "payloads lost: {}",
+            svc.received()
+        );
+    }
+    // A flipped byte can leave a decodable, valid chunk (say, a changed observation value):
+    // those are not garbage. All others were refused; none was stored as a second copy.
+    let refused = svc.refusals().total();
+    assert!(
+        refused + svc.pool().pending_episodes() as u64 + svc.pool().episodes() as u64 >= n - 1000
+    );
+    assert!(
+        refused > 9000,
+        "only {refused} of {n} refused: {:?}",
+        svc.refusals()
+    );
+    assert!(svc.refusals().undecodable > 5000, "{:?}", svc.refusals());
+
+    // And the learner still trains: real episodes now arrive and updates run.
+    let before = svc.learner().updates;
+    for e in 0..3u64 {
+        let mut policy = actor::EpsilonGreedy::new(
+            QNetwork::random(NetworkShape::paper(Skill::Search), e).expect("net"),
+            1.0,
+            e,
+            40,
+        );
+        let sc = protocol::Scenario::search(protocol::PegPreset::S1, 1e-3, e as u8, 100 + e);
+        let rec = skills::run_episode(&mut robot, &spec, &mut policy, &sc).expect("episode");
+        for c in actor::chunk_episode(&rec, policy.chunk_states(), "good", 10 + e, 0, 40)
+            .expect("chunks")
+        {
+            bus::put_bin(&p, &c).expect("put");
+        }
+    }
+    poll_until(&mut svc, "updates on good experience", |s| {
+        s.learner().updates > before
+    });
+}
+
+use bus::zenoh::Wait;
+
+#[test]
+fn stop_flag_ends_an_actor_and_a_missing_learner_is_a_clear_error() {
+    let ep = bus::free_loopback_endpoint().expect("port");
+    let s = bus::open(&Endpoints::connect(&ep)).expect("session");
+    let mut robot = SimRobot::new(SimConfig::default()).expect("robot");
+    let mut cfg = NodeConfig::new("t4", "lonely", 1);
+    cfg.wait_for_learner = Duration::from_millis(700);
+    let stop = AtomicBool::new(false);
+    let err = run_actor(&s, &mut robot, &cfg, &stop).expect_err("no learner");
+    assert!(err.to_string().contains("no learner"), "{err}");
+    stop.store(true, Ordering::Relaxed);
+    let r = run_actor(&s, &mut robot, &cfg, &stop).expect("stopped");
+    assert_eq!(r.episodes, 0);
+}
