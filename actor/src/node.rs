@@ -41,6 +41,10 @@ pub struct NodeConfig {
     pub wait_for_learner: Duration,
     /// Stop after this many episodes of this actor (None: until the learner says stop).
     pub max_episodes: Option<u64>,
+    /// Before each episode, wait until the learner has counted this actor's episodes and
+    /// published the weights trained on them (the learner's `lockstep`): one actor and one
+    /// learner then alternate as the paper's two threads did, reproducibly.
+    pub lockstep: bool,
 }
 
 impl NodeConfig {
@@ -53,6 +57,7 @@ impl NodeConfig {
             rotation_step_rad: 0.2f64.to_radians(),
             wait_for_learner: Duration::from_secs(30),
             max_episodes: None,
+            lockstep: false,
         }
     }
 }
@@ -246,6 +251,12 @@ pub fn run_actor<R: Robot + ?Sized>(
         let Some((version, _, net)) = follow.weights.clone() else {
             continue;
         };
+        if config.lockstep
+            && (control.episodes < report.episodes || version < control.weight_version)
+        {
+            std::thread::sleep(Duration::from_micros(200));
+            continue;
+        }
         let p = policy.get_or_insert_with(|| {
             EpsilonGreedy::new(
                 net.clone(),

@@ -32,7 +32,8 @@ enum Command {
     /// (search at 1 mm, search at 3 mm from those weights, insertion), with periodic greedy
     /// evaluations, writing DIR/metrics.jsonl, DIR/<stage>.safetensors and DIR/summary.json.
     Train {
-        /// Simulated robots. Today 1: more actors need the Zenoh transport (not built yet).
+        /// Simulated robots, each an actor node over loopback Zenoh (1: the paper's setting;
+        /// learner and actor then alternate, and the run is reproducible from its seed).
         #[arg(long, default_value_t = 1)]
         actors: usize,
         /// Output folder.
@@ -204,7 +205,7 @@ fn run() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn,zenoh_link_tcp=warn")),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -223,14 +224,10 @@ fn run() -> Result<()> {
             rotation_step_deg,
             config,
         } => {
-            if actors != 1 {
-                bail!(
-                    "--actors {actors}: only one in-process actor exists today; several actors need the Zenoh transport, which is not built yet"
-                );
-            }
             let sim = load_sim_config_over(training_cell(), config.as_ref())?;
             let opts = train::TrainOptions {
                 out,
+                actors,
                 seed,
                 episodes,
                 eval_every,

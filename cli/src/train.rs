@@ -1,26 +1,37 @@
-//! `tenon train`: the paper's curriculum on the simulated cell, learner and actor in one
-//! process, taking turns as the paper's two threads did on one laptop (Algorithms 1 and 2).
+//! `tenon train`: the paper's curriculum on simulated cells, a learner service and N actor
+//! nodes over loopback Zenoh in one process, each with its own session as separate processes
+//! would have (the same code `tenon learner` and `tenon actor` run).
 //!
 //! Stages: search at d0 = 1 mm (ε from 1.0); search at d0 = 3 mm from those weights (ε from
-//! 0.5); insertion. Every `eval_every` training episodes, `eval_episodes` greedy episodes that
-//! feed nothing back; the first that succeed ≥ 95% give `episodes_to_95`.
+//! 0.5); insertion. Every `eval_every` training episodes (counted over all actors), the
+//! weights of that moment are evaluated on `eval_episodes` greedy episodes that feed nothing
+//! back, on the evaluator's own cells; the first evaluation that succeeds ≥ 95% gives
+//! `episodes_to_95`. With one actor the learner and actor alternate (lockstep), so a run is
+//! reproducible from its seed.
 //!
-//! Not yet: actors as separate processes over Zenoh (`--actors` > 1 is refused), TensorBoard
-//! scalars and the Fig. 9 plots. Insertion episodes start where the simulator puts a peg that
-//! a successful search left ("just inside the mouth"), not after a greedy search run.
+//! Not yet: TensorBoard scalars and the Fig. 9 plots. Insertion episodes start where the
+//! simulator puts a peg that a successful search left ("just inside the mouth"), not after a
+//! greedy search run.
 
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
 
+use actor::EpsilonGreedy;
 use actor::curriculum::{STAGE_NAMES, Stage, curriculum};
-use actor::{EpsilonGreedy, chunk_episode};
+use actor::node::{NodeConfig, run_actor};
 use anyhow::{Context, Result, bail};
-use learner::replay::{RateLimiter, ReplayConfig, ReplayPool, SequenceSpec, StartState};
-use learner::update::{QLearner, UpdateConfig};
+use bus::Endpoints;
+use bus::zenoh::Wait;
+use bus::zenoh::handlers::FifoChannel;
+use learner::service::{LearnerService, ServiceConfig};
+use learner::update::UpdateConfig;
 use protocol::Skill;
 use protocol::rng::SplitMix64;
-use protocol::wire::NetworkShape;
+use protocol::wire::{EpisodeMetrics, Keys, NetworkShape};
 use serde::Serialize;
 use sim_robot::{SimConfig, SimRobot};
 use skills::network::QNetwork;
@@ -31,11 +42,13 @@ use skills::{EpisodeOutcome, run_episode};
 pub struct TrainOptions {
     pub out: PathBuf,
     pub seed: u64,
-    /// Training episodes per stage (the paper's M = 230).
+    /// Simulated robots, each an actor node with its own Zenoh session.
+    pub actors: usize,
+    /// Training episodes per stage (the paper's M = 230), all actors together.
     pub episodes: usize,
     pub eval_every: usize,
     pub eval_episodes: usize,
-    /// Learner updates allowed per inserted step (Reverb's samples per insert, in sequences).
+    /// Learner updates allowed per inserted episode (Reverb's samples per insert).
     pub updates_per_episode: usize,
     pub batch: usize,
     pub sim: SimConfig,
@@ -45,6 +58,8 @@ pub struct TrainOptions {
     /// Rotation step Rd of the insertion's rotating actions, degrees (left open by the paper).
     pub rotation_step_deg: f64,
 }
+
+const RUN: &str = "train";
 
 #[derive(Serialize)]
 struct StageSummary {
@@ -65,38 +80,51 @@ struct Summary {
     stages: Vec<StageSummary>,
 }
 
-#[derive(Serialize)]
-struct EpisodeLine<'a> {
-    kind: &'static str,
-    stage: &'a str,
-    episode: usize,
-    epsilon: f64,
-    steps: usize,
-    reward: f64,
-    success: bool,
-    duration_s: f64,
-    updates: u64,
-    loss: f32,
-    mean_q: f32,
-}
-
-/// Greedy episodes that feed nothing back: (success rate, mean success time).
+/// Greedy episodes that feed nothing back, spread over `threads` cells: (success rate, mean
+/// success time). Episode j's scenario comes from its own stream, so every evaluation of a
+/// stage sees the same scenarios and two evaluations differ only by their weights.
 fn evaluate(
-    robot: &mut SimRobot,
+    sim: &SimConfig,
     stage: &Stage,
     net: &QNetwork,
     episodes: usize,
-    rng: &mut SplitMix64,
+    seed: u64,
+    threads: usize,
 ) -> Result<(f64, Option<f64>)> {
-    let mut policy = EpsilonGreedy::new(net.clone(), 0.0, rng.next_u64(), 40);
+    let threads = threads.clamp(1, episodes.max(1));
+    let results: Vec<Result<(usize, f64)>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|t| {
+                scope.spawn(move || -> Result<(usize, f64)> {
+                    let mut robot = SimRobot::new(sim.clone())?;
+                    let mut policy = EpsilonGreedy::new(net.clone(), 0.0, seed, 40);
+                    let (mut ok, mut time) = (0usize, 0.0);
+                    for j in (t..episodes).step_by(threads) {
+                        let mut rng = SplitMix64::new(seed, 0xe7a1_0000 + j as u64);
+                        let sc = stage.scenario(&mut rng);
+                        let rec = run_episode(&mut robot, &stage.spec, &mut policy, &sc)?;
+                        if rec.outcome == EpisodeOutcome::Success {
+                            ok += 1;
+                            time += rec.duration_s;
+                        }
+                    }
+                    Ok((ok, time))
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(anyhow::anyhow!("an evaluation thread panicked")))
+            })
+            .collect()
+    });
     let (mut ok, mut time) = (0usize, 0.0);
-    for _ in 0..episodes {
-        let sc = stage.scenario(rng);
-        let rec = run_episode(robot, &stage.spec, &mut policy, &sc)?;
-        if rec.outcome == EpisodeOutcome::Success {
-            ok += 1;
-            time += rec.duration_s;
-        }
+    for r in results {
+        let (o, t) = r?;
+        ok += o;
+        time += t;
     }
     let rate = ok as f64 / episodes.max(1) as f64;
     Ok((rate, (ok > 0).then(|| time / ok as f64)))
@@ -107,22 +135,128 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
+/// Evaluations run beside training on their own thread: (episode count, weights) in,
+/// (episode count, rate, mean time) out.
+struct Evaluator {
+    tx: Option<mpsc::Sender<(usize, QNetwork)>>,
+    rx: mpsc::Receiver<Result<(usize, f64, Option<f64>)>>,
+    handle: Option<std::thread::JoinHandle<()>>,
+    pending: usize,
+}
+
+impl Evaluator {
+    fn start(sim: SimConfig, stage: Stage, episodes: usize, seed: u64, threads: usize) -> Self {
+        let (tx, jobs) = mpsc::channel::<(usize, QNetwork)>();
+        let (done, rx) = mpsc::channel();
+        let handle = std::thread::spawn(move || {
+            for (at, net) in jobs {
+                let r = evaluate(&sim, &stage, &net, episodes, seed, threads)
+                    .map(|(rate, t)| (at, rate, t));
+                if done.send(r).is_err() {
+                    break;
+                }
+            }
+        });
+        Self {
+            tx: Some(tx),
+            rx,
+            handle: Some(handle),
+            pending: 0,
+        }
+    }
+
+    fn submit(&mut self, at: usize, net: QNetwork) -> Result<()> {
+        self.tx
+            .as_ref()
+            .context("evaluator closed")?
+            .send((at, net))
+            .map_err(|_| anyhow::anyhow!("the evaluation thread ended"))?;
+        self.pending += 1;
+        Ok(())
+    }
+
+    fn try_take(&mut self) -> Option<Result<(usize, f64, Option<f64>)>> {
+        let r = self.rx.try_recv().ok()?;
+        self.pending -= 1;
+        Some(r)
+    }
+
+    fn take(&mut self) -> Result<(usize, f64, Option<f64>)> {
+        let r = self
+            .rx
+            .recv()
+            .map_err(|_| anyhow::anyhow!("the evaluation thread ended"))?;
+        self.pending -= 1;
+        r
+    }
+}
+
+impl Drop for Evaluator {
+    fn drop(&mut self) {
+        self.tx = None;
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// The stage's progress line: a bar redrawn in place on a terminal, a line per evaluation
+/// otherwise.
+struct Progress {
+    tty: bool,
+    recent: Vec<bool>,
+}
+
+impl Progress {
+    fn record(&mut self, success: bool) {
+        self.recent.push(success);
+        if self.recent.len() > 20 {
+            self.recent.remove(0);
+        }
+    }
+
+    fn rate(&self) -> f64 {
+        if self.recent.is_empty() {
+            return 0.0;
+        }
+        self.recent.iter().filter(|&&s| s).count() as f64 / self.recent.len() as f64
+    }
+
+    fn show(&self, stage: &str, episodes: u64, total: usize, eps: f64, ups: f64, greedy: &str) {
+        let width = 30usize;
+        let filled = ((episodes as usize).min(total) * width) / total.max(1);
+        let bar: String = "#".repeat(filled) + &"-".repeat(width - filled);
+        let line = format!(
+            "{stage:>10} [{bar}] {episodes:>4}/{total}  success(last 20) {:>3.0}%  ε {eps:.3}  {ups:>4.0} updates/s  greedy {greedy}",
+            100.0 * self.rate()
+        );
+        if self.tty {
+            print!("\r{line}");
+            let _ = std::io::stdout().flush();
+        } else {
+            println!("{line}");
+        }
+    }
+}
+
+/// One training episode's line in metrics.jsonl.
+fn train_line(stage: &str, n: usize, m: &EpisodeMetrics, updates: u64) -> serde_json::Value {
+    serde_json::json!({
+        "kind": "train", "stage": stage, "episode": n, "actor": m.actor,
+        "epsilon": m.epsilon, "steps": m.steps, "reward": m.reward, "success": m.success,
+        "duration_s": m.duration_s, "weight_version": m.weight_version, "updates": updates,
+    })
+}
+
 /// Runs the curriculum; returns the summary's path.
 pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     if opts.episodes == 0 || opts.eval_every == 0 || opts.eval_episodes == 0 || opts.batch == 0 {
         bail!("--episodes, --eval-every, --eval-episodes and --batch must be at least 1");
     }
+    if opts.actors == 0 || opts.actors > 64 {
+        bail!("--actors {}: choose 1 to 64 simulated robots", opts.actors);
+    }
     opts.sim.validate()?;
-    std::fs::create_dir_all(&opts.out)
-        .with_context(|| format!("creating the output folder {}", opts.out.display()))?;
-    let metrics_path = opts.out.join("metrics.jsonl");
-    let mut metrics = std::fs::File::create(&metrics_path)
-        .with_context(|| format!("creating {}", metrics_path.display()))?;
-    let start = Instant::now();
-    let mut rng = SplitMix64::new(opts.seed, 0x7a1);
-    let mut robot = SimRobot::new(opts.sim.clone())?;
-    let mut summaries = Vec::new();
-    let mut search_weights: Option<Vec<f32>> = None;
     let all = curriculum(opts.rotation_step_deg.to_radians());
     for s in &all {
         s.spec.validate()?;
@@ -134,6 +268,35 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     if stages.is_empty() {
         bail!("no stage selected: choose from {STAGE_NAMES}");
     }
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating the output folder {}", opts.out.display()))?;
+    let metrics_path = opts.out.join("metrics.jsonl");
+    let mut metrics = std::fs::File::create(&metrics_path)
+        .with_context(|| format!("creating {}", metrics_path.display()))?;
+    let start = Instant::now();
+    let mut rng = SplitMix64::new(opts.seed, 0x7a1);
+
+    // One listening session for the learner; each actor connects with its own.
+    let endpoint = bus::free_loopback_endpoint()?;
+    let session = bus::open(&Endpoints::listen(&endpoint))
+        .with_context(|| format!("opening the learner's session on {endpoint}"))?;
+    let keys = Keys::new(RUN)?;
+    let episode_sub = session
+        .declare_subscriber(keys.metrics_episode())
+        .with(FifoChannel::new(65_536))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to episode metrics: {e}"))?;
+    let actor_sessions: Vec<bus::Session> = (0..opts.actors)
+        .map(|_| bus::open(&Endpoints::connect(&endpoint)))
+        .collect::<Result<_, _>>()?;
+    let eval_threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(8);
+    let tty = std::io::stdout().is_terminal();
+
+    let mut summaries = Vec::new();
+    let mut search_weights: Option<Vec<f32>> = None;
     for stage in &stages {
         let stage_start = Instant::now();
         let shape = NetworkShape::paper(stage.spec.skill);
@@ -141,135 +304,212 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             (Skill::Search, Some(w)) => w.clone(),
             _ => QNetwork::random(shape, rng.next_u64())?.to_flat(),
         };
-        let mut learner = QLearner::new(shape, init, opts.update.clone())
-            .context("initial weights do not fit the network")?;
-        let mut pool = ReplayPool::new(ReplayConfig::default(), stage.spec.skill, shape);
-        // Reverb-style: updates track inserted steps, whatever the actor's pace.
-        let seq = SequenceSpec {
-            burn_in: 0,
-            length: None,
-            start: StartState::Zero,
-        };
-        let mut limiter = RateLimiter::new(opts.updates_per_episode as f64, 0.0);
-        let mut policy = EpsilonGreedy::new(
-            QNetwork::from_flat(shape, &learner.params)?,
-            1.0,
+        let mut cfg = ServiceConfig::paper(RUN, stage.spec.skill, stage.name);
+        cfg.shape = shape;
+        cfg.schedule = stage.schedule;
+        cfg.update = opts.update.clone();
+        cfg.batch = opts.batch;
+        cfg.updates_per_episode = opts.updates_per_episode as f64;
+        cfg.publish_every = opts.updates_per_episode.max(1) as u64;
+        cfg.max_episodes = Some(opts.episodes as u64);
+        cfg.lockstep = opts.actors == 1;
+        cfg.seed = rng.next_u64();
+        let mut svc =
+            LearnerService::start(&session, cfg, init).context("starting the learner service")?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let actor_seed = rng.next_u64();
+        let handles: Vec<_> = actor_sessions
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let s = s.clone();
+                let sim = opts.sim.clone();
+                let stop = stop.clone();
+                let mut cfg =
+                    NodeConfig::new(RUN, &format!("sim-{i}"), actor_seed ^ (i as u64 + 1));
+                cfg.rotation_step_rad = opts.rotation_step_deg.to_radians();
+                cfg.lockstep = opts.actors == 1;
+                std::thread::spawn(move || -> Result<actor::node::ActorReport> {
+                    let mut robot = SimRobot::new(sim)?;
+                    Ok(run_actor(&s, &mut robot, &cfg, &stop)?)
+                })
+            })
+            .collect();
+        let mut eval = Evaluator::start(
+            opts.sim.clone(),
+            stage.clone(),
+            opts.eval_episodes,
             rng.next_u64(),
-            40,
+            eval_threads,
         );
+        let mut progress = Progress {
+            tty,
+            recent: Vec::new(),
+        };
         let mut episodes_to_95 = None;
-        let mut recent: Vec<bool> = Vec::new();
-        let (mut last_loss, mut last_q) = (0.0, 0.0);
-        let mut update_time = 0.0;
-        println!(
-            "stage {}: {} episodes, evaluation every {} with {} greedy episodes",
-            stage.name, opts.episodes, opts.eval_every, opts.eval_episodes
-        );
-        for ep in 0..opts.episodes {
-            let eps = stage.schedule.epsilon(ep as u64);
-            policy.update(QNetwork::from_flat(shape, &learner.params)?, eps);
-            let sc = stage.scenario(&mut rng);
-            let rec = run_episode(&mut robot, &stage.spec, &mut policy, &sc)?;
-            let success = rec.outcome == EpisodeOutcome::Success;
-            let chunks = chunk_episode(
-                &rec,
-                policy.chunk_states(),
-                "sim-0",
-                ep as u64,
-                learner.updates,
-                40,
+        let mut next_eval = opts.eval_every;
+        let mut last_greedy = "-".to_string();
+        let mut train_lines = 0usize;
+        let mut update_clock = Instant::now();
+        let mut last_updates = 0u64;
+        let mut ups = 0.0;
+        let mut eps = stage.schedule.epsilon(0);
+        if !tty {
+            println!(
+                "stage {}: {} episodes over {} actor(s), evaluation every {} with {} greedy episodes",
+                stage.name, opts.episodes, opts.actors, opts.eval_every, opts.eval_episodes
+            );
+        }
+        let handle_eval = |r: Result<(usize, f64, Option<f64>)>,
+                           metrics: &mut std::fs::File,
+                           last_greedy: &mut String,
+                           episodes_to_95: &mut Option<usize>|
+         -> Result<()> {
+            let (at, rate, _) = r?;
+            if rate >= 0.95 && episodes_to_95.is_none_or(|e| at < e) {
+                *episodes_to_95 = Some(at);
+            }
+            *last_greedy = format!("{:.0}% @{at}", 100.0 * rate);
+            writeln!(
+                metrics,
+                "{}",
+                serde_json::json!({"kind": "eval", "stage": stage.name, "episode": at, "greedy_success": rate})
             )?;
-            for c in chunks {
-                if let Err(why) = pool.insert(c) {
-                    tracing::warn!(?why, "own experience refused");
+            Ok(())
+        };
+        loop {
+            let running = svc.poll(Duration::from_millis(2))?;
+            while let Ok(Some(sample)) = episode_sub.try_recv() {
+                let Ok(m) =
+                    protocol::codec::from_json::<EpisodeMetrics>(&sample.payload().to_bytes())
+                else {
+                    continue;
+                };
+                if m.stage != stage.name {
+                    continue;
+                }
+                train_lines += 1;
+                progress.record(m.success);
+                eps = m.epsilon as f64;
+                let line = train_line(stage.name, train_lines, &m, svc.learner().updates);
+                writeln!(metrics, "{line}")?;
+            }
+            while svc.episodes() as usize >= next_eval && next_eval <= opts.episodes {
+                eval.submit(next_eval, svc.network()?)?;
+                next_eval += opts.eval_every;
+            }
+            while let Some(r) = eval.try_take() {
+                handle_eval(r, &mut metrics, &mut last_greedy, &mut episodes_to_95)?;
+                if !tty {
+                    progress.show(
+                        stage.name,
+                        svc.episodes(),
+                        opts.episodes,
+                        eps,
+                        ups,
+                        &last_greedy,
+                    );
                 }
             }
-            if pool.ready() {
-                let t0 = Instant::now();
-                for _ in 0..opts.updates_per_episode {
-                    if !limiter.may_sample(1, pool.inserted_episodes()) {
-                        break;
-                    }
-                    let batch = pool.sample(&seq, opts.batch, |n| rng.below(n));
-                    let stats = learner.update(&batch);
-                    limiter.sampled(1);
-                    last_loss = stats.loss;
-                    last_q = stats.mean_q;
+            if update_clock.elapsed() >= Duration::from_millis(500) {
+                let u = svc.learner().updates;
+                ups = (u - last_updates) as f64 / update_clock.elapsed().as_secs_f64();
+                last_updates = u;
+                update_clock = Instant::now();
+                if tty {
+                    progress.show(
+                        stage.name,
+                        svc.episodes(),
+                        opts.episodes,
+                        eps,
+                        ups,
+                        &last_greedy,
+                    );
                 }
-                update_time += t0.elapsed().as_secs_f64();
             }
-            recent.push(success);
-            if recent.len() > 20 {
-                recent.remove(0);
-            }
-            let line = EpisodeLine {
-                kind: "train",
-                stage: stage.name,
-                episode: ep + 1,
-                epsilon: eps,
-                steps: rec.steps.len(),
-                reward: rec.reward,
-                success,
-                duration_s: rec.duration_s,
-                updates: learner.updates,
-                loss: last_loss,
-                mean_q: last_q,
-            };
-            writeln!(metrics, "{}", serde_json::to_string(&line)?)?;
-            if (ep + 1) % opts.eval_every == 0 {
-                let net = QNetwork::from_flat(shape, &learner.params)?;
-                let (rate, _) = evaluate(&mut robot, stage, &net, opts.eval_episodes, &mut rng)?;
-                if rate >= 0.95 && episodes_to_95.is_none() {
-                    episodes_to_95 = Some(ep + 1);
-                }
-                let ups = learner.updates as f64 / update_time.max(1e-9);
-                println!(
-                    "  {:>10} episode {:>4}/{}  success(last 20) {:>3.0}%  greedy {:>3.0}%  ε {:.3}  updates {} ({:.0}/s)  loss {:.4}",
-                    stage.name,
-                    ep + 1,
-                    opts.episodes,
-                    100.0 * recent.iter().filter(|&&s| s).count() as f64 / recent.len() as f64,
-                    100.0 * rate,
-                    eps,
-                    learner.updates,
-                    ups,
-                    last_loss
-                );
-                writeln!(
-                    metrics,
-                    "{}",
-                    serde_json::json!({"kind": "eval", "stage": stage.name, "episode": ep + 1, "greedy_success": rate})
-                )?;
+            if !running && handles.iter().all(|h| h.is_finished()) {
+                break;
             }
         }
-        let net = QNetwork::from_flat(shape, &learner.params)?;
-        let (rate, mean_time) = evaluate(&mut robot, stage, &net, opts.eval_episodes, &mut rng)?;
+        let mut episodes_run = 0u64;
+        for h in handles {
+            let report = h
+                .join()
+                .map_err(|_| anyhow::anyhow!("an actor thread panicked"))??;
+            episodes_run += report.episodes;
+        }
+        // The last chunks and metrics of the stage.
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while (svc.episodes() < episodes_run || (train_lines as u64) < episodes_run)
+            && Instant::now() < deadline
+        {
+            svc.poll(Duration::from_millis(2))?;
+            while let Ok(Some(sample)) = episode_sub.try_recv() {
+                if let Ok(m) =
+                    protocol::codec::from_json::<EpisodeMetrics>(&sample.payload().to_bytes())
+                    && m.stage == stage.name
+                {
+                    train_lines += 1;
+                    let line = train_line(stage.name, train_lines, &m, svc.learner().updates);
+                    writeln!(metrics, "{line}")?;
+                }
+            }
+        }
+        while eval.pending > 0 {
+            let r = eval.take();
+            handle_eval(r, &mut metrics, &mut last_greedy, &mut episodes_to_95)?;
+        }
+        let net = svc.network()?;
+        let (rate, mean_time) = evaluate(
+            &opts.sim,
+            stage,
+            &net,
+            opts.eval_episodes,
+            rng.next_u64(),
+            eval_threads,
+        )?;
+        progress.show(
+            stage.name,
+            svc.episodes(),
+            opts.episodes,
+            eps,
+            ups,
+            &last_greedy,
+        );
+        if tty {
+            println!();
+        }
         std::fs::write(
             opts.out.join(format!("{}.safetensors", stage.name)),
             net.to_safetensors()?,
         )?;
         if stage.spec.skill == Skill::Search {
-            search_weights = Some(learner.params.clone());
+            search_weights = Some(svc.learner().params.clone());
         }
         println!(
-            "stage {} done: greedy success {:.0}%, episodes to 95%: {}",
+            "stage {} done: {} episodes, greedy success {:.0}%, episodes to 95%: {}, {:.0} s",
             stage.name,
+            svc.episodes(),
             100.0 * rate,
-            episodes_to_95.map_or("not reached".to_string(), |e| e.to_string())
+            episodes_to_95.map_or("not reached".to_string(), |e| e.to_string()),
+            stage_start.elapsed().as_secs_f64()
         );
+        if svc.refusals().total() > 0 {
+            tracing::warn!(refusals = ?svc.refusals(), "experience refused during the stage");
+        }
         summaries.push(StageSummary {
             stage: stage.name,
-            episodes: opts.episodes,
+            episodes: svc.episodes() as usize,
             episodes_to_95,
             greedy_success: rate,
             greedy_mean_time_s: mean_time,
-            updates: learner.updates,
+            updates: svc.learner().updates,
             wall_s: stage_start.elapsed().as_secs_f64(),
         });
     }
     let summary = Summary {
         wall_s: start.elapsed().as_secs_f64(),
-        actors: 1,
+        actors: opts.actors,
         stages: summaries,
     };
     let path = opts.out.join("summary.json");

@@ -43,8 +43,9 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
             .as_f64()
             .is_some_and(|r| (0.0..=1.0).contains(&r))
     );
-    // E_threshold = 10 episodes, then 2 updates per episode.
-    assert_eq!(stage["updates"], 6);
+    // Reverb's samples per insert: 2 updates per inserted episode, drawn once E_threshold =
+    // 10 episodes are in (20 at once), then 2 after each: 24, whatever the actor's pace.
+    assert_eq!(stage["updates"], 24);
     let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
     let lines: Vec<serde_json::Value> = metrics
         .lines()
@@ -66,9 +67,9 @@ fn bad_arguments_are_clear_errors() {
             .output()
             .expect("run tenon")
     };
-    let o = run(&["train", "--actors", "3"]);
+    let o = run(&["train", "--actors", "0"]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--actors 3"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--actors 0"));
     let o = run(&["train", "--stages", "dance"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no stage selected"));

@@ -58,6 +58,11 @@ pub struct ServiceConfig {
     pub metrics_period: Duration,
     /// Stop (send the termination signal) after this many episodes of all actors.
     pub max_episodes: Option<u64>,
+    /// Train all the updates an episode allows as soon as it arrives, then publish weights
+    /// and control (whose `episodes` and `weight_version` a lockstep actor waits for): with
+    /// one actor, a run is then reproducible from its seed, as the paper's alternating
+    /// threads were. Otherwise one update per turn, interleaved with ingest.
+    pub lockstep: bool,
     pub seed: u64,
 }
 
@@ -83,6 +88,7 @@ impl ServiceConfig {
             publish_every: 16,
             metrics_period: Duration::from_millis(500),
             max_episodes: None,
+            lockstep: false,
             seed: 1,
         }
     }
@@ -330,6 +336,7 @@ impl LearnerService {
             stage: self.config.stage.clone(),
             epsilon: self.config.schedule.epsilon(episodes) as f32,
             episodes,
+            weight_version: self.version,
             stop: self.stopping,
         }
     }
@@ -406,9 +413,9 @@ impl LearnerService {
                 _ => break,
             }
         }
-        let can_train =
-            self.pool.ready() && self.limiter.may_sample(1, self.pool.inserted_episodes());
-        if can_train && !self.stopping {
+        let mut trained = 0u64;
+        let budget = if self.config.lockstep { u64::MAX } else { 1 };
+        while trained < budget && self.may_train() {
             let batch = self
                 .pool
                 .sample(&self.config.sequence, self.config.batch, |n| {
@@ -418,14 +425,21 @@ impl LearnerService {
             self.limiter.sampled(1);
             self.last_loss = stats.loss as f64;
             self.last_q = stats.mean_q as f64;
-            if self
-                .learner
-                .updates
-                .is_multiple_of(self.config.publish_every)
+            trained += 1;
+            if !self.config.lockstep
+                && self
+                    .learner
+                    .updates
+                    .is_multiple_of(self.config.publish_every)
             {
                 self.publish_weights()?;
             }
-        } else if took == 0
+        }
+        if self.config.lockstep && trained > 0 {
+            self.publish_weights()?;
+        }
+        if trained == 0
+            && took == 0
             && let Ok(Some(s)) = self.experience.recv_timeout(wait)
         {
             self.take_experience(s);
@@ -433,9 +447,9 @@ impl LearnerService {
         if let Some(max) = self.config.max_episodes
             && self.episodes() >= max
             && !self.stopping
+            && (!self.config.lockstep || !self.may_train())
         {
             self.stopping = true;
-            self.publish_weights()?;
             tracing::info!(
                 episodes = self.episodes(),
                 "stage done: termination signal sent"
@@ -446,7 +460,18 @@ impl LearnerService {
         if periodic {
             self.publish_metrics()?;
         }
-        Ok(!self.stopping)
+        Ok(!self.finished())
+    }
+
+    /// Whether the pool and the rate limiter allow another update now.
+    fn may_train(&self) -> bool {
+        self.pool.ready() && self.limiter.may_sample(1, self.pool.inserted_episodes())
+    }
+
+    /// The stage is over: the stop signal is out and every update the episodes allow is done,
+    /// so the number of updates does not depend on how fast the actors ran.
+    pub fn finished(&self) -> bool {
+        self.stopping && !self.may_train()
     }
 
     fn publish_metrics(&mut self) -> Result<(), ServiceError> {
@@ -476,7 +501,7 @@ impl LearnerService {
         self.publish_control(true)
     }
 
-    /// Runs until the stage's episodes are done or `stop` is raised.
+    /// Runs until the stage's episodes and their updates are done, or `stop` is raised.
     pub fn run(&mut self, stop: &AtomicBool) -> Result<(), ServiceError> {
         while !stop.load(Ordering::Relaxed) {
             if !self.poll(Duration::from_millis(5))? {

@@ -284,6 +284,8 @@ pub struct Control {
     pub epsilon: f32,
     /// Episodes of this stage finished by all actors so far.
     pub episodes: u64,
+    /// The newest weights' version when this was sent: in lockstep, an actor waits for them.
+    pub weight_version: u64,
     pub stop: bool,
 }
 

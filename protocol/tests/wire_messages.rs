@@ -32,6 +32,7 @@ fn control(epsilon: f32) -> Control {
         stage: "search-1mm".into(),
         epsilon,
         episodes: 10,
+        weight_version: 3,
         stop: false,
     }
 }
