@@ -9,6 +9,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use sim_robot::SimConfig;
 
+mod service;
 mod train;
 
 #[derive(Parser)]
@@ -69,11 +70,95 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Run the learner service (Algorithm 2): take experience from actors over Zenoh, train,
+    /// publish weights (and serve the newest to late joiners), control and metrics.
+    Learner {
+        /// Which skill this learner trains.
+        #[arg(long, value_enum)]
+        skill: SkillArg,
+        /// Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (actors and monitors connect here).
+        #[arg(long)]
+        listen: String,
+        /// Run name: all keys live under tenon/<run>/.
+        #[arg(long, default_value = "default")]
+        run: String,
+        /// Curriculum stage told to actors (search-1mm, search-3mm, insertion); by default the
+        /// skill's first.
+        #[arg(long)]
+        stage: Option<String>,
+        /// Send the termination signal after this many episodes (all actors); by default run
+        /// until Ctrl-C.
+        #[arg(long)]
+        episodes: Option<u64>,
+        /// Start from these weights (a .safetensors file `tenon train` wrote) instead of random.
+        #[arg(long)]
+        init: Option<PathBuf>,
+        /// Period of the learner metrics and control republication, milliseconds.
+        #[arg(long, default_value_t = 500)]
+        metrics_period_ms: u64,
+        /// Seed of the initial weights and the minibatch draws.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Run one simulated robot as an actor (Algorithm 1): follow the learner's weights and
+    /// control, publish experience and episode metrics, until the learner says stop or Ctrl-C
+    /// (the current episode is finished and published first).
+    Actor {
+        /// The learner's endpoint, e.g. tcp/127.0.0.1:7447.
+        #[arg(long)]
+        connect: String,
+        /// The robot: `sim`, the simulated cell (the UDP bridge to real controllers is future
+        /// work).
+        #[arg(long, default_value = "sim")]
+        robot: String,
+        /// Run name: all keys live under tenon/<run>/.
+        #[arg(long, default_value = "default")]
+        run: String,
+        /// This actor's id (its experience key and liveliness token); by default sim-<pid>.
+        #[arg(long)]
+        id: Option<String>,
+        /// Seed of the scenario and exploration draws.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Stop after this many episodes.
+        #[arg(long)]
+        episodes: Option<u64>,
+        /// sim-robot configuration in TOML, over the training cell.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Watch a run: learner and episode metrics as they arrive, one line each.
+    Monitor {
+        /// An endpoint of the run, e.g. the learner's tcp/127.0.0.1:7447.
+        #[arg(long)]
+        connect: String,
+        /// Run name.
+        #[arg(long, default_value = "default")]
+        run: String,
+        /// Stop after this many seconds (default: until Ctrl-C).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
     /// Measure a component's speed; prints one JSON line.
     Bench {
         #[command(subcommand)]
         what: Bench,
     },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SkillArg {
+    Search,
+    Insertion,
+}
+
+impl From<SkillArg> for protocol::Skill {
+    fn from(s: SkillArg) -> Self {
+        match s {
+            SkillArg::Search => protocol::Skill::Search,
+            SkillArg::Insertion => protocol::Skill::Insertion,
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -204,8 +289,11 @@ fn main() -> std::process::ExitCode {
 fn run() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn,zenoh_link_tcp=warn")),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+                tracing_subscriber::EnvFilter::new(
+                    "info,zenoh=warn,zenoh_transport=warn,zenoh_link_tcp=warn",
+                )
+            }),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -241,6 +329,61 @@ fn run() -> Result<()> {
             };
             let summary = train::run(&opts)?;
             println!("summary: {}", summary.display());
+        }
+        Command::Learner {
+            skill,
+            listen,
+            run,
+            stage,
+            episodes,
+            init,
+            metrics_period_ms,
+            seed,
+        } => service::learner(service::LearnerArgs {
+            skill: skill.into(),
+            listen,
+            run,
+            stage,
+            episodes,
+            init,
+            metrics_period_ms,
+            seed,
+        })?,
+        Command::Actor {
+            connect,
+            robot,
+            run,
+            id,
+            seed,
+            episodes,
+            config,
+        } => {
+            if robot != "sim" {
+                bail!(
+                    "--robot {robot}: only `sim` exists (the UDP bridge to real controllers is not built yet)"
+                );
+            }
+            let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+            service::actor(service::ActorArgs {
+                connect,
+                run,
+                id: id.unwrap_or_else(|| format!("sim-{}", std::process::id())),
+                seed,
+                episodes,
+                sim,
+            })?
+        }
+        Command::Monitor {
+            connect,
+            run,
+            seconds,
+        } => {
+            let d = match seconds {
+                Some(s) if s.is_finite() && s > 0.0 => Some(std::time::Duration::from_secs_f64(s)),
+                Some(s) => bail!("--seconds {s}: must be a positive number"),
+                None => None,
+            };
+            service::monitor(&connect, &run, d)?
         }
         Command::Bench { what } => match what {
             Bench::Sim {

@@ -1,0 +1,192 @@
+//! `tenon learner`, `tenon actor` and `tenon monitor`: the services as separate processes.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use actor::curriculum::{STAGE_NAMES, stage};
+use actor::node::{NodeConfig, run_actor};
+use anyhow::{Context, Result, bail};
+use bus::Endpoints;
+use bus::zenoh::Wait;
+use bus::zenoh::handlers::FifoChannel;
+use learner::service::{LearnerService, ServiceConfig};
+use protocol::Skill;
+use protocol::wire::{EpisodeMetrics, Keys, LearnerMetrics, NetworkShape};
+use sim_robot::{SimConfig, SimRobot};
+use skills::network::QNetwork;
+
+/// Ctrl-C (and SIGTERM) raise the flag; a second one ends the process at once.
+pub fn stop_flag() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || {
+        if s.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!("stopping after the current step (Ctrl-C again to quit now)");
+    })
+    .context("installing the Ctrl-C handler")?;
+    Ok(stop)
+}
+
+/// What `tenon learner` was asked.
+pub struct LearnerArgs {
+    pub skill: Skill,
+    pub listen: String,
+    pub run: String,
+    pub stage: Option<String>,
+    pub episodes: Option<u64>,
+    pub init: Option<std::path::PathBuf>,
+    pub metrics_period_ms: u64,
+    pub seed: u64,
+}
+
+pub fn learner(args: LearnerArgs) -> Result<()> {
+    let stage_name = match (&args.stage, args.skill) {
+        (Some(s), _) => s.clone(),
+        (None, Skill::Search) => "search-1mm".into(),
+        (None, Skill::Insertion) => "insertion".into(),
+    };
+    let st = stage(&stage_name, 0.2f64.to_radians())
+        .with_context(|| format!("--stage {stage_name}: choose from {STAGE_NAMES}"))?;
+    if st.spec.skill != args.skill {
+        bail!(
+            "--stage {stage_name} is a {} stage, not {}",
+            st.spec.skill,
+            args.skill
+        );
+    }
+    if args.metrics_period_ms == 0 {
+        bail!("--metrics-period-ms must be at least 1");
+    }
+    let shape = NetworkShape::paper(args.skill);
+    let init = match &args.init {
+        Some(p) => {
+            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+            QNetwork::from_safetensors(shape, &bytes)
+                .with_context(|| format!("loading weights from {}", p.display()))?
+                .to_flat()
+        }
+        None => QNetwork::random(shape, args.seed)?.to_flat(),
+    };
+    let mut cfg = ServiceConfig::paper(&args.run, args.skill, &stage_name);
+    cfg.schedule = st.schedule;
+    cfg.max_episodes = args.episodes;
+    cfg.metrics_period = Duration::from_millis(args.metrics_period_ms);
+    cfg.seed = args.seed;
+    let stop = stop_flag()?;
+    let session = bus::open(&Endpoints::listen(&args.listen))
+        .with_context(|| format!("listening on {}", args.listen))?;
+    let mut svc = LearnerService::start(&session, cfg, init)?;
+    tracing::info!(
+        endpoint = %args.listen,
+        run = %args.run,
+        skill = %args.skill,
+        stage = %stage_name,
+        "learner listening"
+    );
+    svc.run(&stop)?;
+    tracing::info!(
+        episodes = svc.episodes(),
+        updates = svc.learner().updates,
+        refused = svc.refusals().total(),
+        "learner stopped"
+    );
+    Ok(())
+}
+
+/// What `tenon actor` was asked.
+pub struct ActorArgs {
+    pub connect: String,
+    pub run: String,
+    pub id: String,
+    pub seed: u64,
+    pub episodes: Option<u64>,
+    pub sim: SimConfig,
+}
+
+pub fn actor(args: ActorArgs) -> Result<()> {
+    let stop = stop_flag()?;
+    let session = bus::open(&Endpoints::connect(&args.connect))
+        .with_context(|| format!("connecting to {}", args.connect))?;
+    let mut robot = SimRobot::new(args.sim)?;
+    let mut cfg = NodeConfig::new(&args.run, &args.id, args.seed);
+    cfg.max_episodes = args.episodes;
+    tracing::info!(endpoint = %args.connect, actor = %args.id, "actor started");
+    let report = run_actor(&session, &mut robot, &cfg, &stop)?;
+    tracing::info!(
+        episodes = report.episodes,
+        successes = report.successes,
+        chunks = report.chunks,
+        "actor stopped"
+    );
+    Ok(())
+}
+
+/// `tenon monitor`: learner and episode metrics as they arrive, one line each.
+pub fn monitor(connect: &str, run: &str, duration: Option<Duration>) -> Result<()> {
+    let stop = stop_flag()?;
+    let session = bus::open(&Endpoints::connect(connect))
+        .with_context(|| format!("connecting to {connect}"))?;
+    let keys = Keys::new(run)?;
+    let learner = session
+        .declare_subscriber(keys.metrics_learner())
+        .with(FifoChannel::new(1024))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing: {e}"))?;
+    let episodes = session
+        .declare_subscriber(keys.metrics_episode())
+        .with(FifoChannel::new(4096))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing: {e}"))?;
+    let start = Instant::now();
+    let mut window: Vec<bool> = Vec::new();
+    println!("watching tenon/{run}/metrics on {connect} (Ctrl-C to stop)");
+    while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| start.elapsed() < d) {
+        let mut idle = true;
+        while let Ok(Some(s)) = learner.try_recv() {
+            idle = false;
+            match protocol::codec::from_json::<LearnerMetrics>(&s.payload().to_bytes()) {
+                Ok(m) => println!(
+                    "learner {:>9}  updates {:>7}  loss {:.5}  Q {:+.3}  replay {:>6} steps / {:>4} episodes  {:>7.0} samples/s  weights v{}  actors {}  refused {}",
+                    m.skill,
+                    m.updates,
+                    m.loss,
+                    m.mean_q,
+                    m.replay_steps,
+                    m.replay_episodes,
+                    m.samples_per_s,
+                    m.weight_version,
+                    m.actors,
+                    m.rejected
+                ),
+                Err(e) => println!("learner metrics not understood: {e}"),
+            }
+        }
+        while let Ok(Some(s)) = episodes.try_recv() {
+            idle = false;
+            if let Ok(m) = protocol::codec::from_json::<EpisodeMetrics>(&s.payload().to_bytes()) {
+                window.push(m.success);
+                if window.len() > 20 {
+                    window.remove(0);
+                }
+                let rate = window.iter().filter(|&&s| s).count() as f64 / window.len() as f64;
+                println!(
+                    "episode {:>10} {:>8}  {:>3} steps  reward {:+.3}  {}  ε {:.3}  success(last 20) {:.0}%",
+                    m.stage,
+                    m.actor,
+                    m.steps,
+                    m.reward,
+                    if m.success { "success" } else { "failure" },
+                    m.epsilon,
+                    100.0 * rate
+                );
+            }
+        }
+        if idle {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,153 @@
+//! `tenon learner`, `tenon actor` and a watching test session as separate processes on
+//! loopback Zenoh: experience flows, a late joiner gets the newest weights by query, and an
+//! actor killed with SIGKILL leaves the learner's view within 2 s.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use bus::Endpoints;
+use bus::zenoh::Wait;
+use bus::zenoh::handlers::FifoChannel;
+use protocol::wire::{Keys, LearnerMetrics, WeightsMessage};
+
+/// Kills its process when dropped, so a failing test leaves nothing behind.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn tenon(args: &[&str]) -> Proc {
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start tenon"),
+    )
+}
+
+#[test]
+fn actor_processes_feed_the_learner_late_joiners_query_and_killed_actors_leave() {
+    let ep = bus::free_loopback_endpoint().expect("port");
+    let _learner = tenon(&[
+        "learner",
+        "--skill",
+        "search",
+        "--listen",
+        &ep,
+        "--run",
+        "p1",
+        "--metrics-period-ms",
+        "100",
+    ]);
+    let watch = bus::open(&Endpoints::connect(&ep)).expect("watching session");
+    let keys = Keys::new("p1").expect("keys");
+    let metrics = watch
+        .declare_subscriber(keys.metrics_learner())
+        .with(FifoChannel::new(4096))
+        .wait()
+        .expect("subscribe");
+    let newest = |deadline: Instant| -> Option<LearnerMetrics> {
+        let mut last = None;
+        while let Ok(Some(s)) = metrics.try_recv() {
+            last = protocol::codec::from_json(&s.payload().to_bytes()).ok();
+        }
+        if last.is_none()
+            && Instant::now() < deadline
+            && let Ok(Some(s)) = metrics.recv_timeout(Duration::from_millis(200))
+        {
+            last = protocol::codec::from_json(&s.payload().to_bytes()).ok();
+        }
+        last
+    };
+    let mut actor = tenon(&["actor", "--connect", &ep, "--run", "p1", "--id", "a1"]);
+
+    // The actor's episodes reach the learner's pool.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Some(m) = newest(deadline)
+            && m.actors == 1
+            && m.replay_episodes >= 2
+        {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no episodes from the actor process"
+        );
+    }
+
+    // A late joiner asks for the newest weights.
+    let late = bus::open(&Endpoints::connect(&ep)).expect("late session");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let bytes = loop {
+        if let Some(b) = bus::get_raw(
+            &late,
+            &keys.weights(protocol::Skill::Search),
+            Duration::from_millis(500),
+        )
+        .expect("query")
+        {
+            break b;
+        }
+        assert!(Instant::now() < deadline, "no weights by query");
+    };
+    let w: WeightsMessage = protocol::codec::decode(&bytes).expect("decode");
+    w.validate().expect("valid weights");
+    assert!(w.version >= 1);
+
+    // SIGKILL: no goodbye from the actor; its token must still go within 2 s.
+    actor.0.kill().expect("SIGKILL");
+    let killed = Instant::now();
+    let _ = actor.0.wait();
+    let deadline = killed + Duration::from_secs(10);
+    loop {
+        if let Some(m) = newest(deadline)
+            && m.actors == 0
+        {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the killed actor never left the view"
+        );
+    }
+    let gone = killed.elapsed();
+    eprintln!("killed actor left the learner's view after {gone:?} (metrics every 100 ms)");
+    assert!(
+        gone < Duration::from_secs(2),
+        "the killed actor left the view after {gone:?}"
+    );
+}
+
+#[test]
+fn services_refuse_bad_arguments_clearly() {
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args(args)
+            .output()
+            .expect("run tenon")
+    };
+    let o = run(&["learner", "--skill", "search", "--listen", "127.0.0.1:7447"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("bad endpoint"));
+    let o = run(&[
+        "learner",
+        "--skill",
+        "search",
+        "--listen",
+        "tcp/127.0.0.1:1",
+        "--stage",
+        "insertion",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not search"));
+    let o = run(&["actor", "--connect", "tcp/127.0.0.1:1", "--robot", "ur5"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--robot ur5"));
+}
