@@ -25,21 +25,46 @@ pub struct Stage {
     pub d0_m: f64,
 }
 
-/// The three stages in order; `rotation_step_rad` is the insertion's Rd.
-pub fn curriculum(rotation_step_rad: f64) -> Vec<Stage> {
+/// What the paper leaves open in the skills, set per run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SkillParams {
+    /// The insertion's rotation step Rd, radians.
+    pub rotation_step_rad: f64,
+    /// Where the state's moment is taken (`SkillSpec::moment_reference_m`), metres below the
+    /// sensor's origin.
+    pub moment_reference_m: f64,
+}
+
+impl Default for SkillParams {
+    /// Rd = 0.2°, moments about the sensor's origin.
+    fn default() -> Self {
+        Self {
+            rotation_step_rad: 0.2f64.to_radians(),
+            moment_reference_m: 0.0,
+        }
+    }
+}
+
+/// The three stages in order.
+pub fn curriculum(params: &SkillParams) -> Vec<Stage> {
     let mut insertion = SkillSpec::insertion();
-    insertion.rotation_rad = rotation_step_rad;
+    insertion.rotation_rad = params.rotation_step_rad;
+    insertion.moment_reference_m = params.moment_reference_m;
+    let search = |d0_m: f64| SkillSpec {
+        moment_reference_m: params.moment_reference_m,
+        ..SkillSpec::search(d0_m)
+    };
     vec![
         Stage {
             name: "search-1mm",
-            spec: SkillSpec::search(1e-3),
+            spec: search(1e-3),
             schedule: EpsilonSchedule::paper(),
             cases: &[0, 2],
             d0_m: 1e-3,
         },
         Stage {
             name: "search-3mm",
-            spec: SkillSpec::search(3e-3),
+            spec: search(3e-3),
             schedule: EpsilonSchedule::later_stage(),
             cases: &[1],
             d0_m: 3e-3,
@@ -55,10 +80,8 @@ pub fn curriculum(rotation_step_rad: f64) -> Vec<Stage> {
 }
 
 /// The stage of this name, if the curriculum has one.
-pub fn stage(name: &str, rotation_step_rad: f64) -> Option<Stage> {
-    curriculum(rotation_step_rad)
-        .into_iter()
-        .find(|s| s.name == name)
+pub fn stage(name: &str, params: &SkillParams) -> Option<Stage> {
+    curriculum(params).into_iter().find(|s| s.name == name)
 }
 
 /// The names, for messages.

@@ -23,7 +23,7 @@ use protocol::{Robot, RobotError};
 use skills::network::QNetwork;
 use skills::{EpisodeError, EpisodeOutcome, run_episode};
 
-use crate::curriculum::{STAGE_NAMES, stage};
+use crate::curriculum::{STAGE_NAMES, SkillParams, stage};
 use crate::{ChunkError, EpsilonGreedy, chunk_episode};
 
 /// How one actor runs.
@@ -35,8 +35,8 @@ pub struct NodeConfig {
     pub seed: u64,
     /// Steps per experience chunk.
     pub chunk_len: usize,
-    /// The insertion's rotation step Rd, radians.
-    pub rotation_step_rad: f64,
+    /// What the paper leaves open in the skills (Rd, the moment's reference point).
+    pub skill_params: SkillParams,
     /// How long to wait for a learner before giving up.
     pub wait_for_learner: Duration,
     /// Stop after this many episodes of this actor (None: until the learner says stop).
@@ -54,7 +54,7 @@ impl NodeConfig {
             actor: actor.to_string(),
             seed,
             chunk_len: 40,
-            rotation_step_rad: 0.2f64.to_radians(),
+            skill_params: SkillParams::default(),
             wait_for_learner: Duration::from_secs(30),
             max_episodes: None,
             lockstep: false,
@@ -229,7 +229,7 @@ pub fn run_actor<R: Robot + ?Sized>(
         if config.max_episodes.is_some_and(|m| report.episodes >= m) {
             break;
         }
-        let st = stage(&control.stage, config.rotation_step_rad)
+        let st = stage(&control.stage, &config.skill_params)
             .ok_or_else(|| NodeError::UnknownStage(control.stage.clone()))?;
         let have_weights = follow.weights.as_ref().is_some_and(|(_, skill, n)| {
             *skill == control.skill && n.shape().actions as usize == st.spec.actions()

@@ -65,6 +65,18 @@ enum Command {
         /// open).
         #[arg(long, default_value_t = 0.2)]
         rotation_step_deg: f64,
+        /// Discount γ of the TD target (eq. 4; the paper leaves it open).
+        #[arg(long, default_value_t = 0.99)]
+        gamma: f32,
+        /// Adam's step size.
+        #[arg(long, default_value_t = 1e-3)]
+        learning_rate: f32,
+        /// Steps of the return before bootstrapping (1: the paper's one-step Q-learning).
+        #[arg(long, default_value_t = 1)]
+        n_step: usize,
+        /// Updates between copies of the online weights into the target network.
+        #[arg(long, default_value_t = 100)]
+        target_period: u64,
         /// sim-robot configuration in TOML: any subset of `SimConfig`'s fields, over the
         /// training cell (the default cell with a 1.25e-4 (m/s)/N lateral force gain).
         #[arg(long)]
@@ -310,8 +322,20 @@ fn run() -> Result<()> {
             batch,
             stages,
             rotation_step_deg,
+            gamma,
+            learning_rate,
+            n_step,
+            target_period,
             config,
         } => {
+            let update = learner::update::UpdateConfig {
+                gamma,
+                learning_rate,
+                n_step,
+                target_period,
+                ..learner::update::UpdateConfig::default()
+            };
+            update.validate().map_err(anyhow::Error::msg)?;
             let sim = load_sim_config_over(training_cell(), config.as_ref())?;
             let opts = train::TrainOptions {
                 out,
@@ -323,7 +347,7 @@ fn run() -> Result<()> {
                 updates_per_episode,
                 batch,
                 sim,
-                update: learner::update::UpdateConfig::default(),
+                update,
                 stages,
                 rotation_step_deg,
             };

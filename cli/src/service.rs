@@ -4,7 +4,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use actor::curriculum::{STAGE_NAMES, stage};
+use actor::curriculum::{STAGE_NAMES, SkillParams, stage};
 use actor::node::{NodeConfig, run_actor};
 use anyhow::{Context, Result, bail};
 use bus::Endpoints;
@@ -48,7 +48,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
         (None, Skill::Search) => "search-1mm".into(),
         (None, Skill::Insertion) => "insertion".into(),
     };
-    let st = stage(&stage_name, 0.2f64.to_radians())
+    let st = stage(&stage_name, &SkillParams::default())
         .with_context(|| format!("--stage {stage_name}: choose from {STAGE_NAMES}"))?;
     if st.spec.skill != args.skill {
         bail!(
@@ -110,9 +110,11 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     let stop = stop_flag()?;
     let session = bus::open(&Endpoints::connect(&args.connect))
         .with_context(|| format!("connecting to {}", args.connect))?;
-    let mut robot = SimRobot::new(args.sim)?;
+    let mut robot = SimRobot::new(args.sim.clone())?;
     let mut cfg = NodeConfig::new(&args.run, &args.id, args.seed);
     cfg.max_episodes = args.episodes;
+    // The state's moment about the peg tip, as `tenon train` learns it.
+    cfg.skill_params.moment_reference_m = args.sim.sensor_height_mm * 1e-3;
     tracing::info!(endpoint = %args.connect, actor = %args.id, "actor started");
     let report = run_actor(&session, &mut robot, &cfg, &stop)?;
     tracing::info!(

@@ -21,7 +21,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use actor::EpsilonGreedy;
-use actor::curriculum::{STAGE_NAMES, Stage, curriculum};
+use actor::curriculum::{STAGE_NAMES, SkillParams, Stage, curriculum};
 use actor::node::{NodeConfig, run_actor};
 use anyhow::{Context, Result, bail};
 use bus::Endpoints;
@@ -60,6 +60,16 @@ pub struct TrainOptions {
 }
 
 const RUN: &str = "train";
+
+impl TrainOptions {
+    /// Rd from the options; the state's moment about the peg tip of the training cell.
+    fn skill_params(&self) -> SkillParams {
+        SkillParams {
+            rotation_step_rad: self.rotation_step_deg.to_radians(),
+            moment_reference_m: self.sim.sensor_height_mm * 1e-3,
+        }
+    }
+}
 
 #[derive(Serialize)]
 struct StageSummary {
@@ -257,7 +267,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         bail!("--actors {}: choose 1 to 64 simulated robots", opts.actors);
     }
     opts.sim.validate()?;
-    let all = curriculum(opts.rotation_step_deg.to_radians());
+    let all = curriculum(&opts.skill_params());
     for s in &all {
         s.spec.validate()?;
     }
@@ -327,7 +337,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                 let stop = stop.clone();
                 let mut cfg =
                     NodeConfig::new(RUN, &format!("sim-{i}"), actor_seed ^ (i as u64 + 1));
-                cfg.rotation_step_rad = opts.rotation_step_deg.to_radians();
+                cfg.skill_params = opts.skill_params();
                 cfg.lockstep = opts.actors == 1;
                 std::thread::spawn(move || -> Result<actor::node::ActorReport> {
                     let mut robot = SimRobot::new(sim)?;

@@ -456,7 +456,11 @@ impl LearnerService {
             );
         }
         let periodic = self.last_metrics.elapsed() >= self.config.metrics_period;
-        self.publish_control(periodic)?;
+        // In lockstep, the control that releases the actor goes out only once the updates its
+        // episodes allow are done (an episode completed at the end of this turn waits a turn).
+        if !(self.config.lockstep && self.may_train()) {
+            self.publish_control(periodic)?;
+        }
         if periodic {
             self.publish_metrics()?;
         }

@@ -48,6 +48,40 @@ impl Default for UpdateConfig {
     }
 }
 
+impl UpdateConfig {
+    /// Refuses values no update can use.
+    pub fn validate(&self) -> Result<(), String> {
+        let unit = |name: &str, v: f32| {
+            if v.is_finite() && (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{name} {v}: must lie in [0, 1]"))
+            }
+        };
+        unit("gamma", self.gamma)?;
+        unit("adam_beta1", self.adam_beta1)?;
+        unit("adam_beta2", self.adam_beta2)?;
+        let positive = |name: &str, v: f32| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{name} {v}: must be a finite number > 0"))
+            }
+        };
+        positive("learning_rate", self.learning_rate)?;
+        positive("adam_epsilon", self.adam_epsilon)?;
+        positive("huber_kappa", self.huber_kappa)?;
+        positive("max_grad_norm", self.max_grad_norm)?;
+        if self.n_step == 0 || self.n_step > 1000 {
+            return Err(format!("n_step {}: must be 1 to 1000", self.n_step));
+        }
+        if self.target_period == 0 {
+            return Err("target_period 0: must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
 /// What one update did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct UpdateStats {

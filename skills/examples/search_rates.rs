@@ -1,5 +1,5 @@
 //! Success rates of scripted search policies on the simulated cell (a study, not a test):
-//! `cargo run --release -p skills --example search_rates -- [wrist_rot_stiffness] [robot_accuracy_mm] [bore_chamfer_mm] [lateral_admittance_m_s_n] [d0_mm]`.
+//! `cargo run --release -p skills --example search_rates -- [wrist_rot_stiffness] [robot_accuracy_mm] [bore_chamfer_mm] [lateral_admittance_m_s_n] [d0_mm] [plate_tilt_deg (S2 when > 0)]`.
 use protocol::rng::SplitMix64;
 use protocol::{PegPreset, Scenario};
 use sim_robot::{SimConfig, SimRobot};
@@ -34,6 +34,15 @@ fn main() {
         .nth(5)
         .and_then(|s| s.parse().ok())
         .unwrap_or(1.0);
+    let tilt_deg: f64 = std::env::args()
+        .nth(6)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.0);
+    let peg = if tilt_deg > 0.0 {
+        PegPreset::S2
+    } else {
+        PegPreset::S1
+    };
     let cfg = SimConfig {
         lateral_admittance_m_s_n: lateral,
         bore_chamfer_mm: chamfer,
@@ -48,7 +57,8 @@ fn main() {
         let mut ok = 0;
         let mut steps = 0;
         for e in 0..48u64 {
-            let sc = Scenario::search(PegPreset::S1, d0_mm * 1e-3, (e % 16) as u8, 1000 + e);
+            let sc = Scenario::search(peg, d0_mm * 1e-3, (e % 16) as u8, 1000 + e)
+                .with_tilt(tilt_deg.to_radians(), e as f64 * 0.7);
             let rec = match name {
                 "moment" => run_episode(&mut r, &spec, &mut FollowMoment, &sc),
                 "tip-moment" => run_episode(
@@ -68,7 +78,7 @@ fn main() {
             }
         }
         println!(
-            "kr {kr} acc {acc} chamfer {chamfer} lateral {lateral} d0 {d0_mm} mm {name}: {ok}/48 succeed, mean steps {:.1}",
+            "kr {kr} acc {acc} chamfer {chamfer} lateral {lateral} d0 {d0_mm} mm tilt {tilt_deg}° {name}: {ok}/48 succeed, mean steps {:.1}",
             steps as f64 / ok.max(1) as f64
         );
     }

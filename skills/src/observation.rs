@@ -26,7 +26,8 @@ pub fn grid_round(p: f64, c: f64) -> f64 {
 }
 
 /// The state of one step: eq. (1) for search, eq. (11) for insertion, from the averages of the
-/// step's samples (F, M) and the last sample's position (P), scaled by the constants above.
+/// step's samples (F, M) and the last sample's position (P), scaled by the constants above,
+/// the moment taken about `spec.moment_reference_m` below the sensor.
 /// Returns `None` when a sample holds a non-finite number (a broken reading is not a state).
 pub fn observe(spec: &SkillSpec, samples: &[SensorSample]) -> Option<Observation> {
     if samples.is_empty() {
@@ -42,6 +43,11 @@ pub fn observe(spec: &SkillSpec, samples: &[SensorSample]) -> Option<Observation
         m[0] += s.moment_nm[0] / n;
         m[1] += s.moment_nm[1] / n;
     }
+    // The moment about the reference point ℓ below the sensor's origin (the statics of moving
+    // a wrench's reference point): M_ref = M − r × F with r = (0, 0, −ℓ), so
+    // M_ref,x = Mx − ℓ·Fy and M_ref,y = My + ℓ·Fx.
+    let l = spec.moment_reference_m;
+    let m = [m[0] - l * f[1], m[1] + l * f[0]];
     let p = samples[samples.len() - 1].tip_position_m;
     let values = match spec.skill {
         Skill::Search => [
@@ -120,6 +126,22 @@ mod tests {
         // P from the last sample, rounded to the 3 mm grid, in grid units.
         assert_eq!(o[5], 1.0);
         assert_eq!(o[6], 0.0);
+    }
+
+    #[test]
+    fn the_moment_moves_to_its_reference_point() {
+        // A force F = (4, −2, −20) N at the tip, r = (0, 0, −0.1) m from the sensor: the
+        // sensor reads M = r × F = (−r_z·Fy, r_z·Fx) = (−0.2, −0.4) N·m; about the tip, 0.
+        let mut spec = SkillSpec::search(1e-3);
+        let s = vec![sample([4.0, -2.0, -20.0], [-0.2, -0.4, 0.0], [0.0; 3]); 20];
+        let raw = observe(&spec, &s).unwrap();
+        assert!((raw[4] as f64 + 0.4 / MOMENT_SCALE_NM).abs() < 1e-6);
+        spec.moment_reference_m = 0.1;
+        let o = observe(&spec, &s).unwrap();
+        assert!(o[3].abs() < 1e-6, "Mx about the tip {}", o[3]);
+        assert!(o[4].abs() < 1e-6, "My about the tip {}", o[4]);
+        // Forces are unchanged.
+        assert_eq!(o[0], raw[0]);
     }
 
     #[test]

@@ -38,6 +38,14 @@ pub struct SkillSpec {
     pub search_drop_m: f64,
     /// Insertion: goal depth Z as a downward displacement from the start, metres (19 mm).
     pub goal_depth_m: f64,
+    /// The point the state's moment is taken about, as its distance ℓ down the tool axis from
+    /// the F/T sensor's origin, metres; 0 is the sensor's own origin. The paper does not say
+    /// which point its moments refer to; robot force-control packages report them about the
+    /// tool centre point. About the peg tip (ℓ = the sensor's height above it), a sliding
+    /// peg's friction no longer loads the moment with ℓ·F (0.38 N·m at ℓ = 0.1 m, μ·Fz =
+    /// 3.8 N, twenty times the search's offset moment): see `observation::observe`.
+    #[serde(default)]
+    pub moment_reference_m: f64,
 }
 
 impl SkillSpec {
@@ -54,6 +62,7 @@ impl SkillSpec {
             safe_boundary_m: 10e-3,
             search_drop_m: 0.5e-3,
             goal_depth_m: 19e-3,
+            moment_reference_m: 0.0,
         }
     }
 
@@ -69,6 +78,7 @@ impl SkillSpec {
             safe_boundary_m: 10e-3,
             search_drop_m: 0.5e-3,
             goal_depth_m: 19e-3,
+            moment_reference_m: 0.0,
         }
     }
 
