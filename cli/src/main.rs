@@ -9,6 +9,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use sim_robot::SimConfig;
 
+mod bench_transport;
 mod service;
 mod train;
 
@@ -206,6 +207,23 @@ enum Bench {
         /// Steps per sequence.
         #[arg(long, default_value_t = 40)]
         length: usize,
+    },
+    /// Zenoh transport on loopback TCP: experience ingest from N actor sessions into the
+    /// learner's replay pool (steps/s), and the latency from publishing weights to all N
+    /// actors holding them decoded, checksummed and loaded.
+    Transport {
+        /// Print the report as one JSON line (the default).
+        #[arg(long)]
+        json: bool,
+        /// Actor sessions.
+        #[arg(long, default_value_t = 8)]
+        actors: usize,
+        /// 100-step episodes each actor sends (3 chunks each).
+        #[arg(long, default_value_t = 200)]
+        episodes: usize,
+        /// Weight publications timed.
+        #[arg(long, default_value_t = 200)]
+        rounds: usize,
     },
     /// The acting network's hand-written forward pass: one greedy step at batch 1 with the LSTM
     /// state carried (the paper's network: 7 inputs, LSTM 20 and 15, 5 actions).
@@ -437,6 +455,15 @@ fn run() -> Result<()> {
                 let report = learner::bench::run(shape, init, updates, batch, length)
                     .context("could not set up the learner benchmark")?;
                 println!("{}", serde_json::to_string(&report)?);
+            }
+            Bench::Transport {
+                json: _,
+                actors,
+                episodes,
+                rounds,
+            } => {
+                let r = bench_transport::run(actors, episodes, rounds)?;
+                println!("{}", serde_json::to_string(&r)?);
             }
             Bench::Policy { json: _, steps } => {
                 if steps == 0 {
