@@ -170,8 +170,7 @@ pub fn run(actors: usize, episodes: usize, rounds: usize) -> Result<TransportRep
     // Weights latency: a learner-side publisher, 8 subscribers that decode, check and load.
     let shape = NetworkShape::paper(Skill::Insertion);
     let publisher = bus::reliable_publisher(&session, keys.weights(Skill::Insertion))?;
-    let held: Arc<Vec<Held>> =
-        Arc::new((0..actors).map(|_| Mutex::new(Vec::new())).collect());
+    let held: Arc<Vec<Held>> = Arc::new((0..actors).map(|_| Mutex::new(Vec::new())).collect());
     let failed = Arc::new(AtomicBool::new(false));
     let mut subs = Vec::new();
     for (a, s) in actor_sessions.iter().enumerate() {

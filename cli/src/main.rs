@@ -109,6 +109,16 @@ enum Command {
         /// Period of the learner metrics and control republication, milliseconds.
         #[arg(long, default_value_t = 500)]
         metrics_period_ms: u64,
+        /// Checkpoint file (weights, target network, optimiser state, counters, replay pool);
+        /// by default runs/<run>/learner-<skill>.ckpt.
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        /// Seconds between checkpoints (one is also written when the learner stops).
+        #[arg(long, default_value_t = 10.0)]
+        checkpoint_period_s: f64,
+        /// Continue from the checkpoint: same update count, replay pool and optimiser state.
+        #[arg(long)]
+        resume: bool,
         /// Seed of the initial weights and the minibatch draws.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -380,6 +390,9 @@ fn run() -> Result<()> {
             episodes,
             init,
             metrics_period_ms,
+            checkpoint,
+            checkpoint_period_s,
+            resume,
             seed,
         } => service::learner(service::LearnerArgs {
             skill: skill.into(),
@@ -389,6 +402,9 @@ fn run() -> Result<()> {
             episodes,
             init,
             metrics_period_ms,
+            checkpoint,
+            checkpoint_period_s,
+            resume,
             seed,
         })?,
         Command::Actor {

@@ -39,6 +39,9 @@ pub struct LearnerArgs {
     pub episodes: Option<u64>,
     pub init: Option<std::path::PathBuf>,
     pub metrics_period_ms: u64,
+    pub checkpoint: Option<std::path::PathBuf>,
+    pub checkpoint_period_s: f64,
+    pub resume: bool,
     pub seed: u64,
 }
 
@@ -60,6 +63,24 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     if args.metrics_period_ms == 0 {
         bail!("--metrics-period-ms must be at least 1");
     }
+    if !(args.checkpoint_period_s.is_finite() && args.checkpoint_period_s > 0.0) {
+        bail!(
+            "--checkpoint-period-s {}: must be a positive number",
+            args.checkpoint_period_s
+        );
+    }
+    let checkpoint = args.checkpoint.clone().unwrap_or_else(|| {
+        std::path::PathBuf::from(format!("runs/{}/learner-{}.ckpt", args.run, args.skill))
+    });
+    if args.resume && args.init.is_some() {
+        bail!("--resume continues from the checkpoint's weights; drop --init");
+    }
+    if !args.resume && checkpoint.exists() {
+        bail!(
+            "{} exists: pass --resume to continue that run, or choose another --checkpoint or --run",
+            checkpoint.display()
+        );
+    }
     let shape = NetworkShape::paper(args.skill);
     let init = match &args.init {
         Some(p) => {
@@ -75,10 +96,18 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     cfg.max_episodes = args.episodes;
     cfg.metrics_period = Duration::from_millis(args.metrics_period_ms);
     cfg.seed = args.seed;
+    cfg.checkpoint = Some(checkpoint.clone());
+    cfg.checkpoint_period = Duration::from_secs_f64(args.checkpoint_period_s);
     let stop = stop_flag()?;
     let session = bus::open(&Endpoints::listen(&args.listen))
         .with_context(|| format!("listening on {}", args.listen))?;
-    let mut svc = LearnerService::start(&session, cfg, init)?;
+    let mut svc = if args.resume {
+        let ck = learner::service::Checkpoint::load(&checkpoint)
+            .context("--resume needs the checkpoint of an earlier run")?;
+        LearnerService::resume(&session, cfg, ck)?
+    } else {
+        LearnerService::start(&session, cfg, init)?
+    };
     tracing::info!(
         endpoint = %args.listen,
         run = %args.run,

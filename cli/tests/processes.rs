@@ -151,3 +151,103 @@ fn services_refuse_bad_arguments_clearly() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--robot ur5"));
 }
+
+#[test]
+fn a_learner_killed_and_resumed_continues_from_its_checkpoint() {
+    let dir = std::env::temp_dir().join(format!("tenon-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let ckpt = dir.join("learner.ckpt");
+    let ckpt_s = ckpt.to_string_lossy().to_string();
+    let ep = bus::free_loopback_endpoint().expect("port");
+    let learner_args = |resume: bool| {
+        let mut a = vec![
+            "learner",
+            "--skill",
+            "search",
+            "--listen",
+            &ep,
+            "--run",
+            "p2",
+            "--metrics-period-ms",
+            "100",
+            "--checkpoint",
+            &ckpt_s,
+            "--checkpoint-period-s",
+            "0.2",
+        ];
+        if resume {
+            a.push("--resume");
+        }
+        a.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let start = |resume: bool| {
+        let args = learner_args(resume);
+        tenon(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let mut learner = start(false);
+    let watch = bus::open(&Endpoints::connect(&ep)).expect("watching session");
+    let keys = Keys::new("p2").expect("keys");
+    let metrics = watch
+        .declare_subscriber(keys.metrics_learner())
+        .with(FifoChannel::new(4096))
+        .wait()
+        .expect("subscribe");
+    let next = |deadline: Instant| -> LearnerMetrics {
+        loop {
+            if let Ok(Some(s)) = metrics.recv_timeout(Duration::from_millis(200))
+                && let Ok(m) = protocol::codec::from_json(&s.payload().to_bytes())
+            {
+                return m;
+            }
+            assert!(Instant::now() < deadline, "no learner metrics");
+        }
+    };
+    let mut actor = tenon(&["actor", "--connect", &ep, "--run", "p2", "--id", "a2"]);
+    // Past E_threshold (10 episodes) and training.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while next(deadline).updates == 0 {}
+    actor.0.kill().expect("kill actor");
+    let _ = actor.0.wait();
+    // Let the learner catch up with what it has and checkpoint it, then SIGKILL it.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut last = next(deadline);
+    loop {
+        std::thread::sleep(Duration::from_millis(300));
+        while let Ok(Some(_)) = metrics.try_recv() {}
+        let m = next(deadline);
+        if m.updates == last.updates && m.replay_steps == last.replay_steps {
+            break;
+        }
+        last = m;
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    learner.0.kill().expect("SIGKILL learner");
+    let _ = learner.0.wait();
+    let ck = learner::service::Checkpoint::load(&ckpt).expect("checkpoint");
+    assert_eq!(ck.learner.updates, last.updates);
+    assert_eq!(ck.pool.steps() as u64, last.replay_steps);
+
+    // A plain restart refuses to overwrite the run; --resume continues it.
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(learner_args(false))
+        .output()
+        .expect("run");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"));
+    while let Ok(Some(_)) = metrics.try_recv() {}
+    let _learner = start(true);
+    let m = next(Instant::now() + Duration::from_secs(30));
+    assert_eq!(m.updates, ck.learner.updates, "update count after resume");
+    assert_eq!(
+        m.replay_steps,
+        ck.pool.steps() as u64,
+        "replay steps after resume"
+    );
+    assert_eq!(
+        m.replay_episodes,
+        ck.pool.episodes() as u64,
+        "replay episodes after resume"
+    );
+    assert_eq!(m.weight_version, ck.weight_version);
+    let _ = std::fs::remove_dir_all(&dir);
+}

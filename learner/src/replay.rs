@@ -14,10 +14,12 @@
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
+use serde::{Deserialize, Serialize};
+
 use protocol::wire::{ExperienceChunk, NetworkShape, OBSERVATION_DIM, WireStep};
 
 /// Defaults are the paper's: P_replay = 20,000 steps, learning after E_threshold = 10 episodes.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ReplayConfig {
     /// Capacity in steps; whole episodes are evicted oldest first to stay within it.
     pub capacity_steps: usize,
@@ -38,7 +40,7 @@ impl Default for ReplayConfig {
 }
 
 /// Why a chunk was refused.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Rejection {
     /// Failed [`ExperienceChunk::validate`] (schema, shape, non-finite numbers, ...).
     Invalid,
@@ -55,7 +57,7 @@ pub enum Rejection {
 }
 
 /// One complete episode.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StoredEpisode {
     pub actor: String,
     pub episode: u64,
@@ -93,7 +95,7 @@ impl StoredEpisode {
     }
 }
 
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Serialize, Deserialize)]
 struct Pending {
     chunks: BTreeMap<u32, ExperienceChunk>,
     /// Index of the chunk holding the `done` step, once seen.
@@ -137,8 +139,8 @@ pub struct Sequence {
     pub valid: Vec<f32>,
 }
 
-/// The pool.
-#[derive(Debug)]
+/// The pool. It serialises whole (a checkpoint holds it), pending episodes included.
+#[derive(Debug, Serialize, Deserialize)]
 pub struct ReplayPool {
     config: ReplayConfig,
     shape: NetworkShape,
@@ -424,7 +426,7 @@ impl ReplayPool {
 /// Samples-per-insert rate limiting, as DeepMind's Reverb does (Cassirer et al. 2021): the
 /// learner may draw a batch only while the sequence steps it has sampled stay within
 /// `ratio × inserted steps + tolerance`, so results do not depend on how fast the actors run.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RateLimiter {
     /// Sampled steps per inserted step.
     pub samples_per_insert: f64,

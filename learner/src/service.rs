@@ -63,6 +63,10 @@ pub struct ServiceConfig {
     /// one actor, a run is then reproducible from its seed, as the paper's alternating
     /// threads were. Otherwise one update per turn, interleaved with ingest.
     pub lockstep: bool,
+    /// Where to keep the checkpoint (weights, target network, Adam's state, counters and the
+    /// replay pool), written atomically every `checkpoint_period` and at the end.
+    pub checkpoint: Option<std::path::PathBuf>,
+    pub checkpoint_period: Duration,
     pub seed: u64,
 }
 
@@ -89,6 +93,8 @@ impl ServiceConfig {
             metrics_period: Duration::from_millis(500),
             max_episodes: None,
             lockstep: false,
+            checkpoint: None,
+            checkpoint_period: Duration::from_secs(10),
             seed: 1,
         }
     }
@@ -107,6 +113,52 @@ pub enum ServiceError {
     Network(#[from] skills::network::NetworkError),
     #[error("configuration: {0}")]
     Config(String),
+    #[error("checkpoint {path}: {why}")]
+    Checkpoint { path: String, why: String },
+}
+
+/// Magic first field of a checkpoint file.
+const CHECKPOINT_MAGIC: u64 = 0x7465_6e6f_6e63_6b31; // "tenonck1"
+
+/// Everything a learner needs to continue exactly where it was.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+pub struct Checkpoint {
+    magic: u64,
+    pub schema: u16,
+    pub skill: Skill,
+    pub stage: String,
+    pub shape: NetworkShape,
+    pub learner: crate::update::LearnerParts,
+    pub pool: ReplayPool,
+    limiter: RateLimiter,
+    rng: SplitMix64,
+    pub weight_version: u64,
+    pub received: u64,
+    pub undecodable: u64,
+    pub refused_by_pool: BTreeMap<String, u64>,
+    pub stopping: bool,
+}
+
+impl Checkpoint {
+    /// Reads and checks a checkpoint file (untrusted bytes: size-limited, whole-input).
+    pub fn load(path: &std::path::Path) -> Result<Self, ServiceError> {
+        let fail = |why: String| ServiceError::Checkpoint {
+            path: path.display().to_string(),
+            why,
+        };
+        let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
+        let c: Checkpoint = codec::decode_file(&bytes).map_err(|e| fail(e.to_string()))?;
+        if c.magic != CHECKPOINT_MAGIC {
+            return Err(fail("not a tenon learner checkpoint".into()));
+        }
+        if c.schema != SCHEMA_VERSION {
+            return Err(fail(format!(
+                "schema {} (this build reads {SCHEMA_VERSION})",
+                c.schema
+            )));
+        }
+        Ok(c)
+    }
 }
 
 /// Experience payloads refused, by reason.
@@ -125,6 +177,25 @@ impl Refusals {
 }
 
 type Fifo = Subscriber<FifoChannelHandler<Sample>>;
+
+/// [`Checkpoint`] by reference, for writing without copying the pool.
+#[derive(serde::Serialize)]
+struct CheckpointRef<'a> {
+    magic: u64,
+    schema: u16,
+    skill: Skill,
+    stage: &'a str,
+    shape: NetworkShape,
+    learner: crate::update::LearnerParts,
+    pool: &'a ReplayPool,
+    limiter: &'a RateLimiter,
+    rng: &'a SplitMix64,
+    weight_version: u64,
+    received: u64,
+    undecodable: u64,
+    refused_by_pool: &'a BTreeMap<String, u64>,
+    stopping: bool,
+}
 
 /// The running learner.
 pub struct LearnerService {
@@ -154,6 +225,7 @@ pub struct LearnerService {
     last_loss: f64,
     last_q: f64,
     started: Instant,
+    last_checkpoint: Instant,
 }
 
 fn serve_latest(
@@ -186,11 +258,109 @@ fn zerr(what: &'static str) -> impl FnOnce(bus::zenoh::Error) -> BusError {
 }
 
 impl LearnerService {
+    /// Continues from a checkpoint: same weights, target network, optimiser state, update
+    /// count, replay pool, rate limiter and draws. The checkpoint must be of this skill and
+    /// network shape.
+    pub fn resume(
+        session: &Session,
+        config: ServiceConfig,
+        checkpoint: Checkpoint,
+    ) -> Result<Self, ServiceError> {
+        let path = config
+            .checkpoint
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
+        if checkpoint.skill != config.skill || checkpoint.shape != config.shape {
+            return Err(ServiceError::Checkpoint {
+                path,
+                why: format!(
+                    "holds a {} learner of shape {:?}, not {} {:?}",
+                    checkpoint.skill, checkpoint.shape, config.skill, config.shape
+                ),
+            });
+        }
+        let learner = QLearner::from_parts(config.shape, config.update.clone(), checkpoint.learner)
+            .ok_or(ServiceError::Weights(config.shape))?;
+        let mut s = Self::start_with(session, config, learner)?;
+        s.pool = checkpoint.pool;
+        s.limiter = checkpoint.limiter;
+        s.rng = checkpoint.rng;
+        s.version = checkpoint.weight_version;
+        s.received = checkpoint.received;
+        s.refusals = Refusals {
+            undecodable: checkpoint.undecodable,
+            by_pool: checkpoint.refused_by_pool,
+        };
+        s.stopping = checkpoint.stopping;
+        // Republish under the checkpoint's version, so actors holding it see nothing new.
+        s.version = s.version.saturating_sub(1);
+        s.publish_weights()?;
+        s.publish_control(true)?;
+        tracing::info!(
+            updates = s.learner.updates,
+            replay_steps = s.pool.steps(),
+            episodes = s.pool.inserted_episodes(),
+            "resumed from checkpoint"
+        );
+        Ok(s)
+    }
+
+    /// Writes the checkpoint now (atomically: a temporary file renamed over the old one).
+    pub fn checkpoint(&mut self) -> Result<(), ServiceError> {
+        let Some(path) = self.config.checkpoint.clone() else {
+            return Ok(());
+        };
+        let fail = |why: String| ServiceError::Checkpoint {
+            path: path.display().to_string(),
+            why,
+        };
+        let c = CheckpointRef {
+            magic: CHECKPOINT_MAGIC,
+            schema: SCHEMA_VERSION,
+            skill: self.config.skill,
+            stage: &self.config.stage,
+            shape: self.config.shape,
+            learner: self.learner.to_parts(),
+            pool: &self.pool,
+            limiter: &self.limiter,
+            rng: &self.rng,
+            weight_version: self.version,
+            received: self.received,
+            undecodable: self.refusals.undecodable,
+            refused_by_pool: &self.refusals.by_pool,
+            stopping: self.stopping,
+        };
+        let bytes = codec::encode_file(&c).map_err(|e| fail(e.to_string()))?;
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| fail(e.to_string()))?;
+        }
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, &bytes).map_err(|e| fail(e.to_string()))?;
+        std::fs::rename(&tmp, &path).map_err(|e| fail(e.to_string()))?;
+        self.last_checkpoint = Instant::now();
+        Ok(())
+    }
+
     /// Declares everything and publishes the initial weights and control.
     pub fn start(
         session: &Session,
         config: ServiceConfig,
         init: Vec<f32>,
+    ) -> Result<Self, ServiceError> {
+        let shape = config.shape;
+        let learner = QLearner::new(shape, init, config.update.clone())
+            .ok_or(ServiceError::Weights(shape))?;
+        let mut s = Self::start_with(session, config, learner)?;
+        s.publish_weights()?;
+        s.publish_control(true)?;
+        Ok(s)
+    }
+
+    fn start_with(
+        session: &Session,
+        config: ServiceConfig,
+        learner: QLearner,
     ) -> Result<Self, ServiceError> {
         if config.batch == 0 || config.publish_every == 0 {
             return Err(ServiceError::Config(
@@ -204,8 +374,6 @@ impl LearnerService {
         }
         let keys = Keys::new(&config.run)?;
         let shape = config.shape;
-        let learner = QLearner::new(shape, init, config.update.clone())
-            .ok_or(ServiceError::Weights(shape))?;
         let experience = session
             .declare_subscriber(keys.experience_all())
             .with(FifoChannel::new(16_384))
@@ -227,7 +395,7 @@ impl LearnerService {
         let latest_control = Arc::new(Mutex::new(None));
         let wq = serve_latest(session, keys.weights(config.skill), latest_weights.clone())?;
         let cq = serve_latest(session, keys.control(), latest_control.clone())?;
-        let mut service = Self {
+        Ok(Self {
             weights_pub: bus::reliable_publisher(session, keys.weights(config.skill))?,
             control_pub: bus::reliable_publisher(session, keys.control())?,
             metrics_pub: bus::reliable_publisher(session, keys.metrics_learner())?,
@@ -253,11 +421,9 @@ impl LearnerService {
             last_loss: 0.0,
             last_q: 0.0,
             started: Instant::now(),
+            last_checkpoint: Instant::now(),
             config,
-        };
-        service.publish_weights()?;
-        service.publish_control(true)?;
-        Ok(service)
+        })
     }
 
     pub fn keys(&self) -> &Keys {
@@ -464,6 +630,9 @@ impl LearnerService {
         if periodic {
             self.publish_metrics()?;
         }
+        if self.last_checkpoint.elapsed() >= self.config.checkpoint_period {
+            self.checkpoint()?;
+        }
         Ok(!self.finished())
     }
 
@@ -513,6 +682,7 @@ impl LearnerService {
             }
         }
         self.stop_actors()?;
+        self.checkpoint()?;
         self.publish_metrics()
     }
 }

@@ -94,6 +94,16 @@ pub struct UpdateStats {
     pub trained_steps: usize,
 }
 
+/// The trained state of a [`QLearner`], as a checkpoint keeps it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LearnerParts {
+    pub params: Vec<f32>,
+    pub target: Vec<f32>,
+    pub adam_m: Vec<f32>,
+    pub adam_v: Vec<f32>,
+    pub updates: u64,
+}
+
 /// The online and target networks and the optimiser's state.
 #[derive(Clone, Debug, PartialEq)]
 pub struct QLearner {
@@ -124,6 +134,50 @@ impl QLearner {
             params,
             updates: 0,
         })
+    }
+
+    /// Adam's first and second moments, in parameter order.
+    pub fn optimizer_state(&self) -> (&[f32], &[f32]) {
+        (&self.adam_m, &self.adam_v)
+    }
+
+    /// A learner exactly as checkpointed: online and target weights, Adam's moments, the
+    /// update count. `None` when a vector does not fit the shape or holds a non-finite value.
+    pub fn from_parts(
+        shape: NetworkShape,
+        config: UpdateConfig,
+        parts: LearnerParts,
+    ) -> Option<Self> {
+        let layout = Layout::new(&shape);
+        let fits = |v: &[f32]| v.len() == layout.total && v.iter().all(|x| x.is_finite());
+        if !(fits(&parts.params)
+            && fits(&parts.target)
+            && fits(&parts.adam_m)
+            && fits(&parts.adam_v))
+        {
+            return None;
+        }
+        Some(Self {
+            config,
+            layout,
+            shape,
+            params: parts.params,
+            target: parts.target,
+            adam_m: parts.adam_m,
+            adam_v: parts.adam_v,
+            updates: parts.updates,
+        })
+    }
+
+    /// Everything [`from_parts`](Self::from_parts) needs.
+    pub fn to_parts(&self) -> LearnerParts {
+        LearnerParts {
+            params: self.params.clone(),
+            target: self.target.clone(),
+            adam_m: self.adam_m.clone(),
+            adam_v: self.adam_v.clone(),
+            updates: self.updates,
+        }
     }
 
     pub fn shape(&self) -> NetworkShape {

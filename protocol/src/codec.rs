@@ -65,6 +65,41 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
     Ok(value)
 }
 
+/// The largest state file tenon reads back (checkpoints): 1 GiB.
+pub const MAX_FILE_BYTES: usize = 1 << 30;
+
+fn file_config() -> bincode::config::Configuration<
+    bincode::config::LittleEndian,
+    bincode::config::Varint,
+    bincode::config::Limit<MAX_FILE_BYTES>,
+> {
+    bincode::config::standard().with_limit::<MAX_FILE_BYTES>()
+}
+
+/// Encodes a state file (a checkpoint): the message format with a 1 GiB limit.
+pub fn encode_file<T: Serialize>(value: &T) -> Result<Vec<u8>, CodecError> {
+    bincode::serde::encode_to_vec(value, file_config())
+        .map_err(|e| CodecError::Encode(e.to_string()))
+}
+
+/// Decodes a whole state file; like [`decode`] with the file limit.
+pub fn decode_file<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
+    if bytes.len() > MAX_FILE_BYTES {
+        return Err(CodecError::TooLarge {
+            len: bytes.len(),
+            limit: MAX_FILE_BYTES,
+        });
+    }
+    let (value, used) = bincode::serde::decode_from_slice(bytes, file_config())
+        .map_err(|e| CodecError::Decode(e.to_string()))?;
+    if used != bytes.len() {
+        return Err(CodecError::TrailingBytes {
+            unused: bytes.len() - used,
+        });
+    }
+    Ok(value)
+}
+
 /// Encodes a message for any subscriber (metrics) as JSON.
 pub fn to_json<T: Serialize>(value: &T) -> Result<Vec<u8>, CodecError> {
     serde_json::to_vec(value).map_err(|e| CodecError::Json(e.to_string()))

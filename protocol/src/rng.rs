@@ -3,7 +3,7 @@
 //! same seed gives the same stream on every machine, with no dependency whose stream could
 //! change under a version bump. Not for cryptography.
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SplitMix64 {
     state: u64,
 }

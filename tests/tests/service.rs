@@ -246,3 +246,84 @@ fn stop_flag_ends_an_actor_and_a_missing_learner_is_a_clear_error() {
     let r = run_actor(&s, &mut robot, &cfg, &stop).expect("stopped");
     assert_eq!(r.episodes, 0);
 }
+
+/// A checkpoint holds everything: a learner resumed from it, fed the same experience, makes
+/// bit-identical updates to the one that wrote it.
+#[test]
+fn a_resumed_learner_continues_exactly() {
+    let dir = std::env::temp_dir().join(format!("tenon-ckpt-{}", std::process::id()));
+    let path = dir.join("learner.ckpt");
+    let (ep, ls) = listener();
+    let mut svc = {
+        let mut cfg = ServiceConfig::paper("t5", Skill::Search, "search-1mm");
+        cfg.replay.min_episodes = 2;
+        cfg.batch = 4;
+        cfg.updates_per_episode = 2.0;
+        cfg.lockstep = true;
+        cfg.checkpoint = Some(path.clone());
+        let init = QNetwork::random(NetworkShape::paper(Skill::Search), 3)
+            .expect("net")
+            .to_flat();
+        LearnerService::start(&ls, cfg.clone(), init).expect("service")
+    };
+    let keys = svc.keys().clone();
+    let feeder = bus::open(&Endpoints::connect(&ep)).expect("feeder");
+    let p = bus::reliable_publisher(&feeder, keys.experience("f").expect("key")).expect("pub");
+    bus::wait_matching(&p, Duration::from_secs(20)).expect("matching");
+    let mut robot = SimRobot::new(SimConfig::default()).expect("robot");
+    let spec = skills::SkillSpec::search(1e-3);
+    let mut episodes = Vec::new();
+    for e in 0..4u64 {
+        let mut policy = actor::EpsilonGreedy::new(
+            QNetwork::random(NetworkShape::paper(Skill::Search), e).expect("net"),
+            1.0,
+            e,
+            40,
+        );
+        let sc = protocol::Scenario::search(protocol::PegPreset::S1, 1e-3, e as u8, 200 + e);
+        let rec = skills::run_episode(&mut robot, &spec, &mut policy, &sc).expect("episode");
+        episodes.push(
+            actor::chunk_episode(&rec, policy.chunk_states(), "f", 1 + e, 0, 40).expect("chunks"),
+        );
+    }
+    let feed = |svc: &mut LearnerService, chunks: &[protocol::wire::ExperienceChunk]| {
+        let before = svc.episodes();
+        for c in chunks {
+            bus::put_bin(&p, c).expect("put");
+        }
+        poll_until(svc, "the episode", |s| s.episodes() > before);
+        // Lockstep: the episode's updates are done within the turn that took it.
+        svc.poll(Duration::ZERO).expect("poll");
+    };
+    for chunks in &episodes[..3] {
+        feed(&mut svc, chunks);
+    }
+    assert!(svc.learner().updates > 0);
+    svc.checkpoint().expect("checkpoint");
+    let (updates, steps) = (svc.learner().updates, svc.pool().steps());
+    feed(&mut svc, &episodes[3]);
+    let after_a = svc.learner().params.clone();
+    let updates_a = svc.learner().updates;
+    drop(svc);
+
+    let ck = learner::service::Checkpoint::load(&path).expect("load");
+    assert_eq!(ck.learner.updates, updates);
+    assert_eq!(ck.pool.steps(), steps);
+    let mut cfg = ServiceConfig::paper("t5", Skill::Search, "search-1mm");
+    cfg.replay.min_episodes = 2;
+    cfg.batch = 4;
+    cfg.updates_per_episode = 2.0;
+    cfg.lockstep = true;
+    let mut b = LearnerService::resume(&ls, cfg, ck).expect("resume");
+    assert_eq!(b.learner().updates, updates);
+    assert_eq!(b.pool().steps(), steps);
+    feed(&mut b, &episodes[3]);
+    assert_eq!(b.learner().updates, updates_a);
+    assert_eq!(b.learner().params, after_a, "the resumed learner diverged");
+
+    // A file that is not a checkpoint is a clear error.
+    std::fs::write(dir.join("junk.ckpt"), b"not a checkpoint").expect("write");
+    let err = learner::service::Checkpoint::load(&dir.join("junk.ckpt")).expect_err("junk");
+    assert!(err.to_string().contains("junk.ckpt"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
