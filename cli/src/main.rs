@@ -10,7 +10,9 @@ use clap::{Parser, Subcommand};
 use sim_robot::SimConfig;
 
 mod bench_transport;
+mod plot;
 mod service;
+mod tb;
 mod train;
 
 #[derive(Parser)]

@@ -249,13 +249,68 @@ impl Progress {
     }
 }
 
-/// One training episode's line in metrics.jsonl.
-fn train_line(stage: &str, n: usize, m: &EpisodeMetrics, updates: u64) -> serde_json::Value {
-    serde_json::json!({
-        "kind": "train", "stage": stage, "episode": n, "actor": m.actor,
-        "epsilon": m.epsilon, "steps": m.steps, "reward": m.reward, "success": m.success,
-        "duration_s": m.duration_s, "weight_version": m.weight_version, "updates": updates,
-    })
+/// Where a run's numbers go: `metrics.jsonl`, TensorBoard scalars under `tb/`, and the
+/// stage's series for its Fig. 9.
+struct Log {
+    metrics: std::fs::File,
+    tb: crate::tb::EventWriter,
+    train_lines: usize,
+    rewards: Vec<f64>,
+    steps: Vec<f64>,
+}
+
+impl Log {
+    fn begin_stage(&mut self) {
+        self.train_lines = 0;
+        self.rewards.clear();
+        self.steps.clear();
+    }
+
+    /// One training episode: a metrics line, its scalars, the Fig. 9 series.
+    fn train(
+        &mut self,
+        stage: &str,
+        m: &EpisodeMetrics,
+        svc: &LearnerService,
+        progress: &mut Progress,
+    ) -> Result<()> {
+        self.train_lines += 1;
+        let n = self.train_lines;
+        progress.record(m.success);
+        let (loss, q) = svc.last_stats();
+        let line = serde_json::json!({
+            "kind": "train", "stage": stage, "episode": n, "actor": m.actor,
+            "epsilon": m.epsilon, "steps": m.steps, "reward": m.reward, "success": m.success,
+            "duration_s": m.duration_s, "weight_version": m.weight_version,
+            "updates": svc.learner().updates, "loss": loss, "mean_q": q,
+        });
+        writeln!(self.metrics, "{line}")?;
+        let step = n as i64;
+        self.tb.scalar(&format!("{stage}/reward"), step, m.reward)?;
+        self.tb
+            .scalar(&format!("{stage}/steps"), step, m.steps as f64)?;
+        self.tb
+            .scalar(&format!("{stage}/success_last20"), step, progress.rate())?;
+        self.tb
+            .scalar(&format!("{stage}/epsilon"), step, m.epsilon as f64)?;
+        self.tb.scalar(&format!("{stage}/loss"), step, loss)?;
+        self.tb.scalar(&format!("{stage}/mean_q"), step, q)?;
+        self.rewards.push(m.reward);
+        self.steps.push(m.steps as f64);
+        Ok(())
+    }
+
+    fn eval(&mut self, stage: &str, at: usize, rate: f64) -> Result<()> {
+        writeln!(
+            self.metrics,
+            "{}",
+            serde_json::json!({"kind": "eval", "stage": stage, "episode": at, "greedy_success": rate})
+        )?;
+        self.tb
+            .scalar(&format!("{stage}/greedy_success"), at as i64, rate)?;
+        self.tb.flush()?;
+        Ok(())
+    }
 }
 
 /// Runs the curriculum; returns the summary's path.
@@ -281,8 +336,22 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("creating the output folder {}", opts.out.display()))?;
     let metrics_path = opts.out.join("metrics.jsonl");
-    let mut metrics = std::fs::File::create(&metrics_path)
+    let metrics = std::fs::File::create(&metrics_path)
         .with_context(|| format!("creating {}", metrics_path.display()))?;
+    let tb_dir = opts.out.join("tb");
+    let mut log = Log {
+        metrics,
+        tb: crate::tb::EventWriter::create(&tb_dir)
+            .with_context(|| format!("creating TensorBoard events in {}", tb_dir.display()))?,
+        train_lines: 0,
+        rewards: Vec::new(),
+        steps: Vec::new(),
+    };
+    println!(
+        "writing {} (TensorBoard: tensorboard --logdir {})",
+        log.tb.path().display(),
+        tb_dir.display()
+    );
     let start = Instant::now();
     let mut rng = SplitMix64::new(opts.seed, 0x7a1);
 
@@ -359,7 +428,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         let mut episodes_to_95 = None;
         let mut next_eval = opts.eval_every;
         let mut last_greedy = "-".to_string();
-        let mut train_lines = 0usize;
+        log.begin_stage();
         let mut update_clock = Instant::now();
         let mut last_updates = 0u64;
         let mut ups = 0.0;
@@ -371,7 +440,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             );
         }
         let handle_eval = |r: Result<(usize, f64, Option<f64>)>,
-                           metrics: &mut std::fs::File,
+                           log: &mut Log,
                            last_greedy: &mut String,
                            episodes_to_95: &mut Option<usize>|
          -> Result<()> {
@@ -380,12 +449,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                 *episodes_to_95 = Some(at);
             }
             *last_greedy = format!("{:.0}% @{at}", 100.0 * rate);
-            writeln!(
-                metrics,
-                "{}",
-                serde_json::json!({"kind": "eval", "stage": stage.name, "episode": at, "greedy_success": rate})
-            )?;
-            Ok(())
+            log.eval(stage.name, at, rate)
         };
         loop {
             let running = svc.poll(Duration::from_millis(2))?;
@@ -398,18 +462,15 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                 if m.stage != stage.name {
                     continue;
                 }
-                train_lines += 1;
-                progress.record(m.success);
                 eps = m.epsilon as f64;
-                let line = train_line(stage.name, train_lines, &m, svc.learner().updates);
-                writeln!(metrics, "{line}")?;
+                log.train(stage.name, &m, &svc, &mut progress)?;
             }
             while svc.episodes() as usize >= next_eval && next_eval <= opts.episodes {
                 eval.submit(next_eval, svc.network()?)?;
                 next_eval += opts.eval_every;
             }
             while let Some(r) = eval.try_take() {
-                handle_eval(r, &mut metrics, &mut last_greedy, &mut episodes_to_95)?;
+                handle_eval(r, &mut log, &mut last_greedy, &mut episodes_to_95)?;
                 if !tty {
                     progress.show(
                         stage.name,
@@ -450,7 +511,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         }
         // The last chunks and metrics of the stage.
         let deadline = Instant::now() + Duration::from_secs(5);
-        while (svc.episodes() < episodes_run || (train_lines as u64) < episodes_run)
+        while (svc.episodes() < episodes_run || (log.train_lines as u64) < episodes_run)
             && Instant::now() < deadline
         {
             svc.poll(Duration::from_millis(2))?;
@@ -459,16 +520,17 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                     protocol::codec::from_json::<EpisodeMetrics>(&sample.payload().to_bytes())
                     && m.stage == stage.name
                 {
-                    train_lines += 1;
-                    let line = train_line(stage.name, train_lines, &m, svc.learner().updates);
-                    writeln!(metrics, "{line}")?;
+                    log.train(stage.name, &m, &svc, &mut progress)?;
                 }
             }
         }
         while eval.pending > 0 {
             let r = eval.take();
-            handle_eval(r, &mut metrics, &mut last_greedy, &mut episodes_to_95)?;
+            handle_eval(r, &mut log, &mut last_greedy, &mut episodes_to_95)?;
         }
+        let png = opts.out.join(format!("learning-{}.png", stage.name));
+        crate::plot::fig9(&png, stage.name, &log.rewards, &log.steps)
+            .with_context(|| format!("writing {}", png.display()))?;
         let net = svc.network()?;
         let (rate, mean_time) = evaluate(
             &opts.sim,

@@ -56,6 +56,22 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
     let weights = std::fs::read(out.join("search-1mm.safetensors")).unwrap();
     let shape = protocol::wire::NetworkShape::paper(protocol::Skill::Search);
     assert!(skills::network::QNetwork::from_safetensors(shape, &weights).is_ok());
+    // Fig. 9 and TensorBoard scalars.
+    let png = std::fs::read(out.join("learning-search-1mm.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let events: Vec<_> = std::fs::read_dir(out.join("tb"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with("events.out.tfevents.")
+        })
+        .collect();
+    assert_eq!(events.len(), 1);
+    let tb = std::fs::read(events[0].path()).unwrap();
+    assert!(tb.windows(17).any(|w| w == b"search-1mm/reward"));
+    assert!(tb.windows(25).any(|w| w == b"search-1mm/greedy_success"));
     let _ = std::fs::remove_dir_all(&out);
 }
 

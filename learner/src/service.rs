@@ -469,6 +469,11 @@ impl LearnerService {
         )?)
     }
 
+    /// The last update's loss and mean Q(s, a).
+    pub fn last_stats(&self) -> (f64, f64) {
+        (self.last_loss, self.last_q)
+    }
+
     /// Whether the termination signal has gone out.
     pub fn stopping(&self) -> bool {
         self.stopping
