@@ -1,7 +1,8 @@
 //! `tenon`: teach robots tight-clearance assembly by deep reinforcement learning.
 //!
-//! This binary is the one entry point. Today it runs the simulator's benchmark and a
-//! simulated cell; the learner, actors and `tenon train` arrive with their crates.
+//! This binary is the one entry point: `train` (the curriculum, learner and actors over
+//! loopback Zenoh in one process), `learner`, `actor` and `monitor` (the same services as
+//! processes), and `bench` (one JSON line per component).
 
 use std::path::PathBuf;
 
