@@ -80,7 +80,8 @@ impl Endpoints {
 
 /// Opens a peer session on these endpoints: multicast scouting off (these machines have none,
 /// and parallel tests must not find each other), reconnects every 100–200 ms instead of the
-/// default back-off (3.5 s measured), short open timeouts so a teardown never hangs.
+/// default back-off (3.5 s measured), short open timeouts so a teardown never hangs, and no
+/// wait in `open` itself (callers poll for what they need).
 pub fn open(endpoints: &Endpoints) -> Result<Session, BusError> {
     for e in endpoints.listen.iter().chain(&endpoints.connect) {
         check_endpoint(e)?;
@@ -109,6 +110,10 @@ pub fn open(endpoints: &Endpoints) -> Result<Session, BusError> {
         "{period_init_ms: 100, period_max_ms: 200, period_increase_factor: 2}".into(),
     )?;
     set("transport/unicast/open_timeout", "2000".into())?;
+    // Return from `open` at once instead of waiting out the 500 ms scouting delay for start
+    // conditions that, with multicast off, are never signalled (zenoh then warns). Links come
+    // up in the background; everything here polls for them (matching status, query retries).
+    set("open/return_conditions/connect_scouted", "false".into())?;
     zenoh::open(config)
         .wait()
         .map_err(|e| BusError::Open(e.to_string()))

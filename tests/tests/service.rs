@@ -288,10 +288,22 @@ fn a_resumed_learner_continues_exactly() {
     }
     let feed = |svc: &mut LearnerService, chunks: &[protocol::wire::ExperienceChunk]| {
         let before = svc.episodes();
-        for c in chunks {
-            bus::put_bin(&p, c).expect("put");
+        // A fresh learner's subscription may not have reached the feeder yet: send again until
+        // the episode is in (repeats are refused as duplicates, and counted).
+        let start = Instant::now();
+        while svc.episodes() == before {
+            for c in chunks {
+                bus::put_bin(&p, c).expect("put");
+            }
+            let sent = Instant::now();
+            while svc.episodes() == before && sent.elapsed() < Duration::from_millis(500) {
+                svc.poll(Duration::from_millis(5)).expect("poll");
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(60),
+                "the episode never arrived"
+            );
         }
-        poll_until(svc, "the episode", |s| s.episodes() > before);
         // Lockstep: the episode's updates are done within the turn that took it.
         svc.poll(Duration::ZERO).expect("poll");
     };
