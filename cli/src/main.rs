@@ -56,6 +56,11 @@ enum Command {
         /// Greedy episodes per evaluation.
         #[arg(long, default_value_t = 100)]
         eval_episodes: usize,
+        /// Run every periodic evaluation to its end. By default one stops as soon as 95 % is
+        /// out of reach (episodes_to_95 only asks whether it was reached); the final
+        /// evaluation of a stage always runs whole.
+        #[arg(long)]
+        full_evaluations: bool,
         /// Learner updates per training episode.
         #[arg(long, default_value_t = 16)]
         updates_per_episode: usize,
@@ -349,6 +354,7 @@ fn run() -> Result<()> {
             episodes,
             eval_every,
             eval_episodes,
+            full_evaluations,
             updates_per_episode,
             batch,
             stages,
@@ -381,6 +387,7 @@ fn run() -> Result<()> {
                 update,
                 stages,
                 rotation_step_deg,
+                full_evaluations,
             };
             let summary = train::run(&opts)?;
             println!("summary: {}", summary.display());

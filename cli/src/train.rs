@@ -57,6 +57,8 @@ pub struct TrainOptions {
     pub stages: Vec<String>,
     /// Rotation step Rd of the insertion's rotating actions, degrees (left open by the paper).
     pub rotation_step_deg: f64,
+    /// Run every periodic evaluation to the end, even once 95 % is out of reach.
+    pub full_evaluations: bool,
 }
 
 const RUN: &str = "train";
@@ -90,9 +92,23 @@ struct Summary {
     stages: Vec<StageSummary>,
 }
 
-/// Greedy episodes that feed nothing back, spread over `threads` cells: (success rate, mean
-/// success time). Episode j's scenario comes from its own stream, so every evaluation of a
-/// stage sees the same scenarios and two evaluations differ only by their weights.
+/// What an evaluation found.
+#[derive(Clone, Copy, Debug)]
+struct EvalResult {
+    /// Success rate over all episodes; `None` when the evaluation stopped once the
+    /// threshold was out of reach.
+    rate: Option<f64>,
+    /// Mean time of the successful episodes, s.
+    mean_time_s: Option<f64>,
+    episodes_run: usize,
+    failures: usize,
+}
+
+/// Greedy episodes that feed nothing back, spread over `threads` cells. Episode j's scenario
+/// comes from its own stream, so every evaluation of a stage sees the same scenarios and two
+/// evaluations differ only by their weights. With `give_up_after` failures allowed, the
+/// evaluation stops as soon as one more has failed: it can no longer reach the threshold, and
+/// `episodes_to_95` only asks whether it did.
 fn evaluate(
     sim: &SimConfig,
     stage: &Stage,
@@ -100,25 +116,35 @@ fn evaluate(
     episodes: usize,
     seed: u64,
     threads: usize,
-) -> Result<(f64, Option<f64>)> {
+    give_up_after: Option<usize>,
+) -> Result<EvalResult> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
     let threads = threads.clamp(1, episodes.max(1));
-    let results: Vec<Result<(usize, f64)>> = std::thread::scope(|scope| {
+    let failures = AtomicUsize::new(0);
+    let results: Vec<Result<(usize, usize, f64)>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
-                scope.spawn(move || -> Result<(usize, f64)> {
+                let failures = &failures;
+                scope.spawn(move || -> Result<(usize, usize, f64)> {
                     let mut robot = SimRobot::new(sim.clone())?;
                     let mut policy = EpsilonGreedy::new(net.clone(), 0.0, seed, 40);
-                    let (mut ok, mut time) = (0usize, 0.0);
+                    let (mut run, mut ok, mut time) = (0usize, 0usize, 0.0);
                     for j in (t..episodes).step_by(threads) {
+                        if give_up_after.is_some_and(|g| failures.load(Ordering::Relaxed) > g) {
+                            break;
+                        }
                         let mut rng = SplitMix64::new(seed, 0xe7a1_0000 + j as u64);
                         let sc = stage.scenario(&mut rng);
                         let rec = run_episode(&mut robot, &stage.spec, &mut policy, &sc)?;
+                        run += 1;
                         if rec.outcome == EpisodeOutcome::Success {
                             ok += 1;
                             time += rec.duration_s;
+                        } else {
+                            failures.fetch_add(1, Ordering::Relaxed);
                         }
                     }
-                    Ok((ok, time))
+                    Ok((run, ok, time))
                 })
             })
             .collect();
@@ -130,14 +156,19 @@ fn evaluate(
             })
             .collect()
     });
-    let (mut ok, mut time) = (0usize, 0.0);
+    let (mut run, mut ok, mut time) = (0usize, 0usize, 0.0);
     for r in results {
-        let (o, t) = r?;
+        let (n, o, t) = r?;
+        run += n;
         ok += o;
         time += t;
     }
-    let rate = ok as f64 / episodes.max(1) as f64;
-    Ok((rate, (ok > 0).then(|| time / ok as f64)))
+    Ok(EvalResult {
+        rate: (run == episodes).then(|| ok as f64 / episodes.max(1) as f64),
+        mean_time_s: (ok > 0).then(|| time / ok as f64),
+        episodes_run: run,
+        failures: run - ok,
+    })
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
@@ -149,19 +180,26 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
 /// (episode count, rate, mean time) out.
 struct Evaluator {
     tx: Option<mpsc::Sender<(usize, QNetwork)>>,
-    rx: mpsc::Receiver<Result<(usize, f64, Option<f64>)>>,
+    rx: mpsc::Receiver<Result<(usize, EvalResult)>>,
     handle: Option<std::thread::JoinHandle<()>>,
     pending: usize,
 }
 
 impl Evaluator {
-    fn start(sim: SimConfig, stage: Stage, episodes: usize, seed: u64, threads: usize) -> Self {
+    fn start(
+        sim: SimConfig,
+        stage: Stage,
+        episodes: usize,
+        seed: u64,
+        threads: usize,
+        give_up_after: Option<usize>,
+    ) -> Self {
         let (tx, jobs) = mpsc::channel::<(usize, QNetwork)>();
         let (done, rx) = mpsc::channel();
         let handle = std::thread::spawn(move || {
             for (at, net) in jobs {
-                let r = evaluate(&sim, &stage, &net, episodes, seed, threads)
-                    .map(|(rate, t)| (at, rate, t));
+                let r = evaluate(&sim, &stage, &net, episodes, seed, threads, give_up_after)
+                    .map(|e| (at, e));
                 if done.send(r).is_err() {
                     break;
                 }
@@ -185,13 +223,13 @@ impl Evaluator {
         Ok(())
     }
 
-    fn try_take(&mut self) -> Option<Result<(usize, f64, Option<f64>)>> {
+    fn try_take(&mut self) -> Option<Result<(usize, EvalResult)>> {
         let r = self.rx.try_recv().ok()?;
         self.pending -= 1;
         Some(r)
     }
 
-    fn take(&mut self) -> Result<(usize, f64, Option<f64>)> {
+    fn take(&mut self) -> Result<(usize, EvalResult)> {
         let r = self
             .rx
             .recv()
@@ -300,14 +338,20 @@ impl Log {
         Ok(())
     }
 
-    fn eval(&mut self, stage: &str, at: usize, rate: f64) -> Result<()> {
+    fn eval(&mut self, stage: &str, at: usize, e: &EvalResult) -> Result<()> {
         writeln!(
             self.metrics,
             "{}",
-            serde_json::json!({"kind": "eval", "stage": stage, "episode": at, "greedy_success": rate})
+            serde_json::json!({
+                "kind": "eval", "stage": stage, "episode": at, "greedy_success": e.rate,
+                "reached_95": e.rate.is_some_and(|r| r >= 0.95),
+                "episodes_run": e.episodes_run, "failures": e.failures,
+            })
         )?;
-        self.tb
-            .scalar(&format!("{stage}/greedy_success"), at as i64, rate)?;
+        if let Some(rate) = e.rate {
+            self.tb
+                .scalar(&format!("{stage}/greedy_success"), at as i64, rate)?;
+        }
         self.tb.flush()?;
         Ok(())
     }
@@ -420,6 +464,8 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             opts.eval_episodes,
             rng.next_u64(),
             eval_threads,
+            (!opts.full_evaluations)
+                .then(|| opts.eval_episodes - (opts.eval_episodes * 95).div_ceil(100)),
         );
         let mut progress = Progress {
             tty,
@@ -430,7 +476,6 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         let mut last_greedy = "-".to_string();
         log.begin_stage();
         let mut update_clock = Instant::now();
-        let mut last_updates = 0u64;
         let mut ups = 0.0;
         let mut eps = stage.schedule.epsilon(0);
         if !tty {
@@ -439,17 +484,25 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                 stage.name, opts.episodes, opts.actors, opts.eval_every, opts.eval_episodes
             );
         }
-        let handle_eval = |r: Result<(usize, f64, Option<f64>)>,
+        let handle_eval = |r: Result<(usize, EvalResult)>,
                            log: &mut Log,
                            last_greedy: &mut String,
                            episodes_to_95: &mut Option<usize>|
          -> Result<()> {
-            let (at, rate, _) = r?;
-            if rate >= 0.95 && episodes_to_95.is_none_or(|e| at < e) {
-                *episodes_to_95 = Some(at);
+            let (at, e) = r?;
+            match e.rate {
+                Some(rate) => {
+                    if rate >= 0.95 && episodes_to_95.is_none_or(|x| at < x) {
+                        *episodes_to_95 = Some(at);
+                    }
+                    *last_greedy = format!("{:.0}% @{at}", 100.0 * rate);
+                }
+                None => {
+                    *last_greedy =
+                        format!("<95% @{at} ({} failed of {})", e.failures, e.episodes_run)
+                }
             }
-            *last_greedy = format!("{:.0}% @{at}", 100.0 * rate);
-            log.eval(stage.name, at, rate)
+            log.eval(stage.name, at, &e)
         };
         loop {
             let running = svc.poll(Duration::from_millis(2))?;
@@ -483,9 +536,8 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                 }
             }
             if update_clock.elapsed() >= Duration::from_millis(500) {
-                let u = svc.learner().updates;
-                ups = (u - last_updates) as f64 / update_clock.elapsed().as_secs_f64();
-                last_updates = u;
+                // The stage's mean: in lockstep, updates come in bursts after each episode.
+                ups = svc.learner().updates as f64 / stage_start.elapsed().as_secs_f64();
                 update_clock = Instant::now();
                 if tty {
                     progress.show(
@@ -532,14 +584,17 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         crate::plot::fig9(&png, stage.name, &log.rewards, &log.steps)
             .with_context(|| format!("writing {}", png.display()))?;
         let net = svc.network()?;
-        let (rate, mean_time) = evaluate(
+        let last = evaluate(
             &opts.sim,
             stage,
             &net,
             opts.eval_episodes,
             rng.next_u64(),
             eval_threads,
+            None,
         )?;
+        let rate = last.rate.unwrap_or(0.0);
+        let mean_time = last.mean_time_s;
         progress.show(
             stage.name,
             svc.episodes(),
