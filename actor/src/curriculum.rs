@@ -4,8 +4,15 @@
 //! 20 µm at 1.6° about a random horizontal axis (the 3 mm case for the 3 mm stage).
 
 use protocol::rng::SplitMix64;
-use protocol::{PegPreset, Scenario, Skill};
-use skills::{EpsilonSchedule, SkillSpec};
+use protocol::wire::MAX_CHUNK_STEPS;
+use protocol::{PegPreset, Robot, Scenario, Skill};
+use skills::network::QNetwork;
+use skills::{
+    EpisodeError, EpisodeOutcome, EpisodeRecord, EpsilonSchedule, Policy, SkillSpec,
+    continue_episode, run_episode,
+};
+
+use crate::EpsilonGreedy;
 
 /// The paper's three Table II cases: (peg, plate tilt in degrees).
 pub const CASES: [(PegPreset, f64); 3] = [
@@ -87,17 +94,85 @@ pub fn stage(name: &str, params: &SkillParams) -> Option<Stage> {
 /// The names, for messages.
 pub const STAGE_NAMES: &str = "search-1mm, search-3mm, insertion";
 
+/// One episode's draw: the Table II case, the tilt axis, the offset direction, the seed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Draw {
+    pub peg: PegPreset,
+    pub plate_tilt_rad: f64,
+    pub tilt_axis_rad: f64,
+    pub direction: u8,
+    pub seed: u64,
+}
+
 impl Stage {
-    /// Draws an episode's scenario: case, direction of the offset (one of 16), tilt axis.
-    pub fn scenario(&self, rng: &mut SplitMix64) -> Scenario {
+    /// Draws an episode: case, tilt axis, seed and the direction of the offset (one of 16).
+    pub fn draw(&self, rng: &mut SplitMix64) -> Draw {
         let case = self.cases[rng.below(self.cases.len())];
         let (peg, tilt_deg) = CASES[case];
-        let axis = rng.uniform() * std::f64::consts::TAU;
+        let tilt_axis_rad = rng.uniform() * std::f64::consts::TAU;
         let seed = rng.next_u64();
-        match self.spec.skill {
-            Skill::Search => Scenario::search(peg, self.d0_m, rng.below(16) as u8, seed)
-                .with_tilt(tilt_deg.to_radians(), axis),
-            Skill::Insertion => Scenario::insertion(peg, tilt_deg.to_radians(), axis, seed),
+        Draw {
+            peg,
+            plate_tilt_rad: tilt_deg.to_radians(),
+            tilt_axis_rad,
+            direction: rng.below(16) as u8,
+            seed,
         }
+    }
+
+    /// The scenario of a draw: the search start for a search stage, the simulator's placement
+    /// just inside the mouth for insertion.
+    pub fn scenario_of(&self, d: &Draw) -> Scenario {
+        match self.spec.skill {
+            Skill::Search => Scenario::search(d.peg, self.d0_m, d.direction, d.seed)
+                .with_tilt(d.plate_tilt_rad, d.tilt_axis_rad),
+            Skill::Insertion => {
+                Scenario::insertion(d.peg, d.plate_tilt_rad, d.tilt_axis_rad, d.seed)
+            }
+        }
+    }
+
+    /// Draws an episode's scenario.
+    pub fn scenario(&self, rng: &mut SplitMix64) -> Scenario {
+        let d = self.draw(rng);
+        self.scenario_of(&d)
+    }
+}
+
+/// The trained search skill, for insertion episodes that start where it leaves the peg.
+#[derive(Clone, Debug)]
+pub struct SearchInPlace {
+    /// The search as trained (its d0 sets the start: the paper's 1 mm).
+    pub spec: SkillSpec,
+    pub net: QNetwork,
+}
+
+/// An insertion episode the paper's way, "with the search skill already in place": the search
+/// runs greedily from d0 in the draw's case and direction, and where it succeeds the insertion
+/// continues from there without a reset. Where it fails, the insertion starts from the
+/// simulator's placement just inside the mouth. Returns the insertion's record and whether the
+/// search handed over.
+pub fn insertion_after_search<R: Robot + ?Sized, P: Policy + ?Sized>(
+    robot: &mut R,
+    insertion: &Stage,
+    search: &SearchInPlace,
+    policy: &mut P,
+    rng: &mut SplitMix64,
+) -> Result<(EpisodeRecord, bool), EpisodeError> {
+    let d = insertion.draw(rng);
+    let start = Scenario::search(d.peg, search.spec.d0_m, d.direction, d.seed)
+        .with_tilt(d.plate_tilt_rad, d.tilt_axis_rad);
+    let mut greedy = EpsilonGreedy::new(search.net.clone(), 0.0, d.seed, MAX_CHUNK_STEPS);
+    let found = run_episode(robot, &search.spec, &mut greedy, &start)?;
+    if found.outcome == EpisodeOutcome::Success {
+        Ok((
+            continue_episode(robot, &insertion.spec, policy, &found)?,
+            true,
+        ))
+    } else {
+        Ok((
+            run_episode(robot, &insertion.spec, policy, &insertion.scenario_of(&d))?,
+            false,
+        ))
     }
 }

@@ -23,7 +23,7 @@ use protocol::{Robot, RobotError};
 use skills::network::QNetwork;
 use skills::{EpisodeError, EpisodeOutcome, run_episode};
 
-use crate::curriculum::{STAGE_NAMES, SkillParams, stage};
+use crate::curriculum::{STAGE_NAMES, SearchInPlace, SkillParams, insertion_after_search, stage};
 use crate::{ChunkError, EpsilonGreedy, chunk_episode};
 
 /// How one actor runs.
@@ -45,6 +45,8 @@ pub struct NodeConfig {
     /// published the weights trained on them (the learner's `lockstep`): one actor and one
     /// learner then alternate as the paper's two threads did, reproducibly.
     pub lockstep: bool,
+    /// Insertion episodes start where this search skill, run greedily, leaves the peg.
+    pub search_in_place: Option<SearchInPlace>,
 }
 
 impl NodeConfig {
@@ -58,6 +60,7 @@ impl NodeConfig {
             wait_for_learner: Duration::from_secs(30),
             max_episodes: None,
             lockstep: false,
+            search_in_place: None,
         }
     }
 }
@@ -88,6 +91,10 @@ pub struct ActorReport {
     pub chunks: u64,
     /// Weight messages that failed validation or did not fit, ignored.
     pub bad_weights: u64,
+    /// Insertion episodes that started where the greedy search succeeded, and those whose
+    /// search failed and that started from the simulator's placement instead.
+    pub handovers: u64,
+    pub search_failures: u64,
 }
 
 type Fifo = Subscriber<FifoChannelHandler<Sample>>;
@@ -266,8 +273,18 @@ pub fn run_actor<R: Robot + ?Sized>(
             )
         });
         p.update(net, control.epsilon as f64);
-        let scenario = st.scenario(&mut rng);
-        let rec = run_episode(robot, &st.spec, p, &scenario)?;
+        let rec = match (&config.search_in_place, control.skill) {
+            (Some(search), protocol::Skill::Insertion) => {
+                let (rec, handed) = insertion_after_search(robot, &st, search, p, &mut rng)?;
+                report.handovers += handed as u64;
+                report.search_failures += !handed as u64;
+                rec
+            }
+            _ => {
+                let scenario = st.scenario(&mut rng);
+                run_episode(robot, &st.spec, p, &scenario)?
+            }
+        };
         let chunks = chunk_episode(
             &rec,
             p.chunk_states(),

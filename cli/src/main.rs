@@ -154,6 +154,10 @@ enum Command {
         /// Stop after this many episodes.
         #[arg(long)]
         episodes: Option<u64>,
+        /// A trained search skill (.safetensors): insertion episodes then start where it,
+        /// run greedily, leaves the peg, as in the paper.
+        #[arg(long)]
+        search_weights: Option<PathBuf>,
         /// sim-robot configuration in TOML, over the training cell.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -424,6 +428,7 @@ fn run() -> Result<()> {
             id,
             seed,
             episodes,
+            search_weights,
             config,
         } => {
             if robot != "sim" {
@@ -438,6 +443,7 @@ fn run() -> Result<()> {
                 id: id.unwrap_or_else(|| format!("sim-{}", std::process::id())),
                 seed,
                 episodes,
+                search_weights,
                 sim,
             })?
         }

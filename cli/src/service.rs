@@ -132,6 +132,7 @@ pub struct ActorArgs {
     pub id: String,
     pub seed: u64,
     pub episodes: Option<u64>,
+    pub search_weights: Option<std::path::PathBuf>,
     pub sim: SimConfig,
 }
 
@@ -144,6 +145,15 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     cfg.max_episodes = args.episodes;
     // The state's moment about the peg tip, as `tenon train` learns it.
     cfg.skill_params.moment_reference_m = args.sim.sensor_height_mm * 1e-3;
+    if let Some(p) = &args.search_weights {
+        let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+        let net = QNetwork::from_safetensors(NetworkShape::paper(Skill::Search), &bytes)
+            .with_context(|| format!("loading the search skill from {}", p.display()))?;
+        let spec = stage("search-1mm", &cfg.skill_params)
+            .context("the curriculum has no search-1mm stage")?
+            .spec;
+        cfg.search_in_place = Some(actor::curriculum::SearchInPlace { spec, net });
+    }
     tracing::info!(endpoint = %args.connect, actor = %args.id, "actor started");
     let report = run_actor(&session, &mut robot, &cfg, &stop)?;
     tracing::info!(

@@ -21,7 +21,9 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use actor::EpsilonGreedy;
-use actor::curriculum::{STAGE_NAMES, SkillParams, Stage, curriculum};
+use actor::curriculum::{
+    STAGE_NAMES, SearchInPlace, SkillParams, Stage, curriculum, insertion_after_search,
+};
 use actor::node::{NodeConfig, run_actor};
 use anyhow::{Context, Result, bail};
 use bus::Endpoints;
@@ -92,6 +94,18 @@ struct Summary {
     stages: Vec<StageSummary>,
 }
 
+/// What an evaluation runs on: the cells, the stage, how many episodes from which seed, over
+/// how many threads, and the search skill an insertion starts from.
+#[derive(Clone)]
+struct EvalSetup {
+    sim: SimConfig,
+    stage: Stage,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+    search: Option<SearchInPlace>,
+}
+
 /// What an evaluation found.
 #[derive(Clone, Copy, Debug)]
 struct EvalResult {
@@ -109,17 +123,19 @@ struct EvalResult {
 /// evaluations differ only by their weights. With `give_up_after` failures allowed, the
 /// evaluation stops as soon as one more has failed: it can no longer reach the threshold, and
 /// `episodes_to_95` only asks whether it did.
-fn evaluate(
-    sim: &SimConfig,
-    stage: &Stage,
-    net: &QNetwork,
-    episodes: usize,
-    seed: u64,
-    threads: usize,
-    give_up_after: Option<usize>,
-) -> Result<EvalResult> {
+fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> Result<EvalResult> {
     use std::sync::atomic::{AtomicUsize, Ordering};
-    let threads = threads.clamp(1, episodes.max(1));
+    let EvalSetup {
+        sim,
+        stage,
+        episodes,
+        seed,
+        threads,
+        search,
+    } = setup;
+    let (episodes, seed) = (*episodes, *seed);
+    let search = search.as_ref();
+    let threads = (*threads).clamp(1, episodes.max(1));
     let failures = AtomicUsize::new(0);
     let results: Vec<Result<(usize, usize, f64)>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
@@ -134,8 +150,16 @@ fn evaluate(
                             break;
                         }
                         let mut rng = SplitMix64::new(seed, 0xe7a1_0000 + j as u64);
-                        let sc = stage.scenario(&mut rng);
-                        let rec = run_episode(&mut robot, &stage.spec, &mut policy, &sc)?;
+                        let rec = match (search, stage.spec.skill) {
+                            (Some(s), Skill::Insertion) => {
+                                insertion_after_search(&mut robot, stage, s, &mut policy, &mut rng)?
+                                    .0
+                            }
+                            _ => {
+                                let sc = stage.scenario(&mut rng);
+                                run_episode(&mut robot, &stage.spec, &mut policy, &sc)?
+                            }
+                        };
                         run += 1;
                         if rec.outcome == EpisodeOutcome::Success {
                             ok += 1;
@@ -186,20 +210,12 @@ struct Evaluator {
 }
 
 impl Evaluator {
-    fn start(
-        sim: SimConfig,
-        stage: Stage,
-        episodes: usize,
-        seed: u64,
-        threads: usize,
-        give_up_after: Option<usize>,
-    ) -> Self {
+    fn start(setup: EvalSetup, give_up_after: Option<usize>) -> Self {
         let (tx, jobs) = mpsc::channel::<(usize, QNetwork)>();
         let (done, rx) = mpsc::channel();
         let handle = std::thread::spawn(move || {
             for (at, net) in jobs {
-                let r = evaluate(&sim, &stage, &net, episodes, seed, threads, give_up_after)
-                    .map(|e| (at, e));
+                let r = evaluate(&setup, &net, give_up_after).map(|e| (at, e));
                 if done.send(r).is_err() {
                     break;
                 }
@@ -439,6 +455,27 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         cfg.seed = rng.next_u64();
         let mut svc =
             LearnerService::start(&session, cfg, init).context("starting the learner service")?;
+        // Insertion starts where the trained search leaves the peg (the paper's "search skill
+        // already in place"), when this run trained one.
+        let search_in_place = match (stage.spec.skill, &search_weights) {
+            (Skill::Insertion, Some(w)) => {
+                let search = curriculum(&opts.skill_params())
+                    .into_iter()
+                    .find(|s| s.spec.skill == Skill::Search)
+                    .context("the curriculum has no search stage")?;
+                Some(SearchInPlace {
+                    net: QNetwork::from_flat(NetworkShape::paper(Skill::Search), w)?,
+                    spec: search.spec,
+                })
+            }
+            (Skill::Insertion, None) => {
+                println!(
+                    "insertion without a search stage in this run: episodes start from the simulator's placement just inside the mouth"
+                );
+                None
+            }
+            _ => None,
+        };
         let stop = Arc::new(AtomicBool::new(false));
         let actor_seed = rng.next_u64();
         let handles: Vec<_> = actor_sessions
@@ -452,18 +489,23 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                     NodeConfig::new(RUN, &format!("sim-{i}"), actor_seed ^ (i as u64 + 1));
                 cfg.skill_params = opts.skill_params();
                 cfg.lockstep = opts.actors == 1;
+                cfg.search_in_place = search_in_place.clone();
                 std::thread::spawn(move || -> Result<actor::node::ActorReport> {
                     let mut robot = SimRobot::new(sim)?;
                     Ok(run_actor(&s, &mut robot, &cfg, &stop)?)
                 })
             })
             .collect();
+        let setup = EvalSetup {
+            sim: opts.sim.clone(),
+            stage: stage.clone(),
+            episodes: opts.eval_episodes,
+            seed: rng.next_u64(),
+            threads: eval_threads,
+            search: search_in_place.clone(),
+        };
         let mut eval = Evaluator::start(
-            opts.sim.clone(),
-            stage.clone(),
-            opts.eval_episodes,
-            rng.next_u64(),
-            eval_threads,
+            setup.clone(),
             (!opts.full_evaluations)
                 .then(|| opts.eval_episodes - (opts.eval_episodes * 95).div_ceil(100)),
         );
@@ -585,12 +627,11 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             .with_context(|| format!("writing {}", png.display()))?;
         let net = svc.network()?;
         let last = evaluate(
-            &opts.sim,
-            stage,
+            &EvalSetup {
+                seed: rng.next_u64(),
+                ..setup
+            },
             &net,
-            opts.eval_episodes,
-            rng.next_u64(),
-            eval_threads,
             None,
         )?;
         let rate = last.rate.unwrap_or(0.0);

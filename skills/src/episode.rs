@@ -157,6 +157,8 @@ pub struct EpisodeRecord {
     pub reward: f64,
     /// Simulated or real time of the episode's steps: steps × 40 ms.
     pub duration_s: f64,
+    /// The last poll's samples: where the episode left the robot.
+    pub final_samples: Vec<SensorSample>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -181,8 +183,30 @@ pub fn run_episode<R: Robot + ?Sized, P: Policy + ?Sized>(
 ) -> Result<EpisodeRecord, EpisodeError> {
     spec.validate()?;
     robot.reset(scenario)?;
-    policy.begin_episode();
     let samples = robot.poll()?;
+    episode_from(robot, spec, policy, samples.to_vec())
+}
+
+/// An episode from where `before` left the robot, without a reset: the insertion that follows
+/// a successful search ("with the search skill already in place", PAPER.md). Its first state
+/// and its start (Pz, for Δz) are the samples that ended `before`.
+pub fn continue_episode<R: Robot + ?Sized, P: Policy + ?Sized>(
+    robot: &mut R,
+    spec: &SkillSpec,
+    policy: &mut P,
+    before: &EpisodeRecord,
+) -> Result<EpisodeRecord, EpisodeError> {
+    spec.validate()?;
+    episode_from(robot, spec, policy, before.final_samples.clone())
+}
+
+fn episode_from<R: Robot + ?Sized, P: Policy + ?Sized>(
+    robot: &mut R,
+    spec: &SkillSpec,
+    policy: &mut P,
+    samples: Vec<SensorSample>,
+) -> Result<EpisodeRecord, EpisodeError> {
+    policy.begin_episode();
     let first = samples.last().ok_or(EpisodeError::NoSamples { step: 0 })?;
     let mut episode = Episode::new(spec.clone(), first);
     let mut observation = observe(spec, &samples).ok_or(EpisodeError::BadReading { step: 0 })?;
@@ -210,6 +234,7 @@ pub fn run_episode<R: Robot + ?Sized, P: Policy + ?Sized>(
                 outcome,
                 reward: r.reward,
                 duration_s,
+                final_samples: samples.to_vec(),
             });
         }
     }

@@ -30,7 +30,8 @@ mod observation;
 mod spec;
 
 pub use episode::{
-    Episode, EpisodeError, EpisodeOutcome, EpisodeRecord, Policy, Step, StepResult, run_episode,
+    Episode, EpisodeError, EpisodeOutcome, EpisodeRecord, Policy, Step, StepResult,
+    continue_episode, run_episode,
 };
 pub use observation::{
     FORCE_SCALE_N, MOMENT_SCALE_NM, OBSERVATION_DIM, Observation, grid_round, observe,

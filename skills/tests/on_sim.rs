@@ -106,3 +106,43 @@ fn pressing_straight_down_inserts_an_aligned_peg() {
         rec.duration_s
     );
 }
+
+/// The paper's hand-over: a search that finds the hole leaves the peg in it, and the insertion
+/// continues from there without a reset. On the training cell's lateral gain, the moment about
+/// the tip finds the sharp hole from 1 mm; pushing straight down then inserts to 19 mm.
+#[test]
+fn insertion_continues_where_the_search_left_the_peg() {
+    use skills::baseline::FollowTipMoment;
+    let cfg = SimConfig {
+        lateral_admittance_m_s_n: 1.25e-4,
+        ..SimConfig::default()
+    };
+    let h = cfg.sensor_height_mm * 1e-3;
+    let mut r = SimRobot::new(cfg).expect("cell");
+    let search = SkillSpec::search(1e-3);
+    let sc = Scenario::search(PegPreset::S1, 1e-3, 5, 31);
+    let found = run_episode(
+        &mut r,
+        &search,
+        &mut FollowTipMoment { sensor_height_m: h },
+        &sc,
+    )
+    .expect("search");
+    assert_eq!(found.outcome, EpisodeOutcome::Success, "the search failed");
+    let depth_after_search = -r.true_state().tip_in_plate.z;
+    assert!(depth_after_search >= 0.4e-3, "{depth_after_search}");
+    let ins = skills::continue_episode(&mut r, &SkillSpec::insertion(), &mut Fixed(0), &found)
+        .expect("insertion");
+    let t = r.true_state();
+    assert_eq!(
+        ins.outcome,
+        EpisodeOutcome::Success,
+        "{:?}: tip {:?} axis {:?} after {} steps",
+        ins.outcome,
+        t.tip_in_plate,
+        t.axis_in_plate,
+        ins.steps.len()
+    );
+    // 19 mm more than where the search left it.
+    assert!(-r.true_state().tip_in_plate.z >= depth_after_search + 19e-3 - 1e-4);
+}
