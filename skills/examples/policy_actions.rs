@@ -1,0 +1,74 @@
+//! Which actions a trained search network takes greedily (a study): action counts and the
+//! final distance from the hole over 16 episodes, one per direction.
+//! `cargo run --release -p skills --example policy_actions -- WEIGHTS.safetensors [lateral_gain]`.
+use protocol::wire::NetworkShape;
+use protocol::{PegPreset, Scenario, Skill};
+use sim_robot::{SimConfig, SimRobot};
+use skills::network::{LstmState, QNetwork};
+use skills::{Observation, Policy, SkillSpec, run_episode};
+
+struct Greedy {
+    net: QNetwork,
+    state: LstmState,
+    q: Vec<f32>,
+    counts: [usize; 4],
+}
+
+impl Policy for Greedy {
+    fn begin_episode(&mut self) {
+        self.state = LstmState::zeros(&self.net.shape());
+    }
+    fn act(&mut self, o: &Observation) -> usize {
+        self.net.step(&mut self.state, o, &mut self.q);
+        let mut best = 0;
+        for a in 1..self.q.len() {
+            if self.q[a] > self.q[best] {
+                best = a;
+            }
+        }
+        self.counts[best] += 1;
+        best
+    }
+}
+
+fn main() {
+    let path = std::env::args().nth(1).expect("weights file");
+    let lateral: f64 = std::env::args()
+        .nth(2)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1.25e-4);
+    let bytes = std::fs::read(&path).expect("read weights");
+    let shape = NetworkShape::paper(Skill::Search);
+    let net = QNetwork::from_safetensors(shape, &bytes).expect("weights");
+    let cfg = SimConfig {
+        lateral_admittance_m_s_n: lateral,
+        ..SimConfig::default()
+    };
+    let spec = SkillSpec {
+        moment_reference_m: cfg.sensor_height_mm * 1e-3,
+        ..SkillSpec::search(1e-3)
+    };
+    let mut r = SimRobot::new(cfg).expect("cell");
+    let mut p = Greedy {
+        state: LstmState::zeros(&shape),
+        q: vec![0.0; 4],
+        net,
+        counts: [0; 4],
+    };
+    for dir in 0..16u8 {
+        p.counts = [0; 4];
+        let sc = Scenario::search(PegPreset::S1, 1e-3, dir, 500 + dir as u64);
+        let rec = run_episode(&mut r, &spec, &mut p, &sc).expect("episode");
+        let t = r.true_state();
+        println!(
+            "direction {dir:2}: {:?} in {:3} steps, actions +x {} -x {} +y {} -y {}, ends {:.2} mm from the axis",
+            rec.outcome,
+            rec.steps.len(),
+            p.counts[0],
+            p.counts[1],
+            p.counts[2],
+            p.counts[3],
+            (t.tip_in_plate.x.hypot(t.tip_in_plate.y)) * 1e3
+        );
+    }
+}
