@@ -592,8 +592,16 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                     );
                 }
             }
-            if !running && handles.iter().all(|h| h.is_finished()) {
-                break;
+            if handles.iter().all(|h| h.is_finished()) {
+                if !svc.stopping() {
+                    // Every actor ended before the stage did (an actor's error, surfaced by the
+                    // join below): stop rather than wait for episodes that will not come.
+                    svc.stop_actors()?;
+                    break;
+                }
+                if !running {
+                    break;
+                }
             }
         }
         let mut episodes_run = 0u64;

@@ -92,3 +92,45 @@ fn bad_arguments_are_clear_errors() {
     let o = run(&["bench", "sim", "--episodes", "0"]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+/// Several actors over loopback Zenoh: every episode they ran is counted, and the learner
+/// finishes exactly the updates those episodes allow, however fast the actors ran.
+#[test]
+fn several_actors_train_one_learner() {
+    let out = std::env::temp_dir().join(format!("tenon-train-actors-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let status = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["train", "--actors", "3", "--stages", "search-1mm"])
+        .args([
+            "--episodes",
+            "12",
+            "--eval-every",
+            "6",
+            "--eval-episodes",
+            "2",
+        ])
+        .args(["--updates-per-episode", "2", "--batch", "4", "--seed", "4"])
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .expect("run tenon");
+    assert!(status.success());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["actors"], 3);
+    let stage = &summary["stages"][0];
+    let episodes = stage["episodes"].as_u64().unwrap();
+    // Actors learn of the stop asynchronously: each may finish an episode or two more
+    // (in flight, and begun before the stop reached it). One actor in lockstep runs exactly M.
+    assert!((12..=18).contains(&episodes), "{episodes} episodes");
+    assert_eq!(stage["updates"].as_u64().unwrap(), 2 * episodes);
+    let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    let actors: std::collections::BTreeSet<String> = metrics
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|l| l["kind"] == "train")
+        .map(|l| l["actor"].as_str().unwrap().to_string())
+        .collect();
+    assert!(actors.len() >= 2, "episodes from {actors:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}
