@@ -611,9 +611,12 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                 .map_err(|_| anyhow::anyhow!("an actor thread panicked"))??;
             episodes_run += report.episodes;
         }
-        // The last chunks and metrics of the stage.
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while (svc.episodes() < episodes_run || (log.train_lines as u64) < episodes_run)
+        // The last chunks and metrics of the stage, and the updates an episode that was in
+        // flight when the stop went out allows (so updates = what the episodes allow).
+        let deadline = Instant::now() + Duration::from_secs(120);
+        while (svc.episodes() < episodes_run
+            || (log.train_lines as u64) < episodes_run
+            || !svc.finished())
             && Instant::now() < deadline
         {
             svc.poll(Duration::from_millis(2))?;
