@@ -15,7 +15,7 @@ use bus::zenoh::Wait;
 use bus::zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use bus::zenoh::pubsub::Subscriber;
 use bus::zenoh::sample::Sample;
-use bus::{BusError, Session};
+use bus::{BusError, Session, zerr};
 use protocol::codec;
 use protocol::rng::SplitMix64;
 use protocol::wire::{Control, EpisodeMetrics, Keys, SCHEMA_VERSION, WeightsMessage};
@@ -156,13 +156,6 @@ impl Follow {
         while let Ok(Some(s)) = weights.try_recv() {
             self.take_weights(&s.payload().to_bytes());
         }
-    }
-}
-
-fn zerr(what: &'static str) -> impl FnOnce(bus::zenoh::Error) -> BusError {
-    move |e| BusError::Zenoh {
-        what,
-        why: e.to_string(),
     }
 }
 

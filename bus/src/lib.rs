@@ -33,7 +33,9 @@ pub enum BusError {
     Timeout(Duration, &'static str),
 }
 
-fn zerr(what: &'static str) -> impl FnOnce(zenoh::Error) -> BusError {
+/// Maps a zenoh error to [`BusError::Zenoh`] naming what was being done:
+/// `.wait().map_err(bus::zerr("declaring a subscriber"))`.
+pub fn zerr(what: &'static str) -> impl FnOnce(zenoh::Error) -> BusError {
     move |e| BusError::Zenoh {
         what,
         why: e.to_string(),

@@ -23,7 +23,7 @@ use bus::zenoh::liveliness::LivelinessToken;
 use bus::zenoh::pubsub::{Publisher, Subscriber};
 use bus::zenoh::query::Queryable;
 use bus::zenoh::sample::{Sample, SampleKind};
-use bus::{BusError, Session};
+use bus::{BusError, Session, zerr};
 use protocol::rng::SplitMix64;
 use protocol::wire::{
     Control, ExperienceChunk, Keys, LearnerMetrics, NetworkShape, SCHEMA_VERSION, WeightsMessage,
@@ -244,17 +244,7 @@ fn serve_latest(
             }
         })
         .wait()
-        .map_err(|e| BusError::Zenoh {
-            what: "declaring a queryable",
-            why: e.to_string(),
-        })
-}
-
-fn zerr(what: &'static str) -> impl FnOnce(bus::zenoh::Error) -> BusError {
-    move |e| BusError::Zenoh {
-        what,
-        why: e.to_string(),
-    }
+        .map_err(zerr("declaring a queryable"))
 }
 
 impl LearnerService {
