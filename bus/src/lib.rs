@@ -9,7 +9,6 @@
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use serde::de::DeserializeOwned;
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
@@ -165,29 +164,6 @@ pub fn put_json<T: Serialize>(
     publisher.put(bytes).wait().map_err(zerr("publishing"))
 }
 
-/// Asks a key's queryable for its value and decodes the first reply that decodes; `None` when
-/// nobody answered within `timeout`.
-pub fn get_bin<T: DeserializeOwned>(
-    session: &Session,
-    key: &str,
-    timeout: Duration,
-) -> Result<Option<T>, BusError> {
-    let replies = session
-        .get(key)
-        .timeout(timeout)
-        .wait()
-        .map_err(zerr("querying"))?;
-    while let Ok(reply) = replies.recv() {
-        if let Ok(sample) = reply.result() {
-            match protocol::codec::decode::<T>(&sample.payload().to_bytes()) {
-                Ok(v) => return Ok(Some(v)),
-                Err(e) => tracing::warn!(key, error = %e, "undecodable reply ignored"),
-            }
-        }
-    }
-    Ok(None)
-}
-
 /// Asks a key's queryable for its value: the first reply's bytes, `None` when nobody answered
 /// within `timeout`.
 pub fn get_raw(
@@ -284,17 +260,17 @@ mod tests {
             .expect("queryable");
         let start = Instant::now();
         let got = loop {
-            if let Some(v) =
-                get_bin::<u64>(&b, "tenon/test/latest", Duration::from_millis(500)).expect("get")
+            if let Some(bytes) =
+                get_raw(&b, "tenon/test/latest", Duration::from_millis(500)).expect("get")
             {
-                break v;
+                break protocol::codec::decode::<u64>(&bytes).expect("decode");
             }
             assert!(start.elapsed() < Duration::from_secs(10), "no reply");
         };
         assert_eq!(got, 42);
         // Nobody serves this key: None, not a hang.
         assert_eq!(
-            get_bin::<u64>(&b, "tenon/test/nobody", Duration::from_millis(200)).expect("get"),
+            get_raw(&b, "tenon/test/nobody", Duration::from_millis(200)).expect("get"),
             None
         );
     }
