@@ -93,44 +93,7 @@ enum Command {
     },
     /// Run the learner service (Algorithm 2): take experience from actors over Zenoh, train,
     /// publish weights (and serve the newest to late joiners), control and metrics.
-    Learner {
-        /// Which skill this learner trains.
-        #[arg(long, value_enum)]
-        skill: SkillArg,
-        /// Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (actors and monitors connect here).
-        #[arg(long)]
-        listen: String,
-        /// Run name: all keys live under tenon/<run>/.
-        #[arg(long, default_value = "default")]
-        run: String,
-        /// Curriculum stage told to actors (search-1mm, search-3mm, insertion); by default the
-        /// skill's first.
-        #[arg(long)]
-        stage: Option<String>,
-        /// Send the termination signal after this many episodes (all actors); by default run
-        /// until Ctrl-C.
-        #[arg(long)]
-        episodes: Option<u64>,
-        /// Start from these weights (a .safetensors file `tenon train` wrote) instead of random.
-        #[arg(long)]
-        init: Option<PathBuf>,
-        /// Period of the learner metrics and control republication, milliseconds.
-        #[arg(long, default_value_t = 500)]
-        metrics_period_ms: u64,
-        /// Checkpoint file (weights, target network, optimiser state, counters, replay pool);
-        /// by default runs/<run>/learner-<skill>.ckpt.
-        #[arg(long)]
-        checkpoint: Option<PathBuf>,
-        /// Seconds between checkpoints (one is also written when the learner stops).
-        #[arg(long, default_value_t = 10.0)]
-        checkpoint_period_s: f64,
-        /// Continue from the checkpoint: same update count, replay pool and optimiser state.
-        #[arg(long)]
-        resume: bool,
-        /// Seed of the initial weights and the minibatch draws.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-    },
+    Learner(service::LearnerArgs),
     /// Run one simulated robot as an actor (Algorithm 1): follow the learner's weights and
     /// control, publish experience and episode metrics, until the learner says stop or Ctrl-C
     /// (the current episode is finished and published first).
@@ -396,31 +359,7 @@ fn run() -> Result<()> {
             let summary = train::run(&opts)?;
             println!("summary: {}", summary.display());
         }
-        Command::Learner {
-            skill,
-            listen,
-            run,
-            stage,
-            episodes,
-            init,
-            metrics_period_ms,
-            checkpoint,
-            checkpoint_period_s,
-            resume,
-            seed,
-        } => service::learner(service::LearnerArgs {
-            skill: skill.into(),
-            listen,
-            run,
-            stage,
-            episodes,
-            init,
-            metrics_period_ms,
-            checkpoint,
-            checkpoint_period_s,
-            resume,
-            seed,
-        })?,
+        Command::Learner(args) => service::learner(args)?,
         Command::Actor {
             connect,
             robot,

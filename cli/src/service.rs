@@ -31,33 +31,60 @@ pub fn stop_flag() -> Result<Arc<AtomicBool>> {
 }
 
 /// What `tenon learner` was asked.
+#[derive(clap::Args)]
 pub struct LearnerArgs {
-    pub skill: Skill,
-    pub listen: String,
-    pub run: String,
-    pub stage: Option<String>,
-    pub episodes: Option<u64>,
-    pub init: Option<std::path::PathBuf>,
-    pub metrics_period_ms: u64,
-    pub checkpoint: Option<std::path::PathBuf>,
-    pub checkpoint_period_s: f64,
-    pub resume: bool,
-    pub seed: u64,
+    /// Which skill this learner trains.
+    #[arg(long, value_enum)]
+    skill: crate::SkillArg,
+    /// Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (actors and monitors connect here).
+    #[arg(long)]
+    listen: String,
+    /// Run name: all keys live under tenon/<run>/.
+    #[arg(long, default_value = "default")]
+    run: String,
+    /// Curriculum stage told to actors (search-1mm, search-3mm, insertion); by default the
+    /// skill's first.
+    #[arg(long)]
+    stage: Option<String>,
+    /// Send the termination signal after this many episodes (all actors); by default run
+    /// until Ctrl-C.
+    #[arg(long)]
+    episodes: Option<u64>,
+    /// Start from these weights (a .safetensors file `tenon train` wrote) instead of random.
+    #[arg(long)]
+    init: Option<std::path::PathBuf>,
+    /// Period of the learner metrics and control republication, milliseconds.
+    #[arg(long, default_value_t = 500)]
+    metrics_period_ms: u64,
+    /// Checkpoint file (weights, target network, optimiser state, counters, replay pool);
+    /// by default runs/<run>/learner-<skill>.ckpt.
+    #[arg(long)]
+    checkpoint: Option<std::path::PathBuf>,
+    /// Seconds between checkpoints (one is also written when the learner stops).
+    #[arg(long, default_value_t = 10.0)]
+    checkpoint_period_s: f64,
+    /// Continue from the checkpoint: same update count, replay pool and optimiser state.
+    #[arg(long)]
+    resume: bool,
+    /// Seed of the initial weights and the minibatch draws.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 pub fn learner(args: LearnerArgs) -> Result<()> {
-    let stage_name = match (&args.stage, args.skill) {
+    let skill: Skill = args.skill.into();
+    let stage_name = match (&args.stage, skill) {
         (Some(s), _) => s.clone(),
         (None, Skill::Search) => "search-1mm".into(),
         (None, Skill::Insertion) => "insertion".into(),
     };
     let st = stage(&stage_name, &SkillParams::default())
         .with_context(|| format!("--stage {stage_name}: choose from {STAGE_NAMES}"))?;
-    if st.spec.skill != args.skill {
+    if st.spec.skill != skill {
         bail!(
             "--stage {stage_name} is a {} stage, not {}",
             st.spec.skill,
-            args.skill
+            skill
         );
     }
     if args.metrics_period_ms == 0 {
@@ -70,7 +97,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
         );
     }
     let checkpoint = args.checkpoint.clone().unwrap_or_else(|| {
-        std::path::PathBuf::from(format!("runs/{}/learner-{}.ckpt", args.run, args.skill))
+        std::path::PathBuf::from(format!("runs/{}/learner-{}.ckpt", args.run, skill))
     });
     if args.resume && args.init.is_some() {
         bail!("--resume continues from the checkpoint's weights; drop --init");
@@ -81,7 +108,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
             checkpoint.display()
         );
     }
-    let shape = NetworkShape::paper(args.skill);
+    let shape = NetworkShape::paper(skill);
     let init = match &args.init {
         Some(p) => {
             let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
@@ -91,7 +118,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
         }
         None => QNetwork::random(shape, args.seed)?.to_flat(),
     };
-    let mut cfg = ServiceConfig::paper(&args.run, args.skill, &stage_name);
+    let mut cfg = ServiceConfig::paper(&args.run, skill, &stage_name);
     cfg.schedule = st.schedule;
     cfg.max_episodes = args.episodes;
     cfg.metrics_period = Duration::from_millis(args.metrics_period_ms);
@@ -111,7 +138,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     tracing::info!(
         endpoint = %args.listen,
         run = %args.run,
-        skill = %args.skill,
+        skill = %skill,
         stage = %stage_name,
         "learner listening"
     );
