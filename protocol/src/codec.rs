@@ -49,13 +49,22 @@ pub fn encode<T: Serialize>(value: &T) -> Result<Vec<u8>, CodecError> {
 /// Decodes a whole message from untrusted bytes: oversize input, truncation, garbage and
 /// trailing bytes are errors, never a panic; allocations are bounded by the limit.
 pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
-    if bytes.len() > MAX_MESSAGE_BYTES {
+    decode_within(bytes, MAX_MESSAGE_BYTES, config())
+}
+
+/// The one whole-input, size-limited decode behind [`decode`] and [`decode_file`].
+fn decode_within<T: DeserializeOwned, C: bincode::config::Config>(
+    bytes: &[u8],
+    limit: usize,
+    config: C,
+) -> Result<T, CodecError> {
+    if bytes.len() > limit {
         return Err(CodecError::TooLarge {
             len: bytes.len(),
-            limit: MAX_MESSAGE_BYTES,
+            limit,
         });
     }
-    let (value, used) = bincode::serde::decode_from_slice(bytes, config())
+    let (value, used) = bincode::serde::decode_from_slice(bytes, config)
         .map_err(|e| CodecError::Decode(e.to_string()))?;
     if used != bytes.len() {
         return Err(CodecError::TrailingBytes {
@@ -84,20 +93,7 @@ pub fn encode_file<T: Serialize>(value: &T) -> Result<Vec<u8>, CodecError> {
 
 /// Decodes a whole state file; like [`decode`] with the file limit.
 pub fn decode_file<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
-    if bytes.len() > MAX_FILE_BYTES {
-        return Err(CodecError::TooLarge {
-            len: bytes.len(),
-            limit: MAX_FILE_BYTES,
-        });
-    }
-    let (value, used) = bincode::serde::decode_from_slice(bytes, file_config())
-        .map_err(|e| CodecError::Decode(e.to_string()))?;
-    if used != bytes.len() {
-        return Err(CodecError::TrailingBytes {
-            unused: bytes.len() - used,
-        });
-    }
-    Ok(value)
+    decode_within(bytes, MAX_FILE_BYTES, file_config())
 }
 
 /// Encodes a message for any subscriber (metrics) as JSON.
