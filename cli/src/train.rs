@@ -268,7 +268,15 @@ impl Drop for Evaluator {
 /// otherwise.
 struct Progress {
     tty: bool,
+    stage: &'static str,
+    /// Training episodes of the stage.
+    total: usize,
     recent: Vec<bool>,
+    /// ε of the latest episode.
+    epsilon: f64,
+    updates_per_s: f64,
+    /// The latest evaluation, as shown.
+    greedy: String,
 }
 
 impl Progress {
@@ -286,7 +294,14 @@ impl Progress {
         self.recent.iter().filter(|&&s| s).count() as f64 / self.recent.len() as f64
     }
 
-    fn show(&self, stage: &str, episodes: u64, total: usize, eps: f64, ups: f64, greedy: &str) {
+    fn show(&self, episodes: u64) {
+        let (stage, total, eps, ups, greedy) = (
+            self.stage,
+            self.total,
+            self.epsilon,
+            self.updates_per_s,
+            &self.greedy,
+        );
         let width = 30usize;
         let filled = ((episodes as usize).min(total) * width) / total.max(1);
         let bar: String = "#".repeat(filled) + &"-".repeat(width - filled);
@@ -511,15 +526,17 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         );
         let mut progress = Progress {
             tty,
+            stage: stage.name,
+            total: opts.episodes,
             recent: Vec::new(),
+            epsilon: stage.schedule.epsilon(0),
+            updates_per_s: 0.0,
+            greedy: "-".to_string(),
         };
         let mut episodes_to_95 = None;
         let mut next_eval = opts.eval_every;
-        let mut last_greedy = "-".to_string();
         log.begin_stage();
         let mut update_clock = Instant::now();
-        let mut ups = 0.0;
-        let mut eps = stage.schedule.epsilon(0);
         if !tty {
             println!(
                 "stage {}: {} episodes over {} actor(s), evaluation every {} with {} greedy episodes",
@@ -528,7 +545,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         }
         let handle_eval = |r: Result<(usize, EvalResult)>,
                            log: &mut Log,
-                           last_greedy: &mut String,
+                           greedy: &mut String,
                            episodes_to_95: &mut Option<usize>|
          -> Result<()> {
             let (at, e) = r?;
@@ -537,11 +554,10 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                     if rate >= 0.95 && episodes_to_95.is_none_or(|x| at < x) {
                         *episodes_to_95 = Some(at);
                     }
-                    *last_greedy = format!("{:.0}% @{at}", 100.0 * rate);
+                    *greedy = format!("{:.0}% @{at}", 100.0 * rate);
                 }
                 None => {
-                    *last_greedy =
-                        format!("<95% @{at} ({} failed of {})", e.failures, e.episodes_run)
+                    *greedy = format!("<95% @{at} ({} failed of {})", e.failures, e.episodes_run)
                 }
             }
             log.eval(stage.name, at, &e)
@@ -557,7 +573,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                 if m.stage != stage.name {
                     continue;
                 }
-                eps = m.epsilon as f64;
+                progress.epsilon = m.epsilon as f64;
                 log.train(stage.name, &m, &svc, &mut progress)?;
             }
             while svc.episodes() as usize >= next_eval && next_eval <= opts.episodes {
@@ -565,31 +581,18 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                 next_eval += opts.eval_every;
             }
             while let Some(r) = eval.try_take() {
-                handle_eval(r, &mut log, &mut last_greedy, &mut episodes_to_95)?;
+                handle_eval(r, &mut log, &mut progress.greedy, &mut episodes_to_95)?;
                 if !tty {
-                    progress.show(
-                        stage.name,
-                        svc.episodes(),
-                        opts.episodes,
-                        eps,
-                        ups,
-                        &last_greedy,
-                    );
+                    progress.show(svc.episodes());
                 }
             }
             if update_clock.elapsed() >= Duration::from_millis(500) {
                 // The stage's mean: in lockstep, updates come in bursts after each episode.
-                ups = svc.learner().updates as f64 / stage_start.elapsed().as_secs_f64();
+                progress.updates_per_s =
+                    svc.learner().updates as f64 / stage_start.elapsed().as_secs_f64();
                 update_clock = Instant::now();
                 if tty {
-                    progress.show(
-                        stage.name,
-                        svc.episodes(),
-                        opts.episodes,
-                        eps,
-                        ups,
-                        &last_greedy,
-                    );
+                    progress.show(svc.episodes());
                 }
             }
             if handles.iter().all(|h| h.is_finished()) {
@@ -631,7 +634,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         }
         while eval.pending > 0 {
             let r = eval.take();
-            handle_eval(r, &mut log, &mut last_greedy, &mut episodes_to_95)?;
+            handle_eval(r, &mut log, &mut progress.greedy, &mut episodes_to_95)?;
         }
         let png = opts.out.join(format!("learning-{}.png", stage.name));
         crate::plot::fig9(&png, stage.name, &log.rewards, &log.steps)
@@ -647,14 +650,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         )?;
         let rate = last.rate.unwrap_or(0.0);
         let mean_time = last.mean_time_s;
-        progress.show(
-            stage.name,
-            svc.episodes(),
-            opts.episodes,
-            eps,
-            ups,
-            &last_greedy,
-        );
+        progress.show(svc.episodes());
         if tty {
             println!();
         }
