@@ -225,19 +225,9 @@ pub fn fig9(path: &Path, stage: &str, rewards: &[f64], steps: &[f64]) -> std::io
     std::fs::write(path, encode_png(&c.px, W, H))
 }
 
+/// The IEEE CRC-32 of PNG chunks (reflected polynomial 0xEDB88320).
 fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = !0u32;
-    for &b in bytes {
-        crc ^= b as u32;
-        for _ in 0..8 {
-            crc = if crc & 1 != 0 {
-                (crc >> 1) ^ 0xEDB8_8320
-            } else {
-                crc >> 1
-            };
-        }
-    }
-    !crc
+    crate::tb::crc32_reflected(0xEDB8_8320, bytes)
 }
 
 fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {

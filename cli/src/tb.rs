@@ -7,20 +7,26 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// CRC-32C (Castagnoli, reflected polynomial 0x82F63B78), as TFRecord uses.
-pub fn crc32c(bytes: &[u8]) -> u32 {
+/// A reflected CRC-32 with the given (reflected) polynomial, initial value and final XOR all
+/// ones: CRC-32C for TFRecord here, the IEEE CRC-32 for PNG chunks (`plot.rs`).
+pub fn crc32_reflected(poly: u32, bytes: &[u8]) -> u32 {
     let mut crc = !0u32;
     for &b in bytes {
         crc ^= b as u32;
         for _ in 0..8 {
             crc = if crc & 1 != 0 {
-                (crc >> 1) ^ 0x82F6_3B78
+                (crc >> 1) ^ poly
             } else {
                 crc >> 1
             };
         }
     }
     !crc
+}
+
+/// CRC-32C (Castagnoli, reflected polynomial 0x82F63B78), as TFRecord uses.
+pub fn crc32c(bytes: &[u8]) -> u32 {
+    crc32_reflected(0x82F6_3B78, bytes)
 }
 
 /// TFRecord's masked CRC: rotate right by 15 and add a constant.
