@@ -106,16 +106,27 @@ impl Layout {
     }
 }
 
+/// e^x for the gates, in arithmetic the compiler vectorises (libm's `expf` is a call per
+/// element and was a sixth of an update's time). Cephes' `expf`: e^x = 2ⁿ·e^r with
+/// n = round(x / ln 2) and r = x − n·ln 2 (ln 2 split in two so r is exact), e^r by its
+/// degree-7 minimax polynomial on [−ln 2 / 2, ln 2 / 2]; relative error below 2·10⁻⁷.
+/// x is clamped to [−87, 88] (2ⁿ stays a normal float); NaN stays NaN.
 #[inline(always)]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
-/// tanh x = 1 − 2 / (e^{2x} + 1): one `exp` (libm's `tanhf` goes through `expm1f` and was a
-/// third of an update's time); saturates cleanly at ±1.
-#[inline(always)]
-fn tanh(x: f32) -> f32 {
-    1.0 - 2.0 / ((2.0 * x).exp() + 1.0)
+fn exp(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
+    let mut p = 1.987_569_1e-4f32;
+    p = p * r + 1.398_2e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 0.166_666_65;
+    p = p * r + 0.5;
+    let y = p * r * r + r + 1.0;
+    // 2ⁿ without a float-to-int conversion (which does not vectorise): n + 127 is a whole
+    // number in [1, 254], and adding 2²³ puts it in the mantissa bits, exactly.
+    let biased = (n + (127.0 + 8_388_608.0)).to_bits() & 0x007f_ffff;
+    y * f32::from_bits(biased << 23)
 }
 
 /// `y[..] += a * x[..]`.
@@ -126,38 +137,138 @@ fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
     }
 }
 
-/// `out[r] += Σ_j v[j] · wt[j][r]` for r in 0..g, with `wt` row-major [v.len()][g]: the
-/// gates' pre-activations from the stacked input [x; h]. Eight outputs at a time stay in
-/// registers across the whole sum, so each weight is loaded once per use.
 #[inline(always)]
-fn gemv_t(out: &mut [f32], v: &[f32], wt: &[f32], g: usize) {
-    let mut r = 0;
-    while r + 8 <= g {
-        gemv_t_block::<8>(out, v, wt, g, r);
-        r += 8;
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp(-x))
+}
+
+/// tanh x = 1 − 2 / (e^{2x} + 1): one `exp`; saturates cleanly at ±1.
+#[inline(always)]
+fn tanh(x: f32) -> f32 {
+    1.0 - 2.0 / (exp(2.0 * x) + 1.0)
+}
+
+/// a·b + c, fused where the processor has FMA (chosen at compile time per kernel variant).
+#[inline(always)]
+fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
+}
+
+/// The one matrix product every pass is made of: C += A·B, with C row-major (row stride
+/// `ldc`), A(i, k) = a[i·ars + k·aks] (so A may be read transposed), B row-major [k][ldb];
+/// C is m × n, the sum runs over k. Tiles of 4 rows × 16 columns stay in registers over
+/// the whole sum, so each loaded element of B serves four multiply-adds.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn gemm<const FMA: bool>(
+    c: &mut [f32],
+    ldc: usize,
+    a: &[f32],
+    (ars, aks): (usize, usize),
+    b: &[f32],
+    ldb: usize,
+    (m, n, k): (usize, usize, usize),
+) {
+    let mut i = 0;
+    while i + 4 <= m {
+        gemm_rows::<FMA, 4>(c, ldc, a, (ars, aks), b, ldb, (i, n, k));
+        i += 4;
     }
-    while r + 4 <= g {
-        gemv_t_block::<4>(out, v, wt, g, r);
-        r += 4;
-    }
-    while r < g {
-        gemv_t_block::<1>(out, v, wt, g, r);
-        r += 1;
+    while i < m {
+        gemm_rows::<FMA, 1>(c, ldc, a, (ars, aks), b, ldb, (i, n, k));
+        i += 1;
     }
 }
 
-/// Outputs r..r+W of [`gemv_t`], accumulated in W registers.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn gemv_t_block<const W: usize>(out: &mut [f32], v: &[f32], wt: &[f32], g: usize, r: usize) {
-    let mut acc = [0.0f32; W];
-    acc.copy_from_slice(&out[r..r + W]);
-    for (j, &vj) in v.iter().enumerate() {
-        let w = &wt[j * g + r..j * g + r + W];
-        for l in 0..W {
-            acc[l] += vj * w[l];
+fn gemm_rows<const FMA: bool, const MR: usize>(
+    c: &mut [f32],
+    ldc: usize,
+    a: &[f32],
+    stride: (usize, usize),
+    b: &[f32],
+    ldb: usize,
+    (i0, n, k): (usize, usize, usize),
+) {
+    let mut j = 0;
+    while j + 16 <= n {
+        gemm_tile::<FMA, MR, 16>(c, ldc, a, stride, b, ldb, (i0, j, k));
+        j += 16;
+    }
+    while j + 8 <= n {
+        gemm_tile::<FMA, MR, 8>(c, ldc, a, stride, b, ldb, (i0, j, k));
+        j += 8;
+    }
+    while j + 4 <= n {
+        gemm_tile::<FMA, MR, 4>(c, ldc, a, stride, b, ldb, (i0, j, k));
+        j += 4;
+    }
+    while j < n {
+        gemm_tile::<FMA, MR, 1>(c, ldc, a, stride, b, ldb, (i0, j, k));
+        j += 1;
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn gemm_tile<const FMA: bool, const MR: usize, const NR: usize>(
+    c: &mut [f32],
+    ldc: usize,
+    a: &[f32],
+    (ars, aks): (usize, usize),
+    b: &[f32],
+    ldb: usize,
+    (i0, j0, k): (usize, usize, usize),
+) {
+    let mut acc = [[0.0f32; NR]; MR];
+    for (r, acc) in acc.iter_mut().enumerate() {
+        let at = (i0 + r) * ldc + j0;
+        acc.copy_from_slice(&c[at..at + NR]);
+    }
+    for kk in 0..k {
+        let bo = kk * ldb + j0;
+        let bv = &b[bo..bo + NR];
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let av = a[(i0 + r) * ars + kk * aks];
+            for l in 0..NR {
+                acc[l] = madd::<FMA>(av, bv[l], acc[l]);
+            }
         }
     }
-    out[r..r + W].copy_from_slice(&acc);
+    for (r, acc) in acc.iter().enumerate() {
+        let at = (i0 + r) * ldc + j0;
+        c[at..at + NR].copy_from_slice(acc);
+    }
+}
+
+/// `v` as `len` zeros, in the memory it already holds where it can: the passes reuse their
+/// buffers from update to update (allocating them afresh cost a fifth of an update in page
+/// faults).
+fn zeroed(v: &mut Vec<f32>, len: usize) {
+    v.clear();
+    v.resize(len, 0.0);
+}
+
+/// One layer's backward buffers: the gates' gradients [T][B][4H], the carried dh and dc
+/// [B][H], the weight gradients transposed and the bias gradient.
+#[derive(Clone, Debug, Default)]
+pub struct LayerBuffers {
+    dz: Vec<f32>,
+    dh_next: Vec<f32>,
+    dc_next: Vec<f32>,
+    dw_ih_t: Vec<f32>,
+    dw_hh_t: Vec<f32>,
+    db: Vec<f32>,
+}
+
+/// Buffers a backward pass reuses.
+#[derive(Clone, Debug, Default)]
+pub struct Buffers {
+    l1: LayerBuffers,
+    l2: LayerBuffers,
+    dh1: Vec<f32>,
+    dh2: Vec<f32>,
 }
 
 /// Activations of one layer over a batch, time-major: index [t][b][k].
@@ -172,12 +283,6 @@ struct LayerTrace {
     tc: Vec<f32>,
 }
 
-/// Weights of one layer transposed for the forward pass's axpy form: [inputs][4H], [H][4H].
-struct Transposed {
-    w_ih_t: Vec<f32>,
-    w_hh_t: Vec<f32>,
-}
-
 fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     let mut t = vec![0.0; rows * cols];
     for r in 0..rows {
@@ -189,31 +294,21 @@ fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 }
 
 impl LayerLayout {
-    fn transposed(&self, p: &[f32]) -> Transposed {
-        let g = 4 * self.hidden;
-        Transposed {
-            w_ih_t: transpose(&p[self.w_ih..self.w_ih + g * self.inputs], g, self.inputs),
-            w_hh_t: transpose(&p[self.w_hh..self.w_hh + g * self.hidden], g, self.hidden),
-        }
-    }
-
-    /// Runs the layer over `x` ([T][B][inputs]) from (h0, c0) ([B][H] each), with AVX2 and FMA
-    /// where the processor has them (detected at run time; the same loops either way).
+    /// Runs the layer over `x` ([T][B][inputs]) from (h0, c0) ([B][H] each).
     fn forward(
         &self,
         p: &[f32],
         x: &[f32],
-        t_len: usize,
-        b_len: usize,
-        h0: &[f32],
-        c0: &[f32],
-    ) -> LayerTrace {
+        (t_len, b_len): (usize, usize),
+        (h0, c0): (&[f32], &[f32]),
+        tr: &mut LayerTrace,
+    ) {
         #[cfg(target_arch = "x86_64")]
         if simd::avx2() {
             // SAFETY: the processor supports AVX2 and FMA (checked just above).
-            return unsafe { self.forward_avx2(p, x, t_len, b_len, h0, c0) };
+            return unsafe { self.forward_avx2(p, x, (t_len, b_len), (h0, c0), tr) };
         }
-        self.forward_impl(p, x, t_len, b_len, h0, c0)
+        self.forward_impl::<false>(p, x, (t_len, b_len), (h0, c0), tr)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -222,75 +317,91 @@ impl LayerLayout {
         &self,
         p: &[f32],
         x: &[f32],
-        t_len: usize,
-        b_len: usize,
-        h0: &[f32],
-        c0: &[f32],
-    ) -> LayerTrace {
-        self.forward_impl(p, x, t_len, b_len, h0, c0)
+        (t_len, b_len): (usize, usize),
+        (h0, c0): (&[f32], &[f32]),
+        tr: &mut LayerTrace,
+    ) {
+        self.forward_impl::<true>(p, x, (t_len, b_len), (h0, c0), tr)
     }
 
+    /// Gates' pre-activations z_t = W_ih x_t + b_ih + W_hh h_{t−1} + b_hh: the input part for
+    /// all steps in one product, then per step the recurrent part for the whole batch; then
+    /// i, f, o = σ(·), g = tanh(·), c_t = f ⊙ c_{t−1} + i ⊙ g, h_t = o ⊙ tanh c_t.
     #[inline(always)]
-    fn forward_impl(
+    fn forward_impl<const FMA: bool>(
         &self,
         p: &[f32],
         x: &[f32],
-        t_len: usize,
-        b_len: usize,
-        h0: &[f32],
-        c0: &[f32],
-    ) -> LayerTrace {
+        (t_len, b_len): (usize, usize),
+        (h0, c0): (&[f32], &[f32]),
+        tr: &mut LayerTrace,
+    ) {
         let (m, n) = (self.inputs, self.hidden);
         let g = 4 * n;
-        let wt = self.transposed(p);
+        let tb = t_len * b_len;
+        let w_ih_t = transpose(&p[self.w_ih..self.w_ih + g * m], g, m);
+        let w_hh_t = transpose(&p[self.w_hh..self.w_hh + g * n], g, n);
         let b_ih = &p[self.b_ih..self.b_ih + g];
         let b_hh = &p[self.b_hh..self.b_hh + g];
-        let mut tr = LayerTrace {
-            gates: vec![0.0; t_len * b_len * g],
-            c: vec![0.0; (t_len + 1) * b_len * n],
-            h: vec![0.0; (t_len + 1) * b_len * n],
-            tc: vec![0.0; t_len * b_len * n],
-        };
+        let bias: Vec<f32> = b_ih.iter().zip(b_hh).map(|(a, b)| a + b).collect();
+        tr.gates.clear();
+        for _ in 0..tb {
+            tr.gates.extend_from_slice(&bias);
+        }
+        gemm::<FMA>(&mut tr.gates, g, x, (m, 1), &w_ih_t, g, (tb, g, m));
+        zeroed(&mut tr.c, (t_len + 1) * b_len * n);
+        zeroed(&mut tr.h, (t_len + 1) * b_len * n);
+        zeroed(&mut tr.tc, tb * n);
         tr.h[..b_len * n].copy_from_slice(h0);
         tr.c[..b_len * n].copy_from_slice(c0);
-        // [W_ih; W_hh] transposed and stacked: row j < m is input j, row m + j is h_j.
-        let mut stacked = Vec::with_capacity((m + n) * g);
-        stacked.extend_from_slice(&wt.w_ih_t);
-        stacked.extend_from_slice(&wt.w_hh_t);
-        let bias: Vec<f32> = b_ih.iter().zip(b_hh).map(|(a, b)| a + b).collect();
-        let mut pre = vec![0.0f32; g];
-        let mut v = vec![0.0f32; m + n];
+        let bn = b_len * n;
+        // 2 on the g gate's pre-activations, 1 on the others (see the pass below).
+        let scale: Vec<f32> = (0..g)
+            .map(|j| {
+                if (2 * n..3 * n).contains(&j) {
+                    2.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
         for t in 0..t_len {
+            let z = &mut tr.gates[t * b_len * g..(t + 1) * b_len * g];
+            let (h_prev, h_next) = tr.h[t * bn..(t + 2) * bn].split_at_mut(bn);
+            gemm::<FMA>(z, g, h_prev, (n, 1), &w_hh_t, g, (b_len, g, n));
+            let (c_prev, c_next) = tr.c[t * bn..(t + 2) * bn].split_at_mut(bn);
+            // i, f, o = σ(z) and g = tanh(z) = 2σ(2z) − 1 in one pass over the whole step.
+            for row in z.chunks_exact_mut(g) {
+                for (v, &s) in row.iter_mut().zip(&scale) {
+                    let y = sigmoid(s * *v);
+                    *v = madd::<FMA>(s - 1.0, y, y) - (s - 1.0);
+                }
+            }
             for b in 0..b_len {
-                pre.copy_from_slice(&bias);
-                let hp = (t * b_len + b) * n;
-                v[..m].copy_from_slice(&x[(t * b_len + b) * m..(t * b_len + b + 1) * m]);
-                v[m..].copy_from_slice(&tr.h[hp..hp + n]);
-                gemv_t(&mut pre, &v, &stacked, g);
-                let gi = (t * b_len + b) * g;
-                let hc = ((t + 1) * b_len + b) * n;
+                let zb = &z[b * g..(b + 1) * g];
+                let (i, f, gg) = (&zb[..n], &zb[n..2 * n], &zb[2 * n..3 * n]);
+                let s = b * n..(b + 1) * n;
+                let (cp, cn) = (&c_prev[s.clone()], &mut c_next[s]);
                 for k in 0..n {
-                    let i = sigmoid(pre[k]);
-                    let f = sigmoid(pre[n + k]);
-                    let gg = tanh(pre[2 * n + k]);
-                    let o = sigmoid(pre[3 * n + k]);
-                    tr.gates[gi + k] = i;
-                    tr.gates[gi + n + k] = f;
-                    tr.gates[gi + 2 * n + k] = gg;
-                    tr.gates[gi + 3 * n + k] = o;
-                    let c = f * tr.c[hp + k] + i * gg;
-                    let tc = tanh(c);
-                    tr.c[hc + k] = c;
-                    tr.tc[(t * b_len + b) * n + k] = tc;
-                    tr.h[hc + k] = o * tc;
+                    cn[k] = madd::<FMA>(f[k], cp[k], i[k] * gg[k]);
+                }
+            }
+            let tc = &mut tr.tc[t * bn..(t + 1) * bn];
+            for (t, c) in tc.iter_mut().zip(c_next.iter()) {
+                *t = tanh(*c);
+            }
+            for b in 0..b_len {
+                let o = &z[b * g + 3 * n..(b + 1) * g];
+                let s = b * n..(b + 1) * n;
+                for ((h, t), o) in h_next[s.clone()].iter_mut().zip(&tc[s]).zip(o) {
+                    *h = o * t;
                 }
             }
         }
-        tr
     }
 
     /// BPTT: given ∂L/∂h_t ([T][B][H]) from above, accumulates the layer's parameter gradients
-    /// into `grad` and returns ∂L/∂x_t ([T][B][inputs]). AVX2 and FMA where available.
+    /// into `grad` and returns ∂L/∂x_t ([T][B][inputs]) when `want_dx`.
     #[allow(clippy::too_many_arguments)]
     fn backward(
         &self,
@@ -298,16 +409,19 @@ impl LayerLayout {
         x: &[f32],
         tr: &LayerTrace,
         dh_above: &[f32],
-        t_len: usize,
-        b_len: usize,
+        (t_len, b_len): (usize, usize),
         grad: &mut [f32],
-    ) -> Vec<f32> {
+        buf: &mut LayerBuffers,
+        dx: Option<&mut Vec<f32>>,
+    ) {
         #[cfg(target_arch = "x86_64")]
         if simd::avx2() {
             // SAFETY: the processor supports AVX2 and FMA (checked just above).
-            return unsafe { self.backward_avx2(p, x, tr, dh_above, t_len, b_len, grad) };
+            return unsafe {
+                self.backward_avx2(p, x, tr, dh_above, (t_len, b_len), grad, buf, dx)
+            };
         }
-        self.backward_impl(p, x, tr, dh_above, t_len, b_len, grad)
+        self.backward_impl::<false>(p, x, tr, dh_above, (t_len, b_len), grad, buf, dx)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -319,82 +433,86 @@ impl LayerLayout {
         x: &[f32],
         tr: &LayerTrace,
         dh_above: &[f32],
-        t_len: usize,
-        b_len: usize,
+        dims: (usize, usize),
         grad: &mut [f32],
-    ) -> Vec<f32> {
-        self.backward_impl(p, x, tr, dh_above, t_len, b_len, grad)
+        buf: &mut LayerBuffers,
+        dx: Option<&mut Vec<f32>>,
+    ) {
+        self.backward_impl::<true>(p, x, tr, dh_above, dims, grad, buf, dx)
     }
 
+    /// The gates' gradients step by step backward (the only sequential part: dh_{t−1} =
+    /// dz_t W_hh for the whole batch at once), then the weight gradients over all steps in one
+    /// product each: dW_ih = Σ_t dz_tᵀ x_t, dW_hh = Σ_t dz_tᵀ h_{t−1}, db = Σ_t dz_t, and
+    /// dx_t = dz_t W_ih.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn backward_impl(
+    fn backward_impl<const FMA: bool>(
         &self,
         p: &[f32],
         x: &[f32],
         tr: &LayerTrace,
         dh_above: &[f32],
-        t_len: usize,
-        b_len: usize,
+        (t_len, b_len): (usize, usize),
         grad: &mut [f32],
-    ) -> Vec<f32> {
+        buf: &mut LayerBuffers,
+        dx: Option<&mut Vec<f32>>,
+    ) {
         let (m, n) = (self.inputs, self.hidden);
         let g = 4 * n;
-        // [dx; dh] = dgates · [W_ih W_hh]: rows r of both weights side by side, so one
-        // register-accumulated pass (`gemv_t`) gives both.
-        let (w_ih, w_hh) = (
-            &p[self.w_ih..self.w_ih + g * m],
-            &p[self.w_hh..self.w_hh + g * n],
-        );
-        let mut wide = Vec::with_capacity(g * (m + n));
-        for r in 0..g {
-            wide.extend_from_slice(&w_ih[r * m..(r + 1) * m]);
-            wide.extend_from_slice(&w_hh[r * n..(r + 1) * n]);
-        }
-        let mut back = vec![0.0f32; m + n];
-        // Gradients of the weights accumulated transposed ([inputs][4H]), as axpy rows.
-        let mut dw_ih_t = vec![0.0f32; m * g];
-        let mut dw_hh_t = vec![0.0f32; n * g];
-        let mut db = vec![0.0f32; g];
-        let mut dx = vec![0.0f32; t_len * b_len * m];
-        let mut dh_next = vec![0.0f32; b_len * n];
-        let mut dc_next = vec![0.0f32; b_len * n];
-        let mut dgates = vec![0.0f32; g];
+        let tb = t_len * b_len;
+        let bn = b_len * n;
+        let w_ih = &p[self.w_ih..self.w_ih + g * m];
+        let w_hh = &p[self.w_hh..self.w_hh + g * n];
+        let LayerBuffers {
+            dz,
+            dh_next,
+            dc_next,
+            dw_ih_t,
+            dw_hh_t,
+            db,
+        } = buf;
+        zeroed(dz, tb * g);
+        zeroed(dh_next, bn);
+        zeroed(dc_next, bn);
         for t in (0..t_len).rev() {
             for b in 0..b_len {
-                let gi = (t * b_len + b) * g;
-                let hp = (t * b_len + b) * n; // h_{t−1}, c_{t−1}
-                let sb = b * n;
+                let at = t * b_len + b;
+                let gs = &tr.gates[at * g..(at + 1) * g];
+                let (i, f, gg, o) = (&gs[..n], &gs[n..2 * n], &gs[2 * n..3 * n], &gs[3 * n..]);
+                let s = b * n..(b + 1) * n;
+                let c_prev = &tr.c[t * bn + b * n..t * bn + (b + 1) * n];
+                let tc = &tr.tc[at * n..(at + 1) * n];
+                let above = &dh_above[at * n..(at + 1) * n];
+                let (dhn, dcn) = (&dh_next[s.clone()], &mut dc_next[s]);
+                let dzb = &mut dz[at * g..(at + 1) * g];
+                let (di_df, dg_do) = dzb.split_at_mut(2 * n);
+                let (di, df) = di_df.split_at_mut(n);
+                let (dg, d_o) = dg_do.split_at_mut(n);
                 for k in 0..n {
-                    let i = tr.gates[gi + k];
-                    let f = tr.gates[gi + n + k];
-                    let gg = tr.gates[gi + 2 * n + k];
-                    let o = tr.gates[gi + 3 * n + k];
-                    let tc = tr.tc[(t * b_len + b) * n + k];
-                    let dh = dh_above[(t * b_len + b) * n + k] + dh_next[sb + k];
-                    let dc = dh * o * (1.0 - tc * tc) + dc_next[sb + k];
-                    dgates[k] = dc * gg * i * (1.0 - i);
-                    dgates[n + k] = dc * tr.c[hp + k] * f * (1.0 - f);
-                    dgates[2 * n + k] = dc * i * (1.0 - gg * gg);
-                    dgates[3 * n + k] = dh * tc * o * (1.0 - o);
-                    dc_next[sb + k] = dc * f;
+                    let dh = above[k] + dhn[k];
+                    let dc = madd::<FMA>(dh * o[k], 1.0 - tc[k] * tc[k], dcn[k]);
+                    di[k] = dc * gg[k] * i[k] * (1.0 - i[k]);
+                    df[k] = dc * c_prev[k] * f[k] * (1.0 - f[k]);
+                    dg[k] = dc * i[k] * (1.0 - gg[k] * gg[k]);
+                    d_o[k] = dh * tc[k] * o[k] * (1.0 - o[k]);
+                    dcn[k] = dc * f[k];
                 }
-                axpy(&mut db, 1.0, &dgates);
-                let xb = &x[(t * b_len + b) * m..(t * b_len + b + 1) * m];
-                for (j, &xj) in xb.iter().enumerate() {
-                    if xj != 0.0 {
-                        axpy(&mut dw_ih_t[j * g..(j + 1) * g], xj, &dgates);
-                    }
-                }
-                for j in 0..n {
-                    let hj = tr.h[hp + j];
-                    axpy(&mut dw_hh_t[j * g..(j + 1) * g], hj, &dgates);
-                }
-                back.iter_mut().for_each(|v| *v = 0.0);
-                gemv_t(&mut back, &dgates, &wide, m + n);
-                dx[(t * b_len + b) * m..(t * b_len + b + 1) * m].copy_from_slice(&back[..m]);
-                dh_next[sb..sb + n].copy_from_slice(&back[m..]);
             }
+            dh_next.iter_mut().for_each(|v| *v = 0.0);
+            let dzt = &dz[t * b_len * g..(t + 1) * b_len * g];
+            gemm::<FMA>(dh_next, n, dzt, (g, 1), w_hh, n, (b_len, n, g));
+        }
+        // Weight gradients accumulated transposed ([inputs][4H]) so the long rows are the
+        // gates', then added in PyTorch's [4H][inputs] order.
+        zeroed(dw_ih_t, m * g);
+        gemm::<FMA>(dw_ih_t, g, x, (1, m), dz, g, (m, g, tb));
+        zeroed(dw_hh_t, n * g);
+        let h_prev = &tr.h[..tb * n];
+        gemm::<FMA>(dw_hh_t, g, h_prev, (1, n), dz, g, (n, g, tb));
+        zeroed(db, g);
+        for row in dz.chunks_exact(g) {
+            db.iter_mut().zip(row).for_each(|(d, v)| *d += v);
         }
         for r in 0..g {
             for j in 0..m {
@@ -406,11 +524,15 @@ impl LayerLayout {
             grad[self.b_ih + r] += db[r];
             grad[self.b_hh + r] += db[r];
         }
-        dx
+        if let Some(dx) = dx {
+            zeroed(dx, tb * m);
+            gemm::<FMA>(dx, m, dz, (g, 1), w_ih, m, (tb, m, g));
+        }
     }
 }
 
 /// The activations of a whole forward pass, kept for the backward pass.
+#[derive(Clone, Debug, Default)]
 pub struct Trace {
     t_len: usize,
     b_len: usize,
@@ -439,6 +561,20 @@ impl Layout {
         b_len: usize,
         states: &[Vec<f32>],
     ) -> Trace {
+        let mut tr = Trace::default();
+        self.forward_into(p, x, (t_len, b_len), states, &mut tr);
+        tr
+    }
+
+    /// [`forward`](Self::forward) into `tr`, reusing its memory.
+    pub fn forward_into(
+        &self,
+        p: &[f32],
+        x: &[f32],
+        (t_len, b_len): (usize, usize),
+        states: &[Vec<f32>],
+        tr: &mut Trace,
+    ) {
         let (h1, h2, a) = (self.h1, self.h2, self.actions);
         let mut h10 = vec![0.0; b_len * h1];
         let mut c10 = vec![0.0; b_len * h1];
@@ -452,17 +588,22 @@ impl Layout {
                 c20[b * h2..(b + 1) * h2].copy_from_slice(&s[2 * h1 + h2..]);
             }
         }
-        let l1 = self.l1.forward(p, x, t_len, b_len, &h10, &c10);
-        let l2 = self
-            .l2
-            .forward(p, &l1.h[b_len * h1..], t_len, b_len, &h20, &c20);
+        tr.t_len = t_len;
+        tr.b_len = b_len;
+        tr.x.clear();
+        tr.x.extend_from_slice(x);
+        self.l1
+            .forward(p, x, (t_len, b_len), (&h10, &c10), &mut tr.l1);
+        let (l1, l2) = (&tr.l1, &mut tr.l2);
+        self.l2
+            .forward(p, &l1.h[b_len * h1..], (t_len, b_len), (&h20, &c20), l2);
         let hw = &p[self.head_w..self.head_w + a * h2];
         let hb = &p[self.head_b..self.head_b + a];
-        let mut q = vec![0.0; t_len * b_len * a];
+        zeroed(&mut tr.q, t_len * b_len * a);
         for tb in 0..t_len * b_len {
-            let h = &l2.h[(b_len + tb) * h2..(b_len + tb + 1) * h2];
+            let h = &tr.l2.h[(b_len + tb) * h2..(b_len + tb + 1) * h2];
             for k in 0..a {
-                q[tb * a + k] = hb[k]
+                tr.q[tb * a + k] = hb[k]
                     + hw[k * h2..(k + 1) * h2]
                         .iter()
                         .zip(h)
@@ -470,23 +611,29 @@ impl Layout {
                         .sum::<f32>();
             }
         }
-        Trace {
-            t_len,
-            b_len,
-            x: x.to_vec(),
-            l1,
-            l2,
-            q,
-        }
     }
 
     /// Backpropagates ∂L/∂Q ([T][B][A]) and returns ∂L/∂parameters.
     pub fn backward(&self, p: &[f32], tr: &Trace, dq: &[f32]) -> Vec<f32> {
+        let mut grad = Vec::new();
+        self.backward_into(p, tr, dq, &mut grad, &mut Buffers::default());
+        grad
+    }
+
+    /// [`backward`](Self::backward) into `grad`, with buffers reused from call to call.
+    pub fn backward_into(
+        &self,
+        p: &[f32],
+        tr: &Trace,
+        dq: &[f32],
+        grad: &mut Vec<f32>,
+        buf: &mut Buffers,
+    ) {
         let (h1, h2, a) = (self.h1, self.h2, self.actions);
         let (t_len, b_len) = (tr.t_len, tr.b_len);
-        let mut grad = vec![0.0; self.total];
+        zeroed(grad, self.total);
         let hw = &p[self.head_w..self.head_w + a * h2];
-        let mut dh2 = vec![0.0; t_len * b_len * h2];
+        zeroed(&mut buf.dh2, t_len * b_len * h2);
         for tb in 0..t_len * b_len {
             let h = &tr.l2.h[(b_len + tb) * h2..(b_len + tb + 1) * h2];
             for k in 0..a {
@@ -501,19 +648,19 @@ impl Layout {
                     h,
                 );
                 axpy(
-                    &mut dh2[tb * h2..(tb + 1) * h2],
+                    &mut buf.dh2[tb * h2..(tb + 1) * h2],
                     d,
                     &hw[k * h2..(k + 1) * h2],
                 );
             }
         }
         let x2 = &tr.l1.h[b_len * h1..];
-        let dh1 = self
-            .l2
-            .backward(p, x2, &tr.l2, &dh2, t_len, b_len, &mut grad);
+        let dims = (t_len, b_len);
+        let Buffers { l1, l2, dh1, dh2 } = buf;
+        self.l2
+            .backward(p, x2, &tr.l2, dh2, dims, grad, l2, Some(dh1));
         self.l1
-            .backward(p, &tr.x, &tr.l1, &dh1, t_len, b_len, &mut grad);
-        grad
+            .backward(p, &tr.x, &tr.l1, dh1, dims, grad, l1, None);
     }
 }
 
@@ -528,4 +675,56 @@ pub fn time_major(obs: &[Vec<[f32; OBSERVATION_DIM]>], t_len: usize) -> Vec<f32>
         }
     }
     x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vectorised_exp_keeps_to_f32_precision_and_its_range() {
+        let mut worst: f64 = 0.0;
+        let mut x = -87.0f32;
+        while x <= 88.0 {
+            let want = (x as f64).exp();
+            worst = worst.max(((exp(x) as f64) - want).abs() / want);
+            x += 0.001_7;
+        }
+        assert!(worst < 5e-7, "relative error {worst}");
+        assert_eq!(exp(0.0), 1.0);
+        assert!(exp(f32::NAN).is_nan());
+        // Clamped, not overflowed: finite and positive at the extremes.
+        assert!(exp(1e6).is_finite() && exp(-1e6) > 0.0);
+        assert!((tanh(30.0) - 1.0).abs() < 1e-7 && (tanh(-30.0) + 1.0).abs() < 1e-7);
+        assert!((sigmoid(0.0) - 0.5).abs() < 1e-7);
+    }
+
+    #[test]
+    fn the_product_kernel_matches_plain_loops_at_every_edge() {
+        let mut rng = protocol::rng::SplitMix64::new(3, 3);
+        for (m, n, k) in [(1, 1, 1), (5, 17, 3), (9, 45, 7), (64, 80, 27), (3, 4, 0)] {
+            let a: Vec<f32> = (0..m * k).map(|_| rng.symmetric(1.0) as f32).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.symmetric(1.0) as f32).collect();
+            let c0: Vec<f32> = (0..m * n).map(|_| rng.symmetric(1.0) as f32).collect();
+            // A read row-major (i·k + kk) and transposed (kk·m + i) from its transpose.
+            let at = transpose(&a, m, k);
+            for (src, stride) in [(&a, (k, 1)), (&at, (1, m))] {
+                for fma in [false, true] {
+                    let mut c = c0.clone();
+                    if fma {
+                        gemm::<true>(&mut c, n, src, stride, &b, n, (m, n, k));
+                    } else {
+                        gemm::<false>(&mut c, n, src, stride, &b, n, (m, n, k));
+                    }
+                    for i in 0..m {
+                        for j in 0..n {
+                            let want: f32 = c0[i * n + j]
+                                + (0..k).map(|kk| a[i * k + kk] * b[kk * n + j]).sum::<f32>();
+                            assert!((c[i * n + j] - want).abs() < 1e-5, "{m}×{n}×{k} at {i},{j}");
+                        }
+                    }
+                }
+            }
+        }
+    }
 }

@@ -5,7 +5,7 @@
 
 use protocol::wire::NetworkShape;
 
-use crate::recurrent::{Layout, time_major};
+use crate::recurrent::{Buffers, Layout, Trace, time_major};
 use crate::replay::Sequence;
 
 /// Every knob of the update, with its default. The paper leaves γ, the optimiser, the
@@ -115,6 +115,35 @@ pub struct QLearner {
     adam_m: Vec<f32>,
     adam_v: Vec<f32>,
     pub updates: u64,
+    work: Workspace,
+}
+
+/// The passes' buffers, kept from update to update: state of no kind (a clone starts with
+/// none, and two learners compare equal whatever their buffers hold).
+#[derive(Default)]
+struct Workspace {
+    online: Trace,
+    target: Trace,
+    grad: Vec<f32>,
+    back: Buffers,
+}
+
+impl Clone for Workspace {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl PartialEq for Workspace {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl std::fmt::Debug for Workspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Workspace")
+    }
 }
 
 impl QLearner {
@@ -133,6 +162,7 @@ impl QLearner {
             adam_v: vec![0.0; params.len()],
             params,
             updates: 0,
+            work: Workspace::default(),
         })
     }
 
@@ -166,6 +196,7 @@ impl QLearner {
             adam_m: parts.adam_m,
             adam_v: parts.adam_v,
             updates: parts.updates,
+            work: Workspace::default(),
         })
     }
 
@@ -189,7 +220,14 @@ impl QLearner {
     }
 
     /// The loss of a batch and its gradient with respect to the online parameters.
-    pub fn loss_and_gradient(&self, batch: &[Sequence]) -> (UpdateStats, Vec<f32>) {
+    pub fn loss_and_gradient(&mut self, batch: &[Sequence]) -> (UpdateStats, Vec<f32>) {
+        let stats = self.loss_and_gradient_in_place(batch);
+        (stats, self.work.grad.clone())
+    }
+
+    /// [`loss_and_gradient`](Self::loss_and_gradient) with the gradient left in the
+    /// workspace (`self.work.grad`).
+    fn loss_and_gradient_in_place(&mut self, batch: &[Sequence]) -> UpdateStats {
         let c = &self.config;
         let b_len = batch.len();
         let t_len = batch.iter().map(|s| s.actions.len()).max().unwrap_or(0);
@@ -201,7 +239,9 @@ impl QLearner {
                 grad_norm: 0.0,
                 trained_steps: 0,
             };
-            return (stats, vec![0.0; self.layout.total]);
+            self.work.grad.clear();
+            self.work.grad.resize(self.layout.total, 0.0);
+            return stats;
         }
         // Inputs s_0 … s_{T−1} and s_T (the last step's next state): Q at input t+1 is the
         // bootstrap value of step t, from the LSTM state the sequence itself built.
@@ -216,12 +256,12 @@ impl QLearner {
             .collect();
         let x = time_major(&inputs, t_len + 1);
         let states: Vec<Vec<f32>> = batch.iter().map(|s| s.initial_state.clone()).collect();
-        let online = self
-            .layout
-            .forward(&self.params, &x, t_len + 1, b_len, &states);
-        let target = self
-            .layout
-            .forward(&self.target, &x, t_len + 1, b_len, &states);
+        let dims = (t_len + 1, b_len);
+        let work = &mut self.work;
+        let layout = &self.layout;
+        layout.forward_into(&self.params, &x, dims, &states, &mut work.online);
+        layout.forward_into(&self.target, &x, dims, &states, &mut work.target);
+        let (online, target) = (&work.online, &work.target);
 
         let argmax =
             |q: &[f32]| (0..q.len()).fold(0, |best, a| if q[a] > q[best] { a } else { best });
@@ -278,22 +318,20 @@ impl QLearner {
         for (i, d) in deltas {
             dq[i] += d / n;
         }
-        let grad = self.layout.backward(&self.params, &online, &dq);
-        let grad_norm = grad.iter().map(|g| (g * g) as f64).sum::<f64>().sqrt() as f32;
-        (
-            UpdateStats {
-                loss: (loss / count.max(1) as f64) as f32,
-                mean_q: (sum_q / count.max(1) as f64) as f32,
-                grad_norm,
-                trained_steps: count,
-            },
-            grad,
-        )
+        layout.backward_into(&self.params, online, &dq, &mut work.grad, &mut work.back);
+        let grad_norm = work.grad.iter().map(|g| (g * g) as f64).sum::<f64>().sqrt() as f32;
+        UpdateStats {
+            loss: (loss / count.max(1) as f64) as f32,
+            mean_q: (sum_q / count.max(1) as f64) as f32,
+            grad_norm,
+            trained_steps: count,
+        }
     }
 
     /// One update: loss, gradient, clipping, Adam, and the target network's period.
     pub fn update(&mut self, batch: &[Sequence]) -> UpdateStats {
-        let (stats, mut grad) = self.loss_and_gradient(batch);
+        let stats = self.loss_and_gradient_in_place(batch);
+        let grad = &mut self.work.grad;
         if stats.trained_steps == 0 || !stats.grad_norm.is_finite() {
             return stats;
         }
@@ -307,7 +345,7 @@ impl QLearner {
         let (b1, b2) = (c.adam_beta1, c.adam_beta2);
         let lr = c.learning_rate * (1.0 - b2.powi(t)).sqrt() / (1.0 - b1.powi(t));
         let moments = self.adam_m.iter_mut().zip(self.adam_v.iter_mut());
-        for ((p, g), (m, v)) in self.params.iter_mut().zip(&grad).zip(moments) {
+        for ((p, g), (m, v)) in self.params.iter_mut().zip(grad.iter()).zip(moments) {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
             *p -= lr * *m / (v.sqrt() + c.adam_epsilon);
