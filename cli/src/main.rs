@@ -61,12 +61,12 @@ enum Command {
         /// evaluation of a stage always runs whole.
         #[arg(long)]
         full_evaluations: bool,
-        /// Learner updates per training episode.
-        #[arg(long, default_value_t = 16)]
-        updates_per_episode: usize,
-        /// Sequences per minibatch (the paper's P_batch).
-        #[arg(long, default_value_t = 64)]
-        batch: usize,
+        /// Learner updates per training episode [default: 16].
+        #[arg(long)]
+        updates_per_episode: Option<f64>,
+        /// Sequences per minibatch (the paper's P_batch) [default: 64].
+        #[arg(long)]
+        batch: Option<usize>,
         /// Only these stages (comma-separated: search-1mm, search-3mm, insertion).
         #[arg(long, value_delimiter = ',')]
         stages: Vec<String>,
@@ -74,18 +74,27 @@ enum Command {
         /// open).
         #[arg(long, default_value_t = 0.2)]
         rotation_step_deg: f64,
-        /// Discount γ of the TD target (eq. 4; the paper leaves it open).
-        #[arg(long, default_value_t = 0.99)]
-        gamma: f32,
-        /// Adam's step size.
-        #[arg(long, default_value_t = 1e-3)]
-        learning_rate: f32,
-        /// Steps of the return before bootstrapping (1: the paper's one-step Q-learning).
-        #[arg(long, default_value_t = 1)]
-        n_step: usize,
-        /// Updates between copies of the online weights into the target network.
-        #[arg(long, default_value_t = 100)]
-        target_period: u64,
+        /// Discount γ of the TD target (eq. 4; the paper leaves it open) [default: 0.99].
+        #[arg(long)]
+        gamma: Option<f32>,
+        /// Adam's step size [default: 0.001].
+        #[arg(long)]
+        learning_rate: Option<f32>,
+        /// Steps of the return before bootstrapping (1: the paper's one-step Q-learning)
+        /// [default: 1].
+        #[arg(long)]
+        n_step: Option<usize>,
+        /// Updates between copies of the online weights into the target network
+        /// [default: 100].
+        #[arg(long)]
+        target_period: Option<u64>,
+        /// Learner preset in TOML: any of gamma, learning_rate, n_step, target_period,
+        /// double_dqn, huber_kappa, max_grad_norm, batch, updates_per_episode, publish_every,
+        /// replay_capacity_steps, min_episodes, sequence_length (0: whole episodes), burn_in,
+        /// start_state ("zero" or "stored"), over the paper's defaults; the flags above
+        /// override it.
+        #[arg(long)]
+        learner_config: Option<PathBuf>,
         /// sim-robot configuration in TOML: any subset of `SimConfig`'s fields, over the
         /// training cell (the default cell with a 1.25e-4 (m/s)/N lateral force gain).
         #[arg(long)]
@@ -222,6 +231,16 @@ enum Bench {
     },
 }
 
+/// A learner preset from TOML (an empty one without a file).
+pub fn load_learner_preset(path: Option<&PathBuf>) -> Result<learner::config::LearnerFile> {
+    let Some(p) = path else {
+        return Ok(Default::default());
+    };
+    let text = std::fs::read_to_string(p)
+        .with_context(|| format!("reading learner preset {}", p.display()))?;
+    toml::from_str(&text).with_context(|| format!("in learner preset {}", p.display()))
+}
+
 /// A sim-robot configuration: `base` with the fields a TOML file sets replaced.
 fn load_sim_config_over(base: SimConfig, path: Option<&PathBuf>) -> Result<SimConfig> {
     let config = match path {
@@ -330,16 +349,20 @@ fn run() -> Result<()> {
             learning_rate,
             n_step,
             target_period,
+            learner_config,
             config,
         } => {
-            let update = learner::update::UpdateConfig {
+            let mut learner = load_learner_preset(learner_config.as_ref())?;
+            let flags = learner::config::LearnerFile {
                 gamma,
                 learning_rate,
                 n_step,
                 target_period,
-                ..learner::update::UpdateConfig::default()
+                batch,
+                updates_per_episode,
+                ..Default::default()
             };
-            update.validate().map_err(anyhow::Error::msg)?;
+            learner.override_with(&flags);
             let sim = load_sim_config_over(training_cell(), config.as_ref())?;
             let opts = train::TrainOptions {
                 out,
@@ -348,10 +371,8 @@ fn run() -> Result<()> {
                 episodes,
                 eval_every,
                 eval_episodes,
-                updates_per_episode,
-                batch,
                 sim,
-                update,
+                learner,
                 stages,
                 rotation_step_deg,
                 full_evaluations,

@@ -66,9 +66,16 @@ pub struct LearnerArgs {
     /// Continue from the checkpoint: same update count, replay pool and optimiser state.
     #[arg(long)]
     resume: bool,
-    /// Seed of the initial weights and the minibatch draws.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    /// Seed of the initial weights and the minibatch draws [default: the preset's, else 1].
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Learner preset in TOML: gamma, learning_rate, n_step, target_period, double_dqn,
+    /// huber_kappa, max_grad_norm, batch, updates_per_episode, publish_every,
+    /// replay_capacity_steps, min_episodes, sequence_length (0: whole episodes), burn_in,
+    /// start_state ("zero" or "stored"), lockstep, seed; anything left out keeps the paper's
+    /// default.
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
 }
 
 pub fn learner(args: LearnerArgs) -> Result<()> {
@@ -108,6 +115,11 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
             checkpoint.display()
         );
     }
+    let mut preset = crate::load_learner_preset(args.config.as_ref())?;
+    if let Some(seed) = args.seed {
+        preset.seed = Some(seed);
+    }
+    let seed = preset.seed.unwrap_or(1);
     let shape = NetworkShape::paper(skill);
     let init = match &args.init {
         Some(p) => {
@@ -116,13 +128,22 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
                 .with_context(|| format!("loading weights from {}", p.display()))?
                 .to_flat()
         }
-        None => QNetwork::random(shape, args.seed)?.to_flat(),
+        None => QNetwork::random(shape, seed)?.to_flat(),
     };
     let mut cfg = ServiceConfig::paper(&args.run, skill, &stage_name);
     cfg.schedule = st.schedule;
     cfg.max_episodes = args.episodes;
     cfg.metrics_period = Duration::from_millis(args.metrics_period_ms);
-    cfg.seed = args.seed;
+    cfg.seed = seed;
+    preset.apply(&mut cfg).map_err(|e| {
+        anyhow::anyhow!(
+            "learner preset {}: {e}",
+            args.config
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default()
+        )
+    })?;
     cfg.checkpoint = Some(checkpoint.clone());
     cfg.checkpoint_period = Duration::from_secs_f64(args.checkpoint_period_s);
     let stop = stop_flag()?;

@@ -29,8 +29,8 @@ use anyhow::{Context, Result, bail};
 use bus::Endpoints;
 use bus::zenoh::Wait;
 use bus::zenoh::handlers::FifoChannel;
+use learner::config::LearnerFile;
 use learner::service::{LearnerService, ServiceConfig};
-use learner::update::UpdateConfig;
 use protocol::Skill;
 use protocol::rng::SplitMix64;
 use protocol::wire::{EpisodeMetrics, Keys, NetworkShape};
@@ -50,11 +50,10 @@ pub struct TrainOptions {
     pub episodes: usize,
     pub eval_every: usize,
     pub eval_episodes: usize,
-    /// Learner updates allowed per inserted episode (Reverb's samples per insert).
-    pub updates_per_episode: usize,
-    pub batch: usize,
     pub sim: SimConfig,
-    pub update: UpdateConfig,
+    /// The learner's knobs (a preset file with the command line's flags over it), laid
+    /// over the paper's defaults for every stage.
+    pub learner: LearnerFile,
     /// Only these stages, in curriculum order.
     pub stages: Vec<String>,
     /// Rotation step Rd of the insertion's rotating actions, degrees (left open by the paper).
@@ -390,9 +389,18 @@ impl Log {
 
 /// Runs the curriculum; returns the summary's path.
 pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
-    if opts.episodes == 0 || opts.eval_every == 0 || opts.eval_episodes == 0 || opts.batch == 0 {
-        bail!("--episodes, --eval-every, --eval-episodes and --batch must be at least 1");
+    if opts.episodes == 0 || opts.eval_every == 0 || opts.eval_episodes == 0 {
+        bail!("--episodes, --eval-every and --eval-episodes must be at least 1");
     }
+    if opts.learner.lockstep.is_some() || opts.learner.seed.is_some() {
+        bail!(
+            "the learner preset sets `lockstep` or `seed`: tenon train chooses lockstep from --actors (1: lockstep) and seeds from --seed"
+        );
+    }
+    // Checked once before anything starts (each stage applies it again).
+    opts.learner
+        .apply(&mut ServiceConfig::paper(RUN, Skill::Search, "search-1mm"))
+        .map_err(|e| anyhow::anyhow!("learner preset: {e}"))?;
     if opts.actors == 0 || opts.actors > 64 {
         bail!("--actors {}: choose 1 to 64 simulated robots", opts.actors);
     }
@@ -461,10 +469,13 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         let mut cfg = ServiceConfig::paper(RUN, stage.spec.skill, stage.name);
         cfg.shape = shape;
         cfg.schedule = stage.schedule;
-        cfg.update = opts.update.clone();
-        cfg.batch = opts.batch;
-        cfg.updates_per_episode = opts.updates_per_episode as f64;
-        cfg.publish_every = opts.updates_per_episode.max(1) as u64;
+        opts.learner
+            .apply(&mut cfg)
+            .map_err(|e| anyhow::anyhow!("learner preset: {e}"))?;
+        // Weights after every episode's worth of updates unless the preset says otherwise.
+        if opts.learner.publish_every.is_none() {
+            cfg.publish_every = (cfg.updates_per_episode.round() as u64).max(1);
+        }
         cfg.max_episodes = Some(opts.episodes as u64);
         cfg.lockstep = opts.actors == 1;
         cfg.seed = rng.next_u64();

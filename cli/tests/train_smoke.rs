@@ -7,9 +7,15 @@ use std::process::Command;
 fn a_short_training_run_writes_metrics_weights_and_summary() {
     let out = std::env::temp_dir().join(format!("tenon-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    // A learner preset: its batch holds, its updates per episode yield to the flag.
+    let preset = out.join("learner.toml");
+    std::fs::write(&preset, "batch = 4\nupdates_per_episode = 5\ngamma = 0.95\n").unwrap();
     let status = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .arg("train")
+        .arg("--learner-config")
+        .arg(&preset)
         .args([
-            "train",
             "--stages",
             "search-1mm",
             "--episodes",
@@ -22,8 +28,6 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
             "2",
             "--updates-per-episode",
             "2",
-            "--batch",
-            "4",
             "--seed",
             "3",
         ])
@@ -91,6 +95,25 @@ fn bad_arguments_are_clear_errors() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("no stage selected"));
     let o = run(&["bench", "sim", "--episodes", "0"]);
     assert_eq!(o.status.code(), Some(2));
+    // Learner presets: a misspelt key, a value no learner can use, a knob train owns.
+    let dir = std::env::temp_dir().join(format!("tenon-presets-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (text, names) in [
+        ("gama = 0.9\n", "gama"),
+        ("batch = 0\n", "batch"),
+        ("gamma = \"high\"\n", "gamma"),
+        ("lockstep = false\n", "lockstep"),
+    ] {
+        let p = dir.join("preset.toml");
+        std::fs::write(&p, text).unwrap();
+        let o = run(&["train", "--learner-config", p.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2), "{text}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(names), "{text}: {err}");
+    }
+    let o = run(&["train", "--learner-config", "/nonexistent/preset.toml"]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/preset.toml"));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Several actors over loopback Zenoh: every episode they ran is counted, and the learner

@@ -15,6 +15,7 @@
 //! ```
 
 pub mod bench;
+pub mod config;
 pub mod recurrent;
 pub mod replay;
 pub mod service;

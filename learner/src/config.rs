@@ -1,0 +1,277 @@
+//! A learner's parameters as a preset file gives them: every knob of [`ServiceConfig`] that a
+//! run may choose, each optional, laid over the paper's defaults. The binary reads it from
+//! TOML (`tenon learner --config`, `tenon train --learner-config`); an unknown key is an
+//! error, so a misspelt knob is never silently ignored.
+//!
+//! ```
+//! use learner::config::LearnerFile;
+//! use learner::service::ServiceConfig;
+//! use protocol::Skill;
+//! let file = LearnerFile { gamma: Some(0.95), sequence_length: Some(0), ..Default::default() };
+//! let mut cfg = ServiceConfig::paper("run", Skill::Search, "search-1mm");
+//! file.apply(&mut cfg).unwrap();
+//! assert_eq!(cfg.update.gamma, 0.95);
+//! assert_eq!(cfg.sequence.length, None); // 0: whole episodes
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+use crate::replay::StartState;
+use crate::service::ServiceConfig;
+
+/// Where sampled sequences start the LSTM (R2D2's two choices).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StartStateName {
+    /// From the actor's stored state at a chunk boundary.
+    Stored,
+    /// From zeros.
+    Zero,
+}
+
+/// The knobs a preset may set; `None` keeps the default.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnerFile {
+    /// Discount γ (eq. 4).
+    pub gamma: Option<f32>,
+    /// Adam's step size.
+    pub learning_rate: Option<f32>,
+    /// Steps of the return before bootstrapping (1: one-step Q-learning, eq. 4).
+    pub n_step: Option<usize>,
+    /// Updates between target-network copies.
+    pub target_period: Option<u64>,
+    /// Double-DQN action selection.
+    pub double_dqn: Option<bool>,
+    /// Huber threshold κ.
+    pub huber_kappa: Option<f32>,
+    /// Global gradient norm clip.
+    pub max_grad_norm: Option<f32>,
+    /// Sequences per minibatch (P_batch).
+    pub batch: Option<usize>,
+    /// Updates allowed per inserted episode (samples per insert).
+    pub updates_per_episode: Option<f64>,
+    /// Updates between weight publications.
+    pub publish_every: Option<u64>,
+    /// Replay pool capacity in steps (P_replay).
+    pub replay_capacity_steps: Option<usize>,
+    /// Episodes before learning starts (E_threshold).
+    pub min_episodes: Option<usize>,
+    /// Trained steps per sequence; 0 trains on whole episodes.
+    pub sequence_length: Option<usize>,
+    /// Steps that only warm the LSTM up before the trained ones.
+    pub burn_in: Option<usize>,
+    /// Where sequences start the LSTM.
+    pub start_state: Option<StartStateName>,
+    /// Alternate with one actor, reproducibly (see [`ServiceConfig::lockstep`]).
+    pub lockstep: Option<bool>,
+    /// Seed of the minibatch draws.
+    pub seed: Option<u64>,
+}
+
+/// Largest minibatch a preset may ask for (a bigger one is a typo, not a plan).
+pub const MAX_BATCH: usize = 4096;
+/// Largest replay pool, in steps (10⁸ steps are several GB of observations).
+pub const MAX_REPLAY_STEPS: usize = 100_000_000;
+
+impl LearnerFile {
+    /// Every knob `over` sets replaces this one's (command-line flags over a preset file).
+    pub fn override_with(&mut self, over: &LearnerFile) {
+        macro_rules! take {
+            ($($f:ident),*) => { $( if over.$f.is_some() { self.$f = over.$f; } )* };
+        }
+        take!(
+            gamma,
+            learning_rate,
+            n_step,
+            target_period,
+            double_dqn,
+            huber_kappa,
+            max_grad_norm,
+            batch,
+            updates_per_episode,
+            publish_every,
+            replay_capacity_steps,
+            min_episodes,
+            sequence_length,
+            burn_in,
+            start_state,
+            lockstep,
+            seed
+        );
+    }
+
+    /// Lays the set knobs over `cfg`, then checks the result: a value no learner can use is
+    /// an error that names the key.
+    pub fn apply(&self, cfg: &mut ServiceConfig) -> Result<(), String> {
+        let u = &mut cfg.update;
+        macro_rules! set {
+            ($field:ident => $target:expr) => {
+                if let Some(v) = self.$field {
+                    $target = v;
+                }
+            };
+        }
+        set!(gamma => u.gamma);
+        set!(learning_rate => u.learning_rate);
+        set!(n_step => u.n_step);
+        set!(target_period => u.target_period);
+        set!(double_dqn => u.double_dqn);
+        set!(huber_kappa => u.huber_kappa);
+        set!(max_grad_norm => u.max_grad_norm);
+        set!(batch => cfg.batch);
+        set!(updates_per_episode => cfg.updates_per_episode);
+        set!(publish_every => cfg.publish_every);
+        set!(replay_capacity_steps => cfg.replay.capacity_steps);
+        set!(min_episodes => cfg.replay.min_episodes);
+        set!(burn_in => cfg.sequence.burn_in);
+        set!(lockstep => cfg.lockstep);
+        set!(seed => cfg.seed);
+        if let Some(n) = self.sequence_length {
+            cfg.sequence.length = (n > 0).then_some(n);
+        }
+        if let Some(s) = self.start_state {
+            cfg.sequence.start = match s {
+                StartStateName::Stored => StartState::Stored,
+                StartStateName::Zero => StartState::Zero,
+            };
+        }
+        cfg.update.validate()?;
+        if !(1..=MAX_BATCH).contains(&cfg.batch) {
+            return Err(format!("batch {}: must lie in 1..={MAX_BATCH}", cfg.batch));
+        }
+        if cfg.publish_every == 0 {
+            return Err("publish_every 0: must be at least 1".into());
+        }
+        if !(cfg.updates_per_episode.is_finite() && cfg.updates_per_episode >= 0.0) {
+            return Err(format!(
+                "updates_per_episode {}: must be a finite number ≥ 0",
+                cfg.updates_per_episode
+            ));
+        }
+        if !(1..=MAX_REPLAY_STEPS).contains(&cfg.replay.capacity_steps) {
+            return Err(format!(
+                "replay_capacity_steps {}: must lie in 1..={MAX_REPLAY_STEPS}",
+                cfg.replay.capacity_steps
+            ));
+        }
+        if cfg.sequence.burn_in > 10_000 || cfg.sequence.length.is_some_and(|n| n > 10_000) {
+            return Err("burn_in and sequence_length must be at most 10,000 steps".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::Skill;
+
+    fn paper() -> ServiceConfig {
+        ServiceConfig::paper("r", Skill::Search, "search-1mm")
+    }
+
+    #[test]
+    fn an_empty_file_keeps_the_papers_defaults() {
+        let mut cfg = paper();
+        LearnerFile::default().apply(&mut cfg).unwrap();
+        assert_eq!(cfg.batch, 64);
+        assert_eq!(cfg.replay.capacity_steps, 20_000);
+        assert_eq!(cfg.update, paper().update);
+    }
+
+    #[test]
+    fn every_set_knob_lands_where_it_belongs() {
+        let f = LearnerFile {
+            gamma: Some(0.9),
+            learning_rate: Some(3e-3),
+            n_step: Some(3),
+            target_period: Some(50),
+            double_dqn: Some(false),
+            huber_kappa: Some(2.0),
+            max_grad_norm: Some(5.0),
+            batch: Some(32),
+            updates_per_episode: Some(2.5),
+            publish_every: Some(4),
+            replay_capacity_steps: Some(8000),
+            min_episodes: Some(3),
+            sequence_length: Some(1),
+            burn_in: Some(2),
+            start_state: Some(StartStateName::Stored),
+            lockstep: Some(true),
+            seed: Some(9),
+        };
+        let mut c = paper();
+        f.apply(&mut c).unwrap();
+        let u = &c.update;
+        assert_eq!(
+            (u.gamma, u.learning_rate, u.n_step, u.target_period),
+            (0.9, 3e-3, 3, 50)
+        );
+        assert_eq!(
+            (u.double_dqn, u.huber_kappa, u.max_grad_norm),
+            (false, 2.0, 5.0)
+        );
+        assert_eq!(
+            (c.batch, c.updates_per_episode, c.publish_every),
+            (32, 2.5, 4)
+        );
+        assert_eq!((c.replay.capacity_steps, c.replay.min_episodes), (8000, 3));
+        assert_eq!((c.sequence.length, c.sequence.burn_in), (Some(1), 2));
+        assert_eq!(c.sequence.start, StartState::Stored);
+        assert!(c.lockstep);
+        assert_eq!(c.seed, 9);
+    }
+
+    #[test]
+    fn values_no_learner_can_use_are_errors_that_name_the_key() {
+        let cases = [
+            LearnerFile {
+                gamma: Some(1.5),
+                ..Default::default()
+            },
+            LearnerFile {
+                learning_rate: Some(f32::NAN),
+                ..Default::default()
+            },
+            LearnerFile {
+                batch: Some(0),
+                ..Default::default()
+            },
+            LearnerFile {
+                batch: Some(1 << 30),
+                ..Default::default()
+            },
+            LearnerFile {
+                publish_every: Some(0),
+                ..Default::default()
+            },
+            LearnerFile {
+                updates_per_episode: Some(-1.0),
+                ..Default::default()
+            },
+            LearnerFile {
+                replay_capacity_steps: Some(0),
+                ..Default::default()
+            },
+            LearnerFile {
+                sequence_length: Some(1 << 40),
+                ..Default::default()
+            },
+        ];
+        let names = [
+            "gamma",
+            "learning_rate",
+            "batch",
+            "batch",
+            "publish_every",
+            "updates_per_episode",
+            "replay_capacity_steps",
+            "sequence_length",
+        ];
+        for (f, name) in cases.iter().zip(names) {
+            let e = f.apply(&mut paper()).unwrap_err();
+            assert!(e.contains(name), "{name}: {e}");
+        }
+    }
+}
