@@ -157,3 +157,31 @@ fn several_actors_train_one_learner() {
     assert!(actors.len() >= 2, "episodes from {actors:?}");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// `presets/paper.toml` writes out the defaults: applying it changes nothing.
+#[test]
+fn the_paper_preset_is_the_default() {
+    use learner::service::ServiceConfig;
+    use protocol::Skill;
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../presets/paper.toml");
+    let text = std::fs::read_to_string(path).expect("presets/paper.toml");
+    let file: learner::config::LearnerFile = toml::from_str(&text).expect("a valid preset");
+    for skill in [Skill::Search, Skill::Insertion] {
+        let default = ServiceConfig::paper("r", skill, "s");
+        let mut c = ServiceConfig::paper("r", skill, "s");
+        file.apply(&mut c).expect("usable values");
+        assert_eq!(c.update, default.update);
+        assert_eq!(c.sequence, default.sequence);
+        assert_eq!(
+            (c.batch, c.updates_per_episode, c.publish_every),
+            (default.batch, default.updates_per_episode, default.publish_every)
+        );
+        assert_eq!(
+            (c.replay.capacity_steps, c.replay.min_episodes),
+            (default.replay.capacity_steps, default.replay.min_episodes)
+        );
+    }
+    // Every key is written out.
+    let keys = toml::Table::try_from(&file).expect("serialise").len();
+    assert_eq!(keys, 15, "presets/paper.toml should set every key but lockstep and seed");
+}
