@@ -30,7 +30,27 @@ pub struct Stage {
     /// Which of [`CASES`] the stage draws from.
     pub cases: &'static [usize],
     pub d0_m: f64,
+    /// The Table II case this stage alone trains (`per_configuration`), or `None` for the
+    /// default stages that draw from several.
+    pub case: Option<&'static str>,
 }
+
+/// Table II's cases by name, in [`CASES`] order: 10 µm at 0° from 1 mm, 10 µm at 0° from
+/// 3 mm, 20 µm at 1.6° from 1 mm.
+pub const CASE_NAMES: [&str; 3] = ["paper-1", "paper-A", "paper-B"];
+
+/// The stages of one skill per configuration, as the paper trained them: per case, search
+/// from 1 mm (then from 3 mm for paper-A) and insertion, each on that case only. Names are
+/// `<case>_<stage>` (stage names travel in `control`: letters, digits, '_' and '-').
+const PER_CONFIGURATION: [(&str, &str, usize); 7] = [
+    ("paper-1_search-1mm", "search-1mm", 0),
+    ("paper-1_insertion", "insertion", 0),
+    ("paper-A_search-1mm", "search-1mm", 1),
+    ("paper-A_search-3mm", "search-3mm", 1),
+    ("paper-A_insertion", "insertion", 1),
+    ("paper-B_search-1mm", "search-1mm", 2),
+    ("paper-B_insertion", "insertion", 2),
+];
 
 /// What the paper leaves open in the skills, set per run.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -68,6 +88,7 @@ pub fn curriculum(params: &SkillParams) -> Vec<Stage> {
             schedule: EpsilonSchedule::paper(),
             cases: &[0, 2],
             d0_m: 1e-3,
+            case: None,
         },
         Stage {
             name: "search-3mm",
@@ -75,6 +96,7 @@ pub fn curriculum(params: &SkillParams) -> Vec<Stage> {
             schedule: EpsilonSchedule::later_stage(),
             cases: &[1],
             d0_m: 3e-3,
+            case: None,
         },
         Stage {
             name: "insertion",
@@ -82,17 +104,44 @@ pub fn curriculum(params: &SkillParams) -> Vec<Stage> {
             schedule: EpsilonSchedule::paper(),
             cases: &[0, 1, 2],
             d0_m: 0.0,
+            case: None,
         },
     ]
 }
 
-/// The stage of this name, if the curriculum has one.
+/// One skill per Table II configuration (the paper's way): seven stages, per case its
+/// searches and its insertion, each drawing that case only.
+pub fn per_configuration(params: &SkillParams) -> Vec<Stage> {
+    let base = curriculum(params);
+    PER_CONFIGURATION
+        .iter()
+        .filter_map(|&(name, of, case)| {
+            let s = base.iter().find(|s| s.name == of)?;
+            Some(Stage {
+                name,
+                cases: match case {
+                    0 => &[0],
+                    1 => &[1],
+                    _ => &[2],
+                },
+                case: Some(CASE_NAMES[case]),
+                ..s.clone()
+            })
+        })
+        .collect()
+}
+
+/// The stage of this name (a default stage, or `<case>_<stage>` of
+/// [`per_configuration`]), if there is one.
 pub fn stage(name: &str, params: &SkillParams) -> Option<Stage> {
-    curriculum(params).into_iter().find(|s| s.name == name)
+    curriculum(params)
+        .into_iter()
+        .chain(per_configuration(params))
+        .find(|s| s.name == name)
 }
 
 /// The names, for messages.
-pub const STAGE_NAMES: &str = "search-1mm, search-3mm, insertion";
+pub const STAGE_NAMES: &str = "search-1mm, search-3mm, insertion (one skill per configuration: paper-1_search-1mm, paper-1_insertion, paper-A_search-1mm, paper-A_search-3mm, paper-A_insertion, paper-B_search-1mm, paper-B_insertion)";
 
 /// One episode's draw: the Table II case, the tilt axis, the offset direction, the seed.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -174,5 +223,40 @@ pub fn insertion_after_search<R: Robot + ?Sized, P: Policy + ?Sized>(
             run_episode(robot, &insertion.spec, policy, &insertion.scenario_of(&d))?,
             false,
         ))
+    }
+}
+
+#[cfg(test)]
+mod per_configuration_tests {
+    use super::*;
+
+    #[test]
+    fn one_skill_per_configuration_draws_its_case_only() {
+        let p = SkillParams::default();
+        let stages = per_configuration(&p);
+        assert_eq!(stages.len(), 7);
+        let mut rng = SplitMix64::new(1, 1);
+        for s in &stages {
+            protocol::wire::check_name("stage", s.name).unwrap();
+            let case = s.case.unwrap();
+            assert!(s.name.starts_with(case));
+            let c = CASE_NAMES.iter().position(|n| *n == case).unwrap();
+            for _ in 0..50 {
+                let d = s.draw(&mut rng);
+                assert_eq!(
+                    (d.peg, d.plate_tilt_rad),
+                    (CASES[c].0, CASES[c].1.to_radians())
+                );
+            }
+            // The actors find it by the name the learner sends.
+            assert_eq!(stage(s.name, &p).unwrap().cases, s.cases);
+        }
+        // paper-A searches from 1 mm, then 3 mm; the tilted case's insertion is S2 at 1.6°.
+        assert_eq!(stage("paper-A_search-3mm", &p).unwrap().d0_m, 3e-3);
+        assert_eq!(
+            stage("paper-B_insertion", &p).unwrap().spec.skill,
+            Skill::Insertion
+        );
+        assert!(stage("paper-C_insertion", &p).is_none());
     }
 }

@@ -61,13 +61,20 @@ enum Command {
         /// evaluation of a stage always runs whole.
         #[arg(long)]
         full_evaluations: bool,
+        /// Train one skill per Table II configuration, as the paper did: per case (paper-1:
+        /// 10 µm at 0° from 1 mm; paper-A: from 3 mm, after 1 mm; paper-B: 20 µm at 1.6°) its
+        /// own searches and insertion, seven stages named <case>_<stage>. By default one
+        /// search and one insertion skill serve all three, each episode drawing its case.
+        #[arg(long)]
+        per_configuration: bool,
         /// Learner updates per training episode [default: 16].
         #[arg(long)]
         updates_per_episode: Option<f64>,
         /// Sequences per minibatch (the paper's P_batch) [default: 64].
         #[arg(long)]
         batch: Option<usize>,
-        /// Only these stages (comma-separated: search-1mm, search-3mm, insertion).
+        /// Only these stages (comma-separated: search-1mm, search-3mm, insertion; with
+        /// --per-configuration also a case's own, e.g. paper-B_insertion).
         #[arg(long, value_delimiter = ',')]
         stages: Vec<String>,
         /// Rotation step Rd of the insertion's rotating actions, degrees (the paper leaves it
@@ -341,6 +348,7 @@ fn run() -> Result<()> {
             eval_every,
             eval_episodes,
             full_evaluations,
+            per_configuration,
             updates_per_episode,
             batch,
             stages,
@@ -376,6 +384,7 @@ fn run() -> Result<()> {
                 stages,
                 rotation_step_deg,
                 full_evaluations,
+                per_configuration,
             };
             let summary = train::run(&opts)?;
             println!("summary: {}", summary.display());

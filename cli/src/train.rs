@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 use actor::EpsilonGreedy;
 use actor::curriculum::{
     STAGE_NAMES, SearchInPlace, SkillParams, Stage, curriculum, insertion_after_search,
+    per_configuration,
 };
 use actor::node::{NodeConfig, run_actor};
 use anyhow::{Context, Result, bail};
@@ -60,6 +61,9 @@ pub struct TrainOptions {
     pub rotation_step_deg: f64,
     /// Run every periodic evaluation to the end, even once 95 % is out of reach.
     pub full_evaluations: bool,
+    /// One skill per Table II configuration, as the paper trained them (seven stages),
+    /// instead of one search and one insertion skill drawing from all the cases.
+    pub per_configuration: bool,
 }
 
 const RUN: &str = "train";
@@ -405,14 +409,24 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         bail!("--actors {}: choose 1 to 64 simulated robots", opts.actors);
     }
     opts.sim.validate()?;
-    let all = curriculum(&opts.skill_params());
+    let all = if opts.per_configuration {
+        per_configuration(&opts.skill_params())
+    } else {
+        curriculum(&opts.skill_params())
+    };
     for s in &all {
         s.spec.validate()?;
     }
-    let stages: Vec<Stage> = all
-        .into_iter()
-        .filter(|s| opts.stages.is_empty() || opts.stages.iter().any(|n| n == s.name))
-        .collect();
+    // A stage is chosen by its name, or per configuration also by the stage's part of it
+    // (`insertion` picks every case's insertion).
+    let chosen = |s: &Stage| {
+        opts.stages.is_empty()
+            || opts
+                .stages
+                .iter()
+                .any(|n| n == s.name || s.name.split_once('_').is_some_and(|(_, st)| st == n))
+    };
+    let stages: Vec<Stage> = all.into_iter().filter(chosen).collect();
     if stages.is_empty() {
         bail!("no stage selected: choose from {STAGE_NAMES}");
     }
@@ -459,7 +473,13 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
 
     let mut summaries = Vec::new();
     let mut search_weights: Option<Vec<f32>> = None;
+    let mut case = None;
     for stage in &stages {
+        // One skill per configuration: a new case starts from fresh weights.
+        if stage.case != case {
+            search_weights = None;
+            case = stage.case;
+        }
         let stage_start = Instant::now();
         let shape = NetworkShape::paper(stage.spec.skill);
         let init = match (stage.spec.skill, &search_weights) {

@@ -10,7 +10,11 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
     std::fs::create_dir_all(&out).unwrap();
     // A learner preset: its batch holds, its updates per episode yield to the flag.
     let preset = out.join("learner.toml");
-    std::fs::write(&preset, "batch = 4\nupdates_per_episode = 5\ngamma = 0.95\n").unwrap();
+    std::fs::write(
+        &preset,
+        "batch = 4\nupdates_per_episode = 5\ngamma = 0.95\n",
+    )
+    .unwrap();
     let status = Command::new(env!("CARGO_BIN_EXE_tenon"))
         .arg("train")
         .arg("--learner-config")
@@ -174,7 +178,11 @@ fn the_paper_preset_is_the_default() {
         assert_eq!(c.sequence, default.sequence);
         assert_eq!(
             (c.batch, c.updates_per_episode, c.publish_every),
-            (default.batch, default.updates_per_episode, default.publish_every)
+            (
+                default.batch,
+                default.updates_per_episode,
+                default.publish_every
+            )
         );
         assert_eq!(
             (c.replay.capacity_steps, c.replay.min_episodes),
@@ -183,5 +191,52 @@ fn the_paper_preset_is_the_default() {
     }
     // Every key is written out.
     let keys = toml::Table::try_from(&file).expect("serialise").len();
-    assert_eq!(keys, 15, "presets/paper.toml should set every key but lockstep and seed");
+    assert_eq!(
+        keys, 15,
+        "presets/paper.toml should set every key but lockstep and seed"
+    );
+}
+
+/// `--per-configuration`: one skill per Table II case, each stage named after its case and
+/// writing its own weights.
+#[test]
+fn one_skill_per_configuration() {
+    let out = std::env::temp_dir().join(format!("tenon-train-cases-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["train", "--per-configuration", "--stages", "search-1mm"])
+        .args([
+            "--episodes",
+            "11",
+            "--eval-every",
+            "11",
+            "--eval-episodes",
+            "2",
+        ])
+        .args(["--updates-per-episode", "1", "--batch", "2", "--seed", "5"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let names: Vec<&str> = summary["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["stage"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "paper-1_search-1mm",
+            "paper-A_search-1mm",
+            "paper-B_search-1mm"
+        ]
+    );
+    for n in names {
+        assert!(out.join(format!("{n}.safetensors")).exists(), "{n}");
+    }
+    let _ = std::fs::remove_dir_all(&out);
 }
