@@ -219,15 +219,9 @@ impl QLearner {
         &self.layout
     }
 
-    /// The loss of a batch and its gradient with respect to the online parameters.
-    pub fn loss_and_gradient(&mut self, batch: &[Sequence]) -> (UpdateStats, Vec<f32>) {
-        let stats = self.loss_and_gradient_in_place(batch);
-        (stats, self.work.grad.clone())
-    }
-
-    /// [`loss_and_gradient`](Self::loss_and_gradient) with the gradient left in the
-    /// workspace (`self.work.grad`).
-    fn loss_and_gradient_in_place(&mut self, batch: &[Sequence]) -> UpdateStats {
+    /// The loss of a batch; its gradient with respect to the online parameters is left in
+    /// the workspace (`self.work.grad`).
+    fn loss_and_gradient(&mut self, batch: &[Sequence]) -> UpdateStats {
         let c = &self.config;
         let b_len = batch.len();
         let t_len = batch.iter().map(|s| s.actions.len()).max().unwrap_or(0);
@@ -330,7 +324,7 @@ impl QLearner {
 
     /// One update: loss, gradient, clipping, Adam, and the target network's period.
     pub fn update(&mut self, batch: &[Sequence]) -> UpdateStats {
-        let stats = self.loss_and_gradient_in_place(batch);
+        let stats = self.loss_and_gradient(batch);
         let grad = &mut self.work.grad;
         if stats.trained_steps == 0 || !stats.grad_norm.is_finite() {
             return stats;
