@@ -184,10 +184,7 @@ fn the_paper_preset_is_the_default() {
                 default.publish_every
             )
         );
-        assert_eq!(
-            (c.replay.capacity_steps, c.replay.min_episodes),
-            (default.replay.capacity_steps, default.replay.min_episodes)
-        );
+        assert_eq!(c.replay, default.replay);
     }
     // Every key is written out.
     let keys = toml::Table::try_from(&file).expect("serialise").len();

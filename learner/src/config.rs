@@ -63,6 +63,12 @@ pub struct LearnerFile {
     pub burn_in: Option<usize>,
     /// Where sequences start the LSTM.
     pub start_state: Option<StartStateName>,
+    /// Prioritised replay's α (0: uniform sampling, the paper's).
+    pub priority_exponent: Option<f32>,
+    /// Prioritised replay's β (importance weights).
+    pub importance_exponent: Option<f32>,
+    /// R2D2's η: a sequence's priority η·max|δ| + (1 − η)·mean|δ|.
+    pub priority_eta: Option<f32>,
     /// Alternate with one actor, reproducibly (see [`ServiceConfig::lockstep`]).
     pub lockstep: Option<bool>,
     /// Seed of the minibatch draws.
@@ -96,6 +102,9 @@ impl LearnerFile {
             sequence_length,
             burn_in,
             start_state,
+            priority_exponent,
+            importance_exponent,
+            priority_eta,
             lockstep,
             seed
         );
@@ -125,6 +134,9 @@ impl LearnerFile {
         set!(replay_capacity_steps => cfg.replay.capacity_steps);
         set!(min_episodes => cfg.replay.min_episodes);
         set!(burn_in => cfg.sequence.burn_in);
+        set!(priority_exponent => cfg.replay.priority.exponent);
+        set!(importance_exponent => cfg.replay.priority.importance);
+        set!(priority_eta => cfg.replay.priority.eta);
         set!(lockstep => cfg.lockstep);
         set!(seed => cfg.seed);
         if let Some(n) = self.sequence_length {
@@ -137,6 +149,7 @@ impl LearnerFile {
             };
         }
         cfg.update.validate()?;
+        cfg.replay.priority.validate()?;
         if !(1..=MAX_BATCH).contains(&cfg.batch) {
             return Err(format!("batch {}: must lie in 1..={MAX_BATCH}", cfg.batch));
         }
@@ -198,6 +211,9 @@ mod tests {
             sequence_length: Some(1),
             burn_in: Some(2),
             start_state: Some(StartStateName::Stored),
+            priority_exponent: Some(0.6),
+            importance_exponent: Some(0.5),
+            priority_eta: Some(0.8),
             lockstep: Some(true),
             seed: Some(9),
         };
@@ -219,6 +235,8 @@ mod tests {
         assert_eq!((c.replay.capacity_steps, c.replay.min_episodes), (8000, 3));
         assert_eq!((c.sequence.length, c.sequence.burn_in), (Some(1), 2));
         assert_eq!(c.sequence.start, StartState::Stored);
+        let p = c.replay.priority;
+        assert_eq!((p.exponent, p.importance, p.eta), (0.6, 0.5, 0.8));
         assert!(c.lockstep);
         assert_eq!(c.seed, 9);
     }
@@ -258,6 +276,14 @@ mod tests {
                 sequence_length: Some(1 << 40),
                 ..Default::default()
             },
+            LearnerFile {
+                priority_exponent: Some(-1.0),
+                ..Default::default()
+            },
+            LearnerFile {
+                importance_exponent: Some(2.0),
+                ..Default::default()
+            },
         ];
         let names = [
             "gamma",
@@ -268,6 +294,8 @@ mod tests {
             "updates_per_episode",
             "replay_capacity_steps",
             "sequence_length",
+            "priority_exponent",
+            "importance_exponent",
         ];
         for (f, name) in cases.iter().zip(names) {
             let e = f.apply(&mut paper()).unwrap_err();

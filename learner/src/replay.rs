@@ -1,7 +1,9 @@
 //! The replay pool (Mnih et al. 2015; the paper's P_replay = 20,000 steps, FIFO), holding
 //! whole episodes assembled from the actors' experience chunks, and the sequence sampling of
 //! recurrent replay (R2D2, Kapturowski et al. 2019): fixed-length sequences with a burn-in,
-//! started from the actor's stored LSTM state or from zero, or whole episodes.
+//! started from the actor's stored LSTM state or from zero, or whole episodes; uniformly or,
+//! optionally, prioritised by TD error (Schaul et al. 2016, with R2D2's sequence priority
+//! p = η·max|δ| + (1 − η)·mean|δ| and importance weights (N·P)^−β).
 //!
 //! Chunks are trusted only after [`ExperienceChunk::validate`]; the pool additionally refuses
 //! duplicates, chunks of an episode it already finished, and more pending episodes than it
@@ -27,7 +29,65 @@ pub struct ReplayConfig {
     pub min_episodes: usize,
     /// Incomplete episodes held while their chunks arrive, all actors together.
     pub max_pending_episodes: usize,
+    /// Prioritised sampling; the default (exponent 0) samples uniformly.
+    pub priority: PriorityConfig,
 }
+
+/// Prioritised experience replay (Schaul et al. 2016) over sequences (R2D2): a sequence is
+/// drawn with probability P ∝ p^α, p = η·max|δ| + (1 − η)·mean|δ| over its trained steps, and
+/// its loss weighted by (N·P)^−β / max over the batch. New steps enter at the highest
+/// priority seen, so each is drawn soon after it arrives.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PriorityConfig {
+    /// α: 0 samples uniformly (the paper's replay), 1 in proportion to the priority.
+    pub exponent: f32,
+    /// β: how much of the sampling bias the importance weights undo (1: all).
+    pub importance: f32,
+    /// η: the weight of a sequence's largest |δ| against its mean.
+    pub eta: f32,
+}
+
+impl Default for PriorityConfig {
+    /// Uniform sampling; β = 0.4 (Schaul et al.) and η = 0.9 (R2D2) once α is set.
+    fn default() -> Self {
+        Self {
+            exponent: 0.0,
+            importance: 0.4,
+            eta: 0.9,
+        }
+    }
+}
+
+impl PriorityConfig {
+    /// Whether sampling is prioritised at all.
+    pub fn enabled(&self) -> bool {
+        self.exponent > 0.0
+    }
+
+    /// Refuses values no sampler can use.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.exponent.is_finite() && (0.0..=10.0).contains(&self.exponent)) {
+            return Err(format!(
+                "priority_exponent {}: must lie in [0, 10]",
+                self.exponent
+            ));
+        }
+        for (name, v) in [
+            ("importance_exponent", self.importance),
+            ("priority_eta", self.eta),
+        ] {
+            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+                return Err(format!("{name} {v}: must lie in [0, 1]"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Priority of a step no update has valued yet, before any TD error is known.
+const FIRST_PRIORITY: f32 = 1.0;
+/// Added to |δ| so that no step's probability falls to zero.
+const PRIORITY_FLOOR: f32 = 1e-3;
 
 impl Default for ReplayConfig {
     fn default() -> Self {
@@ -35,6 +95,7 @@ impl Default for ReplayConfig {
             capacity_steps: 20_000,
             min_episodes: 10,
             max_pending_episodes: 256,
+            priority: PriorityConfig::default(),
         }
     }
 }
@@ -68,6 +129,11 @@ pub struct StoredEpisode {
     pub rewards: Vec<f32>,
     /// The actor's LSTM state at each chunk's first step: (step index, state).
     pub states: Vec<(usize, Vec<f32>)>,
+    /// The pool's number for it, increasing in insertion order (sequences name their
+    /// episode by it, so priorities find it again after older episodes were evicted).
+    pub serial: u64,
+    /// Each step's priority |δ| + floor (prioritised sampling).
+    pub priority: Vec<f32>,
 }
 
 impl StoredEpisode {
@@ -137,6 +203,10 @@ pub struct Sequence {
     pub loss_mask: Vec<f32>,
     /// 1 on real steps (burn-in included), 0 on padding.
     pub valid: Vec<f32>,
+    /// Where it was cut: the episode's serial and the first step (burn-in included).
+    pub origin: (u64, usize),
+    /// Importance weight of its loss: 1 when sampling is uniform.
+    pub weight: f32,
 }
 
 /// The pool. It serialises whole (a checkpoint holds it), pending episodes included.
@@ -156,6 +226,9 @@ pub struct ReplayPool {
     inserted_steps: u64,
     inserted_episodes: u64,
     abandoned: u64,
+    next_serial: u64,
+    /// The highest priority seen, which new steps enter with.
+    max_priority: f32,
 }
 
 impl ReplayPool {
@@ -173,6 +246,8 @@ impl ReplayPool {
             inserted_steps: 0,
             inserted_episodes: 0,
             abandoned: 0,
+            next_serial: 0,
+            max_priority: FIRST_PRIORITY,
         }
     }
 
@@ -305,7 +380,10 @@ impl ReplayPool {
             actions: Vec::new(),
             rewards: Vec::new(),
             states: Vec::new(),
+            serial: self.next_serial,
+            priority: Vec::new(),
         };
+        self.next_serial += 1;
         for (_, c) in pending.chunks {
             ep.states.push((ep.actions.len(), c.lstm_state));
             for WireStep {
@@ -322,6 +400,7 @@ impl ReplayPool {
             ep.final_observation = c.final_observation;
         }
         let len = ep.len();
+        ep.priority = vec![self.max_priority; len];
         self.steps += len;
         self.inserted_steps += len as u64;
         self.inserted_episodes += 1;
@@ -361,18 +440,98 @@ impl ReplayPool {
             None => self.episodes.iter().map(|e| e.len()).max().unwrap_or(0),
         };
         let mut out = Vec::with_capacity(batch);
-        for _ in 0..batch {
-            let mut r = pick(total.max(1)).min(total.saturating_sub(1));
-            let mut e = 0;
-            while r >= counts[e] {
-                r -= counts[e];
-                e += 1;
+        let prio = self.config.priority;
+        if !prio.enabled() {
+            for _ in 0..batch {
+                let mut r = pick(total.max(1)).min(total.saturating_sub(1));
+                let mut e = 0;
+                while r >= counts[e] {
+                    r -= counts[e];
+                    e += 1;
+                }
+                let ep = &self.episodes[e];
+                let begin = starts(ep)[r];
+                out.push(self.cut(ep, begin, spec, width));
             }
-            let ep = &self.episodes[e];
-            let begin = starts(ep)[r];
-            out.push(self.cut(ep, begin, spec, width));
+            return out;
+        }
+        // Prioritised: every candidate start with its p^α, drawn by inverting the
+        // cumulative sum.
+        let trained = |ep: &StoredEpisode, begin: usize| -> std::ops::Range<usize> {
+            match spec.length {
+                None => 0..ep.len(),
+                Some(l) => {
+                    let from = (begin + spec.burn_in).min(ep.len());
+                    from..(from + l).min(ep.len())
+                }
+            }
+        };
+        let mut candidates: Vec<(usize, usize)> = Vec::with_capacity(total);
+        let mut cumulative: Vec<f64> = Vec::with_capacity(total);
+        let mut sum = 0.0f64;
+        for (e, ep) in self.episodes.iter().enumerate() {
+            for begin in starts(ep) {
+                let steps = &ep.priority[trained(ep, begin)];
+                let p = if steps.is_empty() {
+                    PRIORITY_FLOOR
+                } else {
+                    let max = steps.iter().fold(0.0f32, |m, v| m.max(*v));
+                    let mean = steps.iter().sum::<f32>() / steps.len() as f32;
+                    prio.eta * max + (1.0 - prio.eta) * mean
+                };
+                sum += (p as f64).powf(prio.exponent as f64);
+                candidates.push((e, begin));
+                cumulative.push(sum);
+            }
+        }
+        const RESOLUTION: usize = 1 << 30;
+        let n = candidates.len() as f64;
+        let mut weights = Vec::with_capacity(batch);
+        for _ in 0..batch {
+            let u = (pick(RESOLUTION) as f64 + 0.5) / RESOLUTION as f64 * sum;
+            let i = cumulative
+                .partition_point(|&c| c < u)
+                .min(candidates.len() - 1);
+            let p_i = (cumulative[i] - if i == 0 { 0.0 } else { cumulative[i - 1] }) / sum;
+            weights.push((n * p_i).powf(-(prio.importance as f64)));
+            let (e, begin) = candidates[i];
+            out.push(self.cut(&self.episodes[e], begin, spec, width));
+        }
+        let max_w = weights.iter().fold(0.0f64, |m, w| m.max(*w));
+        for (s, w) in out.iter_mut().zip(weights) {
+            s.weight = if max_w > 0.0 && max_w.is_finite() {
+                (w / max_w) as f32
+            } else {
+                1.0
+            };
         }
         out
+    }
+
+    /// Sets the priorities of the steps `batch` trained to their new |δ| (`td[b][j]`, the
+    /// sequence's step j; ignored where no loss was taken). Sequences of episodes evicted
+    /// since are skipped. A no-op when sampling is uniform.
+    pub fn set_priorities(&mut self, batch: &[Sequence], td: &[Vec<f32>]) {
+        if !self.config.priority.enabled() {
+            return;
+        }
+        for (s, d) in batch.iter().zip(td) {
+            let (serial, begin) = s.origin;
+            // Serials increase along the deque.
+            let Ok(e) = self.episodes.binary_search_by_key(&serial, |ep| ep.serial) else {
+                continue;
+            };
+            let ep = &mut self.episodes[e];
+            for (j, (&m, &delta)) in s.loss_mask.iter().zip(d).enumerate() {
+                if m == 0.0 || !delta.is_finite() {
+                    continue;
+                }
+                if let Some(p) = ep.priority.get_mut(begin + j) {
+                    *p = delta.abs() + PRIORITY_FLOOR;
+                    self.max_priority = self.max_priority.max(*p);
+                }
+            }
+        }
     }
 
     fn cut(&self, ep: &StoredEpisode, begin: usize, spec: &SequenceSpec, width: usize) -> Sequence {
@@ -398,6 +557,8 @@ impl ReplayPool {
             dones: Vec::with_capacity(width),
             loss_mask: Vec::with_capacity(width),
             valid: Vec::with_capacity(width),
+            origin: (ep.serial, begin),
+            weight: 1.0,
         };
         for j in 0..width {
             let t = begin + j;

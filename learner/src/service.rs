@@ -357,6 +357,11 @@ impl LearnerService {
                 "batch and publish_every must be at least 1".into(),
             ));
         }
+        config
+            .replay
+            .priority
+            .validate()
+            .map_err(ServiceError::Config)?;
         if !(config.updates_per_episode.is_finite() && config.updates_per_episode >= 0.0) {
             return Err(ServiceError::Config(
                 "updates_per_episode must be a finite number ≥ 0".into(),
@@ -583,6 +588,8 @@ impl LearnerService {
                     self.rng.below(n)
                 });
             let stats = self.learner.update(&batch);
+            self.pool
+                .set_priorities(&batch, self.learner.last_td_errors());
             self.limiter.sampled(1);
             self.last_loss = stats.loss as f64;
             self.last_q = stats.mean_q as f64;

@@ -126,6 +126,8 @@ struct Workspace {
     target: Trace,
     grad: Vec<f32>,
     back: Buffers,
+    /// TD errors δ = Q − y of the last batch: [sequence][step], 0 where no loss was taken.
+    td: Vec<Vec<f32>>,
 }
 
 impl Clone for Workspace {
@@ -252,6 +254,11 @@ impl QLearner {
         let states: Vec<Vec<f32>> = batch.iter().map(|s| s.initial_state.clone()).collect();
         let dims = (t_len + 1, b_len);
         let work = &mut self.work;
+        work.td.resize_with(b_len, Vec::new);
+        for (d, s) in work.td.iter_mut().zip(batch) {
+            d.clear();
+            d.resize(s.actions.len(), 0.0);
+        }
         let layout = &self.layout;
         layout.forward_into(&self.params, &x, dims, &states, &mut work.online);
         layout.forward_into(&self.target, &x, dims, &states, &mut work.target);
@@ -297,15 +304,20 @@ impl QLearner {
                 let a = s.actions[t] as usize;
                 let q = online.q(t, b)[a];
                 let delta = q - y;
+                work.td[b][t] = delta;
                 let k = c.huber_kappa;
-                loss += if delta.abs() <= k {
-                    0.5 * (delta * delta) as f64
-                } else {
-                    (k * (delta.abs() - 0.5 * k)) as f64
-                };
+                // The importance weight of prioritised replay scales the step's loss (1 when
+                // sampling is uniform).
+                let w = s.weight;
+                loss += w as f64
+                    * if delta.abs() <= k {
+                        0.5 * (delta * delta) as f64
+                    } else {
+                        (k * (delta.abs() - 0.5 * k)) as f64
+                    };
                 sum_q += q as f64;
                 count += 1;
-                deltas.push(((t * b_len + b) * a_len + a, delta.clamp(-k, k)));
+                deltas.push(((t * b_len + b) * a_len + a, w * delta.clamp(-k, k)));
             }
         }
         let n = count.max(1) as f32;
@@ -320,6 +332,12 @@ impl QLearner {
             grad_norm,
             trained_steps: count,
         }
+    }
+
+    /// The TD errors δ = Q − y of the last update's batch, per sequence and step (0 where no
+    /// loss was taken): what prioritised replay sets its priorities from.
+    pub fn last_td_errors(&self) -> &[Vec<f32>] {
+        &self.work.td
     }
 
     /// One update: loss, gradient, clipping, Adam, and the target network's period.

@@ -213,6 +213,7 @@ fn train_memory_task(memory: bool) -> f64 {
             capacity_steps: 8_000,
             min_episodes: 10,
             max_pending_episodes: 4,
+            ..ReplayConfig::default()
         },
         Skill::Search,
         shape,
@@ -283,4 +284,69 @@ fn the_lstm_learner_solves_a_task_only_memory_can_solve_and_without_memory_it_do
     eprintln!("memory task, best greedy success: LSTM {with}, memoryless {without}");
     assert!(with >= 0.95, "with memory: greedy success {with}");
     assert!(without < 0.75, "without memory: greedy success {without}");
+}
+
+/// Prioritised replay's importance weights scale each sequence's loss and gradient, and the
+/// update reports the TD errors the priorities are set from.
+#[test]
+fn importance_weights_scale_the_loss_and_td_errors_are_reported() {
+    let shape = NetworkShape::paper(Skill::Search);
+    let mut pool = ReplayPool::new(ReplayConfig::default(), Skill::Search, shape);
+    let mut rng = SplitMix64::new(9, 9);
+    for e in 0..12u64 {
+        let steps: Vec<WireStep> = (0..15)
+            .map(|t| WireStep {
+                observation: std::array::from_fn(|_| rng.symmetric(1.0) as f32),
+                action: rng.below(4) as u8,
+                reward: if t == 14 { 0.7 } else { 0.0 },
+                done: t == 14,
+            })
+            .collect();
+        pool.insert(ExperienceChunk {
+            schema: SCHEMA_VERSION,
+            actor: "w".into(),
+            episode: e,
+            chunk: 0,
+            weight_version: 0,
+            skill: Skill::Search,
+            final_observation: [0.0; 7],
+            lstm_state: vec![0.0; shape.state_len()],
+            steps,
+        })
+        .unwrap();
+    }
+    let spec = SequenceSpec {
+        burn_in: 0,
+        length: None,
+        start: StartState::Zero,
+    };
+    let batch = pool.sample(&spec, 8, |n| rng.below(n));
+    let halved: Vec<_> = batch
+        .iter()
+        .cloned()
+        .map(|mut s| {
+            s.weight = 0.5;
+            s
+        })
+        .collect();
+    let init = QNetwork::random(shape, 4).unwrap().to_flat();
+    let mut a = QLearner::new(shape, init.clone(), UpdateConfig::default()).unwrap();
+    let mut b = QLearner::new(shape, init, UpdateConfig::default()).unwrap();
+    let sa = a.update(&batch);
+    let sb = b.update(&halved);
+    assert!(
+        (sb.loss - 0.5 * sa.loss).abs() <= 1e-6 * sa.loss.abs().max(1e-6),
+        "{sa:?} {sb:?}"
+    );
+    assert!(
+        (sb.grad_norm - 0.5 * sa.grad_norm).abs() <= 1e-4 * sa.grad_norm,
+        "{sa:?} {sb:?}"
+    );
+    let td = a.last_td_errors();
+    assert_eq!(td.len(), 8);
+    assert!(
+        td.iter()
+            .all(|d| d.len() == 15 && d.iter().any(|v| *v != 0.0))
+    );
+    assert_eq!(td, b.last_td_errors());
 }

@@ -51,6 +51,7 @@ fn pool(capacity: usize) -> ReplayPool {
             capacity_steps: capacity,
             min_episodes: 2,
             max_pending_episodes: 4,
+            ..ReplayConfig::default()
         },
         Skill::Search,
         shape(),
@@ -219,4 +220,118 @@ fn the_rate_limiter_holds_sampling_to_the_ratio() {
     r.sampled(64);
     assert!(!r.may_sample(64, 16));
     assert_eq!(r.total_sampled(), 164.0);
+}
+
+fn prioritised_pool(capacity: usize, exponent: f32) -> ReplayPool {
+    ReplayPool::new(
+        ReplayConfig {
+            capacity_steps: capacity,
+            min_episodes: 1,
+            max_pending_episodes: 4,
+            priority: PriorityConfig {
+                exponent,
+                ..PriorityConfig::default()
+            },
+        },
+        Skill::Search,
+        shape(),
+    )
+}
+
+/// A SplitMix-like generator for `pick`, so the test needs no other crate.
+fn picker(seed: u64) -> impl FnMut(usize) -> usize {
+    let mut rng = protocol::rng::SplitMix64::new(seed, 1);
+    move |n| rng.below(n)
+}
+
+#[test]
+fn prioritised_sampling_draws_in_proportion_to_td_error_and_weights_undo_the_bias() {
+    let whole = SequenceSpec {
+        burn_in: 0,
+        length: None,
+        start: StartState::Zero,
+    };
+    let mut p = prioritised_pool(10_000, 1.0);
+    for e in 0..10 {
+        for c in episode("a", e, 20, 20) {
+            p.insert(c).unwrap();
+        }
+    }
+    let mut pick = picker(3);
+    // New steps enter at one priority: every episode is as likely as the others.
+    let batch = p.sample(&whole, 2000, &mut pick);
+    assert!(batch.iter().all(|s| s.weight == 1.0));
+    // Episode 3's steps get |δ| = 5, every other's 0.05: with α = 1 episode 3 is drawn with
+    // probability 5 / (5 + 9 · 0.05) ≈ 0.92.
+    let td: Vec<Vec<f32>> = batch
+        .iter()
+        .map(|s| {
+            let value = if s.observations[0][1] == 3.0 {
+                5.0
+            } else {
+                0.05
+            };
+            vec![value; s.actions.len()]
+        })
+        .collect();
+    p.set_priorities(&batch, &td);
+    let batch = p.sample(&whole, 2000, &mut pick);
+    let threes = batch.iter().filter(|s| s.observations[0][1] == 3.0).count();
+    assert!((1700..=1950).contains(&threes), "{threes} of 2000");
+    // The favoured episode carries the smallest importance weight, the rare ones weight 1.
+    let w3 = batch
+        .iter()
+        .find(|s| s.observations[0][1] == 3.0)
+        .unwrap()
+        .weight;
+    let w_other = batch
+        .iter()
+        .find(|s| s.observations[0][1] != 3.0)
+        .unwrap()
+        .weight;
+    assert!(
+        w3 < w_other && (w_other - 1.0).abs() < 1e-6,
+        "{w3} {w_other}"
+    );
+    // Sequences of evicted episodes are skipped; new episodes enter at the highest priority.
+    let mut small = prioritised_pool(40, 1.0);
+    for e in 0..2 {
+        for c in episode("a", e, 20, 20) {
+            small.insert(c).unwrap();
+        }
+    }
+    let old = small.sample(&whole, 4, &mut pick);
+    for c in episode("a", 2, 20, 20) {
+        small.insert(c).unwrap();
+    }
+    small.set_priorities(&old, &vec![vec![9.0; 20]; 4]);
+    assert_eq!(small.episodes(), 2);
+}
+
+#[test]
+fn uniform_sampling_ignores_priorities() {
+    let spec = SequenceSpec {
+        burn_in: 2,
+        length: Some(5),
+        start: StartState::Zero,
+    };
+    let mut p = prioritised_pool(10_000, 0.0);
+    for e in 0..4 {
+        for c in episode("a", e, 30, 10) {
+            p.insert(c).unwrap();
+        }
+    }
+    let mut pick = picker(5);
+    let batch = p.sample(&spec, 64, &mut pick);
+    p.set_priorities(&batch, &vec![vec![100.0; 7]; 64]);
+    let again = p.sample(&spec, 4000, &mut pick);
+    assert!(again.iter().all(|s| s.weight == 1.0));
+    // Starts stay uniform over the 4 × 30 positions: each episode about a quarter.
+    for e in 0..4 {
+        let n = again
+            .iter()
+            .filter(|s| s.observations[0][1] == e as f32)
+            .count();
+        assert!((850..=1150).contains(&n), "episode {e}: {n}");
+    }
 }
