@@ -146,6 +146,8 @@ pub const STAGE_NAMES: &str = "search-1mm, search-3mm, insertion (one skill per 
 /// One episode's draw: the Table II case, the tilt axis, the offset direction, the seed.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Draw {
+    /// Which of [`CASES`] (and [`CASE_NAMES`]).
+    pub case: usize,
     pub peg: PegPreset,
     pub plate_tilt_rad: f64,
     pub tilt_axis_rad: f64,
@@ -161,6 +163,7 @@ impl Stage {
         let tilt_axis_rad = rng.uniform() * std::f64::consts::TAU;
         let seed = rng.next_u64();
         Draw {
+            case,
             peg,
             plate_tilt_rad: tilt_deg.to_radians(),
             tilt_axis_rad,

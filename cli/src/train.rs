@@ -84,6 +84,9 @@ struct StageSummary {
     episodes: usize,
     episodes_to_95: Option<usize>,
     greedy_success: f64,
+    /// The final evaluation's success rate per Table II case it drew from (paper-1: 10 µm
+    /// at 0° from 1 mm; paper-A: from 3 mm; paper-B: 20 µm at 1.6°).
+    greedy_success_by_case: std::collections::BTreeMap<&'static str, f64>,
     /// Mean time of the successful greedy episodes of the final evaluation, s.
     greedy_mean_time_s: Option<f64>,
     updates: u64,
@@ -119,6 +122,20 @@ struct EvalResult {
     mean_time_s: Option<f64>,
     episodes_run: usize,
     failures: usize,
+    /// (episodes run, successes) per Table II case (`actor::curriculum::CASE_NAMES`).
+    by_case: [(usize, usize); 3],
+}
+
+impl EvalResult {
+    /// Success rate per case the evaluation ran, by the case's name.
+    fn case_rates(&self) -> std::collections::BTreeMap<&'static str, f64> {
+        actor::curriculum::CASE_NAMES
+            .iter()
+            .zip(self.by_case)
+            .filter(|(_, (n, _))| *n > 0)
+            .map(|(name, (n, ok))| (*name, ok as f64 / n as f64))
+            .collect()
+    }
 }
 
 /// Greedy episodes that feed nothing back, spread over `threads` cells. Episode j's scenario
@@ -140,19 +157,23 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
     let search = search.as_ref();
     let threads = (*threads).clamp(1, episodes.max(1));
     let failures = AtomicUsize::new(0);
-    let results: Vec<Result<(usize, usize, f64)>> = std::thread::scope(|scope| {
+    type Tally = (usize, usize, f64, [(usize, usize); 3]);
+    let results: Vec<Result<Tally>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
                 let failures = &failures;
-                scope.spawn(move || -> Result<(usize, usize, f64)> {
+                scope.spawn(move || -> Result<Tally> {
                     let mut robot = SimRobot::new(sim.clone())?;
                     let mut policy = EpsilonGreedy::new(net.clone(), 0.0, seed, 40);
                     let (mut run, mut ok, mut time) = (0usize, 0usize, 0.0);
+                    let mut by_case = [(0usize, 0usize); 3];
                     for j in (t..episodes).step_by(threads) {
                         if give_up_after.is_some_and(|g| failures.load(Ordering::Relaxed) > g) {
                             break;
                         }
                         let mut rng = SplitMix64::new(seed, 0xe7a1_0000 + j as u64);
+                        // The episode's case: its first draw, from a copy of its stream.
+                        let case = stage.draw(&mut rng.clone()).case.min(2);
                         let rec = match (search, stage.spec.skill) {
                             (Some(s), Skill::Insertion) => {
                                 insertion_after_search(&mut robot, stage, s, &mut policy, &mut rng)?
@@ -164,14 +185,16 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
                             }
                         };
                         run += 1;
+                        by_case[case].0 += 1;
                         if rec.outcome == EpisodeOutcome::Success {
                             ok += 1;
+                            by_case[case].1 += 1;
                             time += rec.duration_s;
                         } else {
                             failures.fetch_add(1, Ordering::Relaxed);
                         }
                     }
-                    Ok((run, ok, time))
+                    Ok((run, ok, time, by_case))
                 })
             })
             .collect();
@@ -184,17 +207,23 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
             .collect()
     });
     let (mut run, mut ok, mut time) = (0usize, 0usize, 0.0);
+    let mut by_case = [(0usize, 0usize); 3];
     for r in results {
-        let (n, o, t) = r?;
+        let (n, o, t, c) = r?;
         run += n;
         ok += o;
         time += t;
+        for (all, this) in by_case.iter_mut().zip(c) {
+            all.0 += this.0;
+            all.1 += this.1;
+        }
     }
     Ok(EvalResult {
         rate: (run == episodes).then(|| ok as f64 / episodes.max(1) as f64),
         mean_time_s: (ok > 0).then(|| time / ok as f64),
         episodes_run: run,
         failures: run - ok,
+        by_case,
     })
 }
 
@@ -692,11 +721,17 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         if stage.spec.skill == Skill::Search {
             search_weights = Some(svc.learner().params.clone());
         }
+        let by_case = last.case_rates();
+        let cases: Vec<String> = by_case
+            .iter()
+            .map(|(c, r)| format!("{c} {:.0}%", 100.0 * r))
+            .collect();
         println!(
-            "stage {} done: {} episodes, greedy success {:.0}%, episodes to 95%: {}, {:.0} s",
+            "stage {} done: {} episodes, greedy success {:.0}% ({}), episodes to 95%: {}, {:.0} s",
             stage.name,
             svc.episodes(),
             100.0 * rate,
+            cases.join(", "),
             episodes_to_95.map_or("not reached".to_string(), |e| e.to_string()),
             stage_start.elapsed().as_secs_f64()
         );
@@ -708,6 +743,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             episodes: svc.episodes() as usize,
             episodes_to_95,
             greedy_success: rate,
+            greedy_success_by_case: by_case,
             greedy_mean_time_s: mean_time,
             updates: svc.learner().updates,
             wall_s: stage_start.elapsed().as_secs_f64(),

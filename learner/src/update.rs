@@ -29,6 +29,10 @@ pub struct UpdateConfig {
     pub huber_kappa: f32,
     /// Global gradient norm above which the gradient is scaled down.
     pub max_grad_norm: f32,
+    /// Advantage learning's α (Baird 1999; Bellemare et al. 2016, "Increasing the action
+    /// gap"): the target becomes y − α·(max_b Q̂(s, b) − Q̂(s, a)) with Q̂ the target network,
+    /// which widens the gap between the greedy action and the others. 0: plain Q-learning.
+    pub advantage_alpha: f32,
 }
 
 impl Default for UpdateConfig {
@@ -44,6 +48,7 @@ impl Default for UpdateConfig {
             n_step: 1,
             huber_kappa: 1.0,
             max_grad_norm: 10.0,
+            advantage_alpha: 0.0,
         }
     }
 }
@@ -59,6 +64,12 @@ impl UpdateConfig {
             }
         };
         unit("gamma", self.gamma)?;
+        if !(self.advantage_alpha.is_finite() && (0.0..1.0).contains(&self.advantage_alpha)) {
+            return Err(format!(
+                "advantage_alpha {}: must lie in [0, 1)",
+                self.advantage_alpha
+            ));
+        }
         unit("adam_beta1", self.adam_beta1)?;
         unit("adam_beta2", self.adam_beta2)?;
         let positive = |name: &str, v: f32| {
@@ -302,6 +313,14 @@ impl QLearner {
                     g
                 };
                 let a = s.actions[t] as usize;
+                // Advantage learning: less for an action the target network ranks below its
+                // best at s_t.
+                let y = if c.advantage_alpha > 0.0 {
+                    let qt = target.q(t, b);
+                    y - c.advantage_alpha * (qt[argmax(qt)] - qt[a])
+                } else {
+                    y
+                };
                 let q = online.q(t, b)[a];
                 let delta = q - y;
                 work.td[b][t] = delta;

@@ -1,0 +1,139 @@
+//! A study of learning the search skill, in one process without Zenoh (the same replay pool
+//! and update as the learner service): does the Q-network learn when exploration follows a
+//! scripted policy instead of uniform random actions? Separates "the data lacks the
+//! behaviour" from "the learner cannot learn it".
+//! `cargo run --release -p tenon --example search_study -- [explore: random|baseline] [episodes] [gamma] [n_step] [updates_per_episode] [seed] [advantage_alpha]`
+use actor::EpsilonGreedy;
+use actor::curriculum::{SkillParams, stage};
+use learner::replay::{ReplayConfig, ReplayPool, SequenceSpec, StartState};
+use learner::update::{QLearner, UpdateConfig};
+use protocol::rng::SplitMix64;
+use protocol::wire::NetworkShape;
+use protocol::Skill;
+use sim_robot::{SimConfig, SimRobot};
+use skills::baseline::FollowTipMoment;
+use skills::network::QNetwork;
+use skills::{EpisodeOutcome, EpsilonSchedule, Observation, Policy, run_episode};
+
+/// ε-greedy on the network, where the exploring action comes from the baseline (with
+/// probability `scripted`) or uniformly at random.
+struct Explorer {
+    greedy: EpsilonGreedy,
+    rng: SplitMix64,
+    epsilon: f64,
+    scripted: f64,
+}
+
+impl Policy for Explorer {
+    fn begin_episode(&mut self) {
+        self.greedy.begin_episode();
+    }
+    fn act(&mut self, o: &Observation) -> usize {
+        let g = self.greedy.act(o); // keeps the LSTM state moving
+        if self.rng.uniform() < self.epsilon {
+            if self.rng.uniform() < self.scripted {
+                FollowTipMoment { sensor_height_m: 0.0 }.act(o)
+            } else {
+                self.rng.below(4)
+            }
+        } else {
+            g
+        }
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let a: Vec<String> = std::env::args().collect();
+    let arg = |i: usize, d: &str| a.get(i).cloned().unwrap_or_else(|| d.to_string());
+    let scripted = if arg(1, "random") == "baseline" { 0.5 } else { 0.0 };
+    let episodes: usize = arg(2, "230").parse()?;
+    let gamma: f32 = arg(3, "0.95").parse()?;
+    let n_step: usize = arg(4, "5").parse()?;
+    let upe: usize = arg(5, "32").parse()?;
+    let seed: u64 = arg(6, "1").parse()?;
+    let advantage_alpha: f32 = arg(7, "0").parse()?;
+    let scripted = if arg(1, "random") == "baseline" { 0.5 } else { scripted };
+    let sim = SimConfig {
+        lateral_admittance_m_s_n: 1.25e-4,
+        ..SimConfig::default()
+    };
+    let params = SkillParams {
+        moment_reference_m: sim.sensor_height_mm * 1e-3,
+        ..SkillParams::default()
+    };
+    let st = stage("search-1mm", &params).expect("stage");
+    let shape = NetworkShape::paper(Skill::Search);
+    let mut robot = SimRobot::new(sim.clone())?;
+    let mut eval_robot = SimRobot::new(sim)?;
+    let mut learner = QLearner::new(
+        shape,
+        QNetwork::random(shape, seed)?.to_flat(),
+        UpdateConfig {
+            gamma,
+            n_step,
+            advantage_alpha,
+            ..UpdateConfig::default()
+        },
+    )
+    .expect("learner");
+    let mut pool = ReplayPool::new(ReplayConfig::default(), Skill::Search, shape);
+    let seq = SequenceSpec {
+        burn_in: 0,
+        length: None,
+        start: StartState::Zero,
+    };
+    let schedule = EpsilonSchedule::paper();
+    let mut rng = SplitMix64::new(seed, 77);
+    let mut successes = 0;
+    for e in 0..episodes {
+        let net = QNetwork::from_flat(shape, &learner.params)?;
+        let eps = schedule.epsilon(e as u64);
+        let mut p = Explorer {
+            greedy: EpsilonGreedy::new(net, 0.0, rng.next_u64(), 40),
+            rng: SplitMix64::new(rng.next_u64(), 1),
+            epsilon: eps,
+            scripted,
+        };
+        let sc = st.scenario(&mut rng);
+        let rec = run_episode(&mut robot, &st.spec, &mut p, &sc)?;
+        successes += (rec.outcome == EpisodeOutcome::Success) as usize;
+        let n = rec.steps.len().div_ceil(40);
+        let states = vec![vec![0.0; shape.state_len()]; n];
+        for c in actor::chunk_episode(&rec, &states, "study", e as u64 + 1, 0, 40)? {
+            pool.insert(c).map_err(|r| anyhow::anyhow!("{r:?}"))?;
+        }
+        if pool.ready() {
+            for _ in 0..upe {
+                let b = pool.sample(&seq, 64, |n| rng.below(n));
+                learner.update(&b);
+            }
+        }
+        if (e + 1) % 23 == 0 {
+            let net = QNetwork::from_flat(shape, &learner.params)?;
+            // Greedy success per case: flat (S1, 0°) and tilted (S2, 1.6°).
+            let (mut flat, mut tilted, mut nf, mut nt) = (0, 0, 0, 0);
+            let mut erng = SplitMix64::new(999, 1);
+            for _ in 0..48 {
+                let mut g = EpsilonGreedy::new(net.clone(), 0.0, 1, 40);
+                let d = st.draw(&mut erng);
+                let sc = st.scenario_of(&d);
+                let r = run_episode(&mut eval_robot, &st.spec, &mut g, &sc)?;
+                let ok = (r.outcome == EpisodeOutcome::Success) as usize;
+                if d.plate_tilt_rad > 0.0 {
+                    tilted += ok;
+                    nt += 1;
+                } else {
+                    flat += ok;
+                    nf += 1;
+                }
+            }
+            println!(
+                "episode {:3}  ε {:.2}  training successes so far {:3}  greedy flat {flat:2}/{nf}  tilted {tilted:2}/{nt}",
+                e + 1,
+                eps,
+                successes
+            );
+        }
+    }
+    Ok(())
+}
