@@ -7,9 +7,9 @@ use actor::EpsilonGreedy;
 use actor::curriculum::{SkillParams, stage};
 use learner::replay::{ReplayConfig, ReplayPool, SequenceSpec, StartState};
 use learner::update::{QLearner, UpdateConfig};
+use protocol::Skill;
 use protocol::rng::SplitMix64;
 use protocol::wire::NetworkShape;
-use protocol::Skill;
 use sim_robot::{SimConfig, SimRobot};
 use skills::baseline::FollowTipMoment;
 use skills::network::QNetwork;
@@ -32,7 +32,10 @@ impl Policy for Explorer {
         let g = self.greedy.act(o); // keeps the LSTM state moving
         if self.rng.uniform() < self.epsilon {
             if self.rng.uniform() < self.scripted {
-                FollowTipMoment { sensor_height_m: 0.0 }.act(o)
+                FollowTipMoment {
+                    sensor_height_m: 0.0,
+                }
+                .act(o)
             } else {
                 self.rng.below(4)
             }
@@ -45,14 +48,22 @@ impl Policy for Explorer {
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().collect();
     let arg = |i: usize, d: &str| a.get(i).cloned().unwrap_or_else(|| d.to_string());
-    let scripted = if arg(1, "random") == "baseline" { 0.5 } else { 0.0 };
+    let scripted = if arg(1, "random") == "baseline" {
+        0.5
+    } else {
+        0.0
+    };
     let episodes: usize = arg(2, "230").parse()?;
     let gamma: f32 = arg(3, "0.95").parse()?;
     let n_step: usize = arg(4, "5").parse()?;
     let upe: usize = arg(5, "32").parse()?;
     let seed: u64 = arg(6, "1").parse()?;
     let advantage_alpha: f32 = arg(7, "0").parse()?;
-    let scripted = if arg(1, "random") == "baseline" { 0.5 } else { scripted };
+    let scripted = if arg(1, "random") == "baseline" {
+        0.5
+    } else {
+        scripted
+    };
     let sim = SimConfig {
         lateral_admittance_m_s_n: 1.25e-4,
         ..SimConfig::default()

@@ -53,8 +53,15 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
     );
     // The final evaluation per Table II case: search at 1 mm draws paper-1 and paper-B.
     let by_case = stage["greedy_success_by_case"].as_object().unwrap();
-    assert!(by_case.keys().all(|k| k == "paper-1" || k == "paper-B"), "{by_case:?}");
-    assert!(by_case.values().all(|r| (0.0..=1.0).contains(&r.as_f64().unwrap())));
+    assert!(
+        by_case.keys().all(|k| k == "paper-1" || k == "paper-B"),
+        "{by_case:?}"
+    );
+    assert!(
+        by_case
+            .values()
+            .all(|r| (0.0..=1.0).contains(&r.as_f64().unwrap()))
+    );
     // Reverb's samples per insert: 2 updates per inserted episode, drawn once E_threshold =
     // 10 episodes are in (20 at once), then 2 after each: 24, whatever the actor's pace.
     assert_eq!(stage["updates"], 24);

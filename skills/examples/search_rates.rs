@@ -1,5 +1,5 @@
 //! Success rates of scripted search policies on the simulated cell (a study, not a test):
-//! `cargo run --release -p skills --example search_rates -- [wrist_rot_stiffness] [robot_accuracy_mm] [bore_chamfer_mm] [lateral_admittance_m_s_n] [d0_mm] [plate_tilt_deg (S2 when > 0)]`.
+//! `cargo run --release -p skills --example search_rates -- [wrist_rot_stiffness] [robot_accuracy_mm] [bore_chamfer_mm] [lateral_admittance_m_s_n] [d0_mm] [plate_tilt_deg (S2 when > 0)] [peg_chamfer_mm]`.
 use protocol::rng::SplitMix64;
 use protocol::{PegPreset, Scenario};
 use sim_robot::{SimConfig, SimRobot};
@@ -38,6 +38,10 @@ fn main() {
         .nth(6)
         .and_then(|s| s.parse().ok())
         .unwrap_or(0.0);
+    let peg_chamfer: f64 = std::env::args()
+        .nth(7)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.0);
     let peg = if tilt_deg > 0.0 {
         PegPreset::S2
     } else {
@@ -46,6 +50,7 @@ fn main() {
     let cfg = SimConfig {
         lateral_admittance_m_s_n: lateral,
         bore_chamfer_mm: chamfer,
+        peg_chamfer_mm: peg_chamfer,
         wrist_rot_stiffness_nm_rad: kr,
         wrist_rot_damping_nm_s_rad: 2.0 * (kr / 8000.0f64).sqrt(),
         robot_accuracy_mm: acc,
@@ -78,7 +83,7 @@ fn main() {
             }
         }
         println!(
-            "kr {kr} acc {acc} chamfer {chamfer} lateral {lateral} d0 {d0_mm} mm tilt {tilt_deg}° {name}: {ok}/48 succeed, mean steps {:.1}",
+            "kr {kr} acc {acc} chamfer {chamfer} peg chamfer {peg_chamfer} lateral {lateral} d0 {d0_mm} mm tilt {tilt_deg}° {name}: {ok}/48 succeed, mean steps {:.1}",
             steps as f64 / ok.max(1) as f64
         );
     }
