@@ -47,6 +47,8 @@ pub struct LearnerFile {
     pub huber_kappa: Option<f32>,
     /// Global gradient norm clip.
     pub max_grad_norm: Option<f32>,
+    /// Advantage learning's α (0: plain Q-learning).
+    pub advantage_alpha: Option<f32>,
     /// Sequences per minibatch (P_batch).
     pub batch: Option<usize>,
     /// Updates allowed per inserted episode (samples per insert).
@@ -94,6 +96,7 @@ impl LearnerFile {
             double_dqn,
             huber_kappa,
             max_grad_norm,
+            advantage_alpha,
             batch,
             updates_per_episode,
             publish_every,
@@ -128,6 +131,7 @@ impl LearnerFile {
         set!(double_dqn => u.double_dqn);
         set!(huber_kappa => u.huber_kappa);
         set!(max_grad_norm => u.max_grad_norm);
+        set!(advantage_alpha => u.advantage_alpha);
         set!(batch => cfg.batch);
         set!(updates_per_episode => cfg.updates_per_episode);
         set!(publish_every => cfg.publish_every);
@@ -203,6 +207,7 @@ mod tests {
             double_dqn: Some(false),
             huber_kappa: Some(2.0),
             max_grad_norm: Some(5.0),
+            advantage_alpha: Some(0.9),
             batch: Some(32),
             updates_per_episode: Some(2.5),
             publish_every: Some(4),
@@ -228,6 +233,7 @@ mod tests {
             (u.double_dqn, u.huber_kappa, u.max_grad_norm),
             (false, 2.0, 5.0)
         );
+        assert_eq!(u.advantage_alpha, 0.9);
         assert_eq!(
             (c.batch, c.updates_per_episode, c.publish_every),
             (32, 2.5, 4)
@@ -277,6 +283,10 @@ mod tests {
                 ..Default::default()
             },
             LearnerFile {
+                advantage_alpha: Some(1.0),
+                ..Default::default()
+            },
+            LearnerFile {
                 priority_exponent: Some(-1.0),
                 ..Default::default()
             },
@@ -294,6 +304,7 @@ mod tests {
             "updates_per_episode",
             "replay_capacity_steps",
             "sequence_length",
+            "advantage_alpha",
             "priority_exponent",
             "importance_exponent",
         ];

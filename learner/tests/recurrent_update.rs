@@ -350,3 +350,73 @@ fn importance_weights_scale_the_loss_and_td_errors_are_reported() {
     );
     assert_eq!(td, b.last_td_errors());
 }
+
+/// Advantage learning lowers the target of every action the target network ranks below its
+/// best by α times the gap, and leaves the best action's target alone.
+#[test]
+fn advantage_learning_widens_the_gap_below_the_greedy_action() {
+    let shape = NetworkShape::paper(Skill::Search);
+    let mut pool = ReplayPool::new(ReplayConfig::default(), Skill::Search, shape);
+    let mut rng = SplitMix64::new(21, 2);
+    for e in 0..12u64 {
+        let steps: Vec<WireStep> = (0..10)
+            .map(|t| WireStep {
+                observation: std::array::from_fn(|_| rng.symmetric(1.0) as f32),
+                action: rng.below(4) as u8,
+                reward: if t == 9 { 0.4 } else { 0.0 },
+                done: t == 9,
+            })
+            .collect();
+        pool.insert(ExperienceChunk {
+            schema: SCHEMA_VERSION,
+            actor: "al".into(),
+            episode: e,
+            chunk: 0,
+            weight_version: 0,
+            skill: Skill::Search,
+            final_observation: [0.0; 7],
+            lstm_state: vec![0.0; shape.state_len()],
+            steps,
+        })
+        .unwrap();
+    }
+    let spec = SequenceSpec {
+        burn_in: 0,
+        length: None,
+        start: StartState::Zero,
+    };
+    let batch = pool.sample(&spec, 6, |n| rng.below(n));
+    let init = QNetwork::random(shape, 5).unwrap().to_flat();
+    let mut plain = QLearner::new(shape, init.clone(), UpdateConfig::default()).unwrap();
+    let al = UpdateConfig {
+        advantage_alpha: 0.5,
+        ..UpdateConfig::default()
+    };
+    let mut widened = QLearner::new(shape, init.clone(), al).unwrap();
+    plain.update(&batch);
+    widened.update(&batch);
+    // δ = Q − y, so a lower target raises δ by α·gap ≥ 0; zero where a_t is the greedy one.
+    let net = QNetwork::from_flat(shape, &init).unwrap();
+    let (mut raised, mut unchanged) = (0, 0);
+    for (b, s) in batch.iter().enumerate() {
+        let mut st = LstmState::zeros(&shape);
+        let mut q = vec![0.0; 4];
+        for t in 0..s.actions.len() {
+            net.step(&mut st, &s.observations[t], &mut q);
+            let best = q.iter().cloned().fold(f32::MIN, f32::max);
+            let gap = best - q[s.actions[t] as usize];
+            let d = widened.last_td_errors()[b][t] - plain.last_td_errors()[b][t];
+            assert!(
+                (d - 0.5 * gap).abs() < 1e-4,
+                "step {t}: {d} vs {}",
+                0.5 * gap
+            );
+            if gap > 0.0 {
+                raised += 1;
+            } else {
+                unchanged += 1;
+            }
+        }
+    }
+    assert!(raised > 0 && unchanged > 0, "{raised} {unchanged}");
+}
