@@ -2,7 +2,8 @@
 //! and update as the learner service): does the Q-network learn when exploration follows a
 //! scripted policy instead of uniform random actions? Separates "the data lacks the
 //! behaviour" from "the learner cannot learn it".
-//! `cargo run --release -p tenon --example search_study -- [explore: random|baseline] [episodes] [gamma] [n_step] [updates_per_episode] [seed] [advantage_alpha]`
+//! Set STUDY_SAVE=FILE to keep the final weights.
+//! `cargo run --release -p tenon --example search_study -- [explore: random|baseline] [episodes] [gamma] [n_step] [updates_per_episode] [seed] [advantage_alpha] [plain|augment]`
 use actor::EpsilonGreedy;
 use actor::curriculum::{SkillParams, stage};
 use learner::replay::{ReplayConfig, ReplayPool, SequenceSpec, StartState};
@@ -59,6 +60,7 @@ fn main() -> anyhow::Result<()> {
     let upe: usize = arg(5, "32").parse()?;
     let seed: u64 = arg(6, "1").parse()?;
     let advantage_alpha: f32 = arg(7, "0").parse()?;
+    let augment = arg(8, "plain") == "augment";
     let scripted = if arg(1, "random") == "baseline" {
         0.5
     } else {
@@ -115,7 +117,12 @@ fn main() -> anyhow::Result<()> {
         }
         if pool.ready() {
             for _ in 0..upe {
-                let b = pool.sample(&seq, 64, |n| rng.below(n));
+                let mut b = pool.sample(&seq, 64, |n| rng.below(n));
+                if augment {
+                    for s in &mut b {
+                        s.transform(Skill::Search, rng.below(skills::symmetry::SYMMETRIES));
+                    }
+                }
                 learner.update(&b);
             }
         }
@@ -145,6 +152,11 @@ fn main() -> anyhow::Result<()> {
                 successes
             );
         }
+    }
+    if let Ok(path) = std::env::var("STUDY_SAVE") {
+        let net = QNetwork::from_flat(shape, &learner.params)?;
+        std::fs::write(&path, net.to_safetensors()?)?;
+        println!("weights written to {path}");
     }
     Ok(())
 }

@@ -186,6 +186,7 @@ fn the_paper_preset_is_the_default() {
         let mut c = ServiceConfig::paper("r", skill, "s");
         file.apply(&mut c).expect("usable values");
         assert_eq!(c.update, default.update);
+        assert_eq!(c.symmetry_augmentation, default.symmetry_augmentation);
         assert_eq!(c.sequence, default.sequence);
         assert_eq!(
             (c.batch, c.updates_per_episode, c.publish_every),
@@ -200,7 +201,7 @@ fn the_paper_preset_is_the_default() {
     // Every key is written out.
     let keys = toml::Table::try_from(&file).expect("serialise").len();
     assert_eq!(
-        keys, 19,
+        keys, 20,
         "presets/paper.toml should set every key but lockstep and seed"
     );
 }

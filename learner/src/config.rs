@@ -71,6 +71,9 @@ pub struct LearnerFile {
     pub importance_exponent: Option<f32>,
     /// R2D2's η: a sequence's priority η·max|δ| + (1 − η)·mean|δ|.
     pub priority_eta: Option<f32>,
+    /// Train sequences in random symmetric frames of the cell (see
+    /// [`ServiceConfig::symmetry_augmentation`]).
+    pub symmetry_augmentation: Option<bool>,
     /// Alternate with one actor, reproducibly (see [`ServiceConfig::lockstep`]).
     pub lockstep: Option<bool>,
     /// Seed of the minibatch draws.
@@ -108,6 +111,7 @@ impl LearnerFile {
             priority_exponent,
             importance_exponent,
             priority_eta,
+            symmetry_augmentation,
             lockstep,
             seed
         );
@@ -141,6 +145,7 @@ impl LearnerFile {
         set!(priority_exponent => cfg.replay.priority.exponent);
         set!(importance_exponent => cfg.replay.priority.importance);
         set!(priority_eta => cfg.replay.priority.eta);
+        set!(symmetry_augmentation => cfg.symmetry_augmentation);
         set!(lockstep => cfg.lockstep);
         set!(seed => cfg.seed);
         if let Some(n) = self.sequence_length {
@@ -171,6 +176,15 @@ impl LearnerFile {
                 "replay_capacity_steps {}: must lie in 1..={MAX_REPLAY_STEPS}",
                 cfg.replay.capacity_steps
             ));
+        }
+        if cfg.symmetry_augmentation
+            && cfg.sequence.start == StartState::Stored
+            && cfg.sequence.length.is_some()
+        {
+            return Err(
+                "symmetry_augmentation needs start_state \"zero\" (or whole episodes): stored LSTM states are in the actor's frame"
+                    .into(),
+            );
         }
         if cfg.sequence.burn_in > 10_000 || cfg.sequence.length.is_some_and(|n| n > 10_000) {
             return Err("burn_in and sequence_length must be at most 10,000 steps".into());
@@ -215,10 +229,11 @@ mod tests {
             min_episodes: Some(3),
             sequence_length: Some(1),
             burn_in: Some(2),
-            start_state: Some(StartStateName::Stored),
+            start_state: Some(StartStateName::Zero),
             priority_exponent: Some(0.6),
             importance_exponent: Some(0.5),
             priority_eta: Some(0.8),
+            symmetry_augmentation: Some(true),
             lockstep: Some(true),
             seed: Some(9),
         };
@@ -240,9 +255,10 @@ mod tests {
         );
         assert_eq!((c.replay.capacity_steps, c.replay.min_episodes), (8000, 3));
         assert_eq!((c.sequence.length, c.sequence.burn_in), (Some(1), 2));
-        assert_eq!(c.sequence.start, StartState::Stored);
+        assert_eq!(c.sequence.start, StartState::Zero);
         let p = c.replay.priority;
         assert_eq!((p.exponent, p.importance, p.eta), (0.6, 0.5, 0.8));
+        assert!(c.symmetry_augmentation);
         assert!(c.lockstep);
         assert_eq!(c.seed, 9);
     }
@@ -287,6 +303,12 @@ mod tests {
                 ..Default::default()
             },
             LearnerFile {
+                symmetry_augmentation: Some(true),
+                start_state: Some(StartStateName::Stored),
+                sequence_length: Some(20),
+                ..Default::default()
+            },
+            LearnerFile {
                 priority_exponent: Some(-1.0),
                 ..Default::default()
             },
@@ -305,6 +327,7 @@ mod tests {
             "replay_capacity_steps",
             "sequence_length",
             "advantage_alpha",
+            "symmetry_augmentation",
             "priority_exponent",
             "importance_exponent",
         ];

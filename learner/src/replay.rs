@@ -209,6 +209,26 @@ pub struct Sequence {
     pub weight: f32,
 }
 
+impl Sequence {
+    /// The same sequence in the frame of symmetry `g` of the cell (`skills::symmetry`): its
+    /// states and actions rotated or reflected, its rewards unchanged. Padding stays zero.
+    pub fn transform(&mut self, skill: protocol::Skill, g: usize) {
+        use skills::symmetry::{transform_action, transform_observation};
+        for o in self
+            .observations
+            .iter_mut()
+            .chain(self.next_observations.iter_mut())
+        {
+            *o = transform_observation(skill, g, o);
+        }
+        for a in &mut self.actions {
+            if let Some(b) = transform_action(skill, g, *a as usize) {
+                *a = b as u8;
+            }
+        }
+    }
+}
+
 /// The pool. It serialises whole (a checkpoint holds it), pending episodes included.
 #[derive(Debug, Serialize, Deserialize)]
 pub struct ReplayPool {

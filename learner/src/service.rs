@@ -50,6 +50,11 @@ pub struct ServiceConfig {
     /// Sequences per minibatch (P_batch).
     pub batch: usize,
     pub sequence: SequenceSpec,
+    /// Train each sampled sequence in a random one of the cell's eight symmetric frames
+    /// (`skills::symmetry`: rotations and reflections in the plate's plane, under which the
+    /// task and its rewards are unchanged): eight times the data, and the symmetry learnt
+    /// rather than left to chance. Needs sequences that start from zeros.
+    pub symmetry_augmentation: bool,
     /// Updates allowed per inserted episode (Reverb's samples per insert): results do not
     /// depend on how fast the actors run.
     pub updates_per_episode: f64,
@@ -88,6 +93,7 @@ impl ServiceConfig {
                 length: None,
                 start: StartState::Zero,
             },
+            symmetry_augmentation: false,
             updates_per_episode: 16.0,
             publish_every: 16,
             metrics_period: Duration::from_millis(500),
@@ -362,6 +368,19 @@ impl LearnerService {
             .priority
             .validate()
             .map_err(ServiceError::Config)?;
+        config
+            .replay
+            .priority
+            .validate()
+            .map_err(ServiceError::Config)?;
+        if config.symmetry_augmentation
+            && config.sequence.start == crate::replay::StartState::Stored
+            && config.sequence.length.is_some()
+        {
+            return Err(ServiceError::Config(
+                "symmetry_augmentation needs sequences from zeros: the actors' stored LSTM states are in their own frame".into(),
+            ));
+        }
         if !(config.updates_per_episode.is_finite() && config.updates_per_episode >= 0.0) {
             return Err(ServiceError::Config(
                 "updates_per_episode must be a finite number ≥ 0".into(),
@@ -582,11 +601,19 @@ impl LearnerService {
         let mut trained = 0u64;
         let budget = if self.config.lockstep { u64::MAX } else { 1 };
         while trained < budget && self.may_train() {
-            let batch = self
+            let mut batch = self
                 .pool
                 .sample(&self.config.sequence, self.config.batch, |n| {
                     self.rng.below(n)
                 });
+            if self.config.symmetry_augmentation {
+                for s in &mut batch {
+                    s.transform(
+                        self.config.skill,
+                        self.rng.below(skills::symmetry::SYMMETRIES),
+                    );
+                }
+            }
             let stats = self.learner.update(&batch);
             self.pool
                 .set_priorities(&batch, self.learner.last_td_errors());

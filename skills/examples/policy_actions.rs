@@ -1,6 +1,7 @@
 //! Which actions a trained search network takes greedily (a study): action counts and the
 //! final distance from the hole over 16 episodes, one per direction.
 //! `cargo run --release -p skills --example policy_actions -- WEIGHTS.safetensors [lateral_gain]`.
+use protocol::Robot;
 use protocol::wire::NetworkShape;
 use protocol::{PegPreset, Scenario, Skill};
 use sim_robot::{SimConfig, SimRobot};
@@ -55,6 +56,41 @@ fn main() {
         net,
         counts: [0; 4],
     };
+    // TRACE=d: the positions, moments and actions of direction d's episode, step by step.
+    if let Some(dir) = std::env::var("TRACE")
+        .ok()
+        .and_then(|v| v.parse::<u8>().ok())
+    {
+        let sc = Scenario::search(PegPreset::S1, 1e-3, dir, 500 + dir as u64);
+        r.reset(&sc).expect("reset");
+        let s0 = r.poll().expect("poll");
+        let mut ep = skills::Episode::new(spec.clone(), s0.last().expect("a sample"));
+        let mut o = skills::observe(&spec, &s0).expect("state");
+        p.begin_episode();
+        for k in 0..spec.k_max {
+            let a = p.act(&o);
+            r.send(&spec.command(a).expect("command")).expect("send");
+            let s = r.poll().expect("poll");
+            o = skills::observe(&spec, &s).expect("state");
+            let t = r.true_state();
+            println!(
+                "k {k:3} a {a} tip [{:+.3} {:+.3}] mm  q {:?}  o [{:+.2} {:+.2} {:+.2} {:+.2}]",
+                t.tip_in_plate.x * 1e3,
+                t.tip_in_plate.y * 1e3,
+                p.q.iter()
+                    .map(|v| (v * 1000.0).round() / 1000.0)
+                    .collect::<Vec<_>>(),
+                o[0],
+                o[1],
+                o[3],
+                o[4]
+            );
+            if ep.step(&s).outcome.is_some() {
+                break;
+            }
+        }
+        return;
+    }
     for dir in 0..16u8 {
         p.counts = [0; 4];
         let sc = Scenario::search(PegPreset::S1, 1e-3, dir, 500 + dir as u64);

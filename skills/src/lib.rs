@@ -28,6 +28,7 @@ mod episode;
 pub mod network;
 mod observation;
 mod spec;
+pub mod symmetry;
 
 pub use episode::{
     Episode, EpisodeError, EpisodeOutcome, EpisodeRecord, Policy, Step, StepResult,
