@@ -3,7 +3,7 @@
 //! scripted policy instead of uniform random actions? Separates "the data lacks the
 //! behaviour" from "the learner cannot learn it".
 //! Set STUDY_SAVE=FILE to keep the final weights.
-//! `cargo run --release -p tenon --example search_study -- [explore: random|baseline] [episodes] [gamma] [n_step] [updates_per_episode] [seed] [advantage_alpha] [plain|augment]`
+//! `cargo run --release -p tenon --example search_study -- [explore: random|baseline] [episodes] [gamma] [n_step] [updates_per_episode] [seed] [advantage_alpha] [plain|augment] [learning_rate] [target_period]`
 use actor::EpsilonGreedy;
 use actor::curriculum::{SkillParams, stage};
 use learner::replay::{ReplayConfig, ReplayPool, SequenceSpec, StartState};
@@ -61,6 +61,8 @@ fn main() -> anyhow::Result<()> {
     let seed: u64 = arg(6, "1").parse()?;
     let advantage_alpha: f32 = arg(7, "0").parse()?;
     let augment = arg(8, "plain") == "augment";
+    let learning_rate: f32 = arg(9, "1e-3").parse()?;
+    let target_period: u64 = arg(10, "100").parse()?;
     let scripted = if arg(1, "random") == "baseline" {
         0.5
     } else {
@@ -85,6 +87,8 @@ fn main() -> anyhow::Result<()> {
             gamma,
             n_step,
             advantage_alpha,
+            learning_rate,
+            target_period,
             ..UpdateConfig::default()
         },
     )

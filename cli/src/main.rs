@@ -67,7 +67,7 @@ enum Command {
         /// search and one insertion skill serve all three, each episode drawing its case.
         #[arg(long)]
         per_configuration: bool,
-        /// Learner updates per training episode [default: 16].
+        /// Learner updates per training episode [default: presets/train.toml's, 32].
         #[arg(long)]
         updates_per_episode: Option<f64>,
         /// Sequences per minibatch (the paper's P_batch) [default: 64].
@@ -81,14 +81,15 @@ enum Command {
         /// open).
         #[arg(long, default_value_t = 0.2)]
         rotation_step_deg: f64,
-        /// Discount γ of the TD target (eq. 4; the paper leaves it open) [default: 0.99].
+        /// Discount γ of the TD target (eq. 4; the paper leaves it open) [default:
+        /// presets/train.toml's, 0.95].
         #[arg(long)]
         gamma: Option<f32>,
         /// Adam's step size [default: 0.001].
         #[arg(long)]
         learning_rate: Option<f32>,
         /// Steps of the return before bootstrapping (1: the paper's one-step Q-learning)
-        /// [default: 1].
+        /// [default: presets/train.toml's, 5].
         #[arg(long)]
         n_step: Option<usize>,
         /// Updates between copies of the online weights into the target network
@@ -98,7 +99,9 @@ enum Command {
         /// Learner preset in TOML: any of gamma, learning_rate, n_step, target_period,
         /// double_dqn, huber_kappa, max_grad_norm, batch, updates_per_episode, publish_every,
         /// replay_capacity_steps, min_episodes, sequence_length (0: whole episodes), burn_in,
-        /// start_state ("zero" or "stored"), over the paper's defaults; the flags above
+        /// start_state ("zero" or "stored"), advantage_alpha, priority_exponent,
+        /// importance_exponent, priority_eta, symmetry_augmentation; over the embedded
+        /// defaults (presets/train.toml, themselves over the paper's); the flags above
         /// override it.
         #[arg(long)]
         learner_config: Option<PathBuf>,
@@ -238,6 +241,9 @@ enum Bench {
     },
 }
 
+/// `tenon train`'s learner defaults (over the paper's): `presets/train.toml`.
+const TRAIN_PRESET: &str = include_str!("../../presets/train.toml");
+
 /// A learner preset from TOML (an empty one without a file).
 pub fn load_learner_preset(path: Option<&PathBuf>) -> Result<learner::config::LearnerFile> {
     let Some(p) = path else {
@@ -360,7 +366,10 @@ fn run() -> Result<()> {
             learner_config,
             config,
         } => {
-            let mut learner = load_learner_preset(learner_config.as_ref())?;
+            // The embedded defaults, a preset file over them, the flags over both.
+            let mut learner: learner::config::LearnerFile = toml::from_str(TRAIN_PRESET)
+                .context("in the embedded learner preset presets/train.toml")?;
+            learner.override_with(&load_learner_preset(learner_config.as_ref())?);
             let flags = learner::config::LearnerFile {
                 gamma,
                 learning_rate,

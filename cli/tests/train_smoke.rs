@@ -249,3 +249,22 @@ fn one_skill_per_configuration() {
     }
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// `presets/train.toml`, embedded as `tenon train`'s defaults, is a usable preset for both
+/// skills.
+#[test]
+fn the_embedded_train_preset_is_usable() {
+    use learner::service::ServiceConfig;
+    use protocol::Skill;
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../presets/train.toml");
+    let text = std::fs::read_to_string(path).expect("presets/train.toml");
+    let file: learner::config::LearnerFile = toml::from_str(&text).expect("a valid preset");
+    assert!(
+        file.lockstep.is_none() && file.seed.is_none(),
+        "train owns lockstep and seed"
+    );
+    for skill in [Skill::Search, Skill::Insertion] {
+        let mut c = ServiceConfig::paper("r", skill, "s");
+        file.apply(&mut c).expect("usable values");
+    }
+}
