@@ -78,8 +78,8 @@ enum Command {
         #[arg(long, value_delimiter = ',')]
         stages: Vec<String>,
         /// Rotation step Rd of the insertion's rotating actions, degrees (the paper leaves it
-        /// open).
-        #[arg(long, default_value_t = 0.2)]
+        /// open; larger steps jam the peg while exploring: see `skills::SkillSpec`).
+        #[arg(long, default_value_t = 0.02)]
         rotation_step_deg: f64,
         /// Discount γ of the TD target (eq. 4; the paper leaves it open) [default:
         /// presets/train.toml's, 0.95].

@@ -23,7 +23,11 @@ pub struct SkillSpec {
     /// Desired force magnitude Fd of every action, N (20 in the paper: Fig. 8 study).
     pub force_n: f64,
     /// Rotation step Rd of the insertion's rotating actions, radians. Left open by the paper;
-    /// 0.2° turns a 1.6° misalignment in eight steps.
+    /// 0.02° (80 steps for a 1.6° misalignment) because exploring rotations must not jam the
+    /// peg: pushing straight down with 10 % random actions inserts 7 of 8 flat S1 pegs at
+    /// 0.02°, 3 of 8 at 0.05°, 1 of 8 at 0.2°, and `tenon train --stages insertion` learns
+    /// the flat cases to 100 % at 0.02° and none at 0.05° or 0.2°
+    /// (`cargo run --release -p skills --example insertion_probe -- 0.1 0.02`).
     pub rotation_rad: f64,
     /// Most steps in an episode: kmax (100 for search, 300 for insertion).
     pub k_max: usize,
@@ -71,7 +75,7 @@ impl SkillSpec {
         Self {
             skill: Skill::Insertion,
             force_n: 20.0,
-            rotation_rad: 0.2f64.to_radians(),
+            rotation_rad: 0.02f64.to_radians(),
             k_max: 300,
             d0_m: 0.0,
             grid_m: 3e-3,
