@@ -80,11 +80,6 @@ pub struct LearnerFile {
     pub seed: Option<u64>,
 }
 
-/// Largest minibatch a preset may ask for (a bigger one is a typo, not a plan).
-pub const MAX_BATCH: usize = 4096;
-/// Largest replay pool, in steps (10⁸ steps are several GB of observations).
-pub const MAX_REPLAY_STEPS: usize = 100_000_000;
-
 impl LearnerFile {
     /// Every knob `over` sets replaces this one's (command-line flags over a preset file).
     pub fn override_with(&mut self, over: &LearnerFile) {
@@ -157,39 +152,7 @@ impl LearnerFile {
                 StartStateName::Zero => StartState::Zero,
             };
         }
-        cfg.update.validate()?;
-        cfg.replay.priority.validate()?;
-        if !(1..=MAX_BATCH).contains(&cfg.batch) {
-            return Err(format!("batch {}: must lie in 1..={MAX_BATCH}", cfg.batch));
-        }
-        if cfg.publish_every == 0 {
-            return Err("publish_every 0: must be at least 1".into());
-        }
-        if !(cfg.updates_per_episode.is_finite() && cfg.updates_per_episode >= 0.0) {
-            return Err(format!(
-                "updates_per_episode {}: must be a finite number ≥ 0",
-                cfg.updates_per_episode
-            ));
-        }
-        if !(1..=MAX_REPLAY_STEPS).contains(&cfg.replay.capacity_steps) {
-            return Err(format!(
-                "replay_capacity_steps {}: must lie in 1..={MAX_REPLAY_STEPS}",
-                cfg.replay.capacity_steps
-            ));
-        }
-        if cfg.symmetry_augmentation
-            && cfg.sequence.start == StartState::Stored
-            && cfg.sequence.length.is_some()
-        {
-            return Err(
-                "symmetry_augmentation needs start_state \"zero\" (or whole episodes): stored LSTM states are in the actor's frame"
-                    .into(),
-            );
-        }
-        if cfg.sequence.burn_in > 10_000 || cfg.sequence.length.is_some_and(|n| n > 10_000) {
-            return Err("burn_in and sequence_length must be at most 10,000 steps".into());
-        }
-        Ok(())
+        cfg.validate()
     }
 }
 

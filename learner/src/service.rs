@@ -106,6 +106,51 @@ impl ServiceConfig {
     }
 }
 
+/// Largest minibatch a configuration may ask for (a bigger one is a typo, not a plan).
+pub const MAX_BATCH: usize = 4096;
+/// Largest replay pool, in steps (10⁸ steps are several GB of observations).
+pub const MAX_REPLAY_STEPS: usize = 100_000_000;
+
+impl ServiceConfig {
+    /// Refuses values no learner can use; the message names the knob (as a preset spells
+    /// it).
+    pub fn validate(&self) -> Result<(), String> {
+        self.update.validate()?;
+        self.replay.priority.validate()?;
+        if !(1..=MAX_BATCH).contains(&self.batch) {
+            return Err(format!("batch {}: must lie in 1..={MAX_BATCH}", self.batch));
+        }
+        if self.publish_every == 0 {
+            return Err("publish_every 0: must be at least 1".into());
+        }
+        if !(self.updates_per_episode.is_finite() && self.updates_per_episode >= 0.0) {
+            return Err(format!(
+                "updates_per_episode {}: must be a finite number ≥ 0",
+                self.updates_per_episode
+            ));
+        }
+        if !(1..=MAX_REPLAY_STEPS).contains(&self.replay.capacity_steps) {
+            return Err(format!(
+                "replay_capacity_steps {}: must lie in 1..={MAX_REPLAY_STEPS}",
+                self.replay.capacity_steps
+            ));
+        }
+        if self.symmetry_augmentation
+            && self.sequence.start == StartState::Stored
+            && self.sequence.length.is_some()
+        {
+            return Err(
+                "symmetry_augmentation needs start_state \"zero\" (or whole episodes): stored LSTM states are in the actor's frame"
+                    .into(),
+            );
+        }
+        if self.sequence.burn_in > 10_000 || self.sequence.length.is_some_and(|n| n > 10_000) {
+            return Err("burn_in and sequence_length must be at most 10,000 steps".into());
+        }
+        Ok(())
+    }
+}
+
 /// What stops the service from starting or running.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -358,34 +403,7 @@ impl LearnerService {
         config: ServiceConfig,
         learner: QLearner,
     ) -> Result<Self, ServiceError> {
-        if config.batch == 0 || config.publish_every == 0 {
-            return Err(ServiceError::Config(
-                "batch and publish_every must be at least 1".into(),
-            ));
-        }
-        config
-            .replay
-            .priority
-            .validate()
-            .map_err(ServiceError::Config)?;
-        config
-            .replay
-            .priority
-            .validate()
-            .map_err(ServiceError::Config)?;
-        if config.symmetry_augmentation
-            && config.sequence.start == crate::replay::StartState::Stored
-            && config.sequence.length.is_some()
-        {
-            return Err(ServiceError::Config(
-                "symmetry_augmentation needs sequences from zeros: the actors' stored LSTM states are in their own frame".into(),
-            ));
-        }
-        if !(config.updates_per_episode.is_finite() && config.updates_per_episode >= 0.0) {
-            return Err(ServiceError::Config(
-                "updates_per_episode must be a finite number ≥ 0".into(),
-            ));
-        }
+        config.validate().map_err(ServiceError::Config)?;
         let keys = Keys::new(&config.run)?;
         let shape = config.shape;
         let experience = session
