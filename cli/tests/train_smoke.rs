@@ -173,14 +173,21 @@ fn several_actors_train_one_learner() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// The preset `presets/<name>`, parsed.
+fn preset(name: &str) -> learner::config::LearnerFile {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../presets")
+        .join(name);
+    let text = std::fs::read_to_string(&path).expect("the preset file");
+    toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
 /// `presets/paper.toml` writes out the defaults: applying it changes nothing.
 #[test]
 fn the_paper_preset_is_the_default() {
     use learner::service::ServiceConfig;
     use protocol::Skill;
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../presets/paper.toml");
-    let text = std::fs::read_to_string(path).expect("presets/paper.toml");
-    let file: learner::config::LearnerFile = toml::from_str(&text).expect("a valid preset");
+    let file = preset("paper.toml");
     for skill in [Skill::Search, Skill::Insertion] {
         let default = ServiceConfig::paper("r", skill, "s");
         let mut c = ServiceConfig::paper("r", skill, "s");
@@ -256,9 +263,7 @@ fn one_skill_per_configuration() {
 fn the_embedded_train_preset_is_usable() {
     use learner::service::ServiceConfig;
     use protocol::Skill;
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../presets/train.toml");
-    let text = std::fs::read_to_string(path).expect("presets/train.toml");
-    let file: learner::config::LearnerFile = toml::from_str(&text).expect("a valid preset");
+    let file = preset("train.toml");
     assert!(
         file.lockstep.is_none() && file.seed.is_none(),
         "train owns lockstep and seed"

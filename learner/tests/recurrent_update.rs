@@ -2,7 +2,7 @@
 //! and the update learning what only memory can solve.
 
 use learner::recurrent::{Layout, time_major};
-use learner::replay::{ReplayConfig, ReplayPool, SequenceSpec, StartState};
+use learner::replay::{ReplayConfig, ReplayPool, Sequence, SequenceSpec, StartState};
 use learner::update::{QLearner, UpdateConfig};
 use protocol::Skill;
 use protocol::rng::SplitMix64;
@@ -286,25 +286,24 @@ fn the_lstm_learner_solves_a_task_only_memory_can_solve_and_without_memory_it_do
     assert!(without < 0.75, "without memory: greedy success {without}");
 }
 
-/// Prioritised replay's importance weights scale each sequence's loss and gradient, and the
-/// update reports the TD errors the priorities are set from.
-#[test]
-fn importance_weights_scale_the_loss_and_td_errors_are_reported() {
+/// `batch` whole episodes drawn from a search pool of 12 random one-chunk episodes of `len`
+/// steps, each paying `reward` at its end.
+fn random_batch(seed: u64, len: usize, reward: f32, batch: usize) -> Vec<Sequence> {
     let shape = NetworkShape::paper(Skill::Search);
     let mut pool = ReplayPool::new(ReplayConfig::default(), Skill::Search, shape);
-    let mut rng = SplitMix64::new(9, 9);
+    let mut rng = SplitMix64::new(seed, seed);
     for e in 0..12u64 {
-        let steps: Vec<WireStep> = (0..15)
+        let steps: Vec<WireStep> = (0..len)
             .map(|t| WireStep {
                 observation: std::array::from_fn(|_| rng.symmetric(1.0) as f32),
                 action: rng.below(4) as u8,
-                reward: if t == 14 { 0.7 } else { 0.0 },
-                done: t == 14,
+                reward: if t + 1 == len { reward } else { 0.0 },
+                done: t + 1 == len,
             })
             .collect();
         pool.insert(ExperienceChunk {
             schema: SCHEMA_VERSION,
-            actor: "w".into(),
+            actor: "random".into(),
             episode: e,
             chunk: 0,
             weight_version: 0,
@@ -320,7 +319,15 @@ fn importance_weights_scale_the_loss_and_td_errors_are_reported() {
         length: None,
         start: StartState::Zero,
     };
-    let batch = pool.sample(&spec, 8, |n| rng.below(n));
+    pool.sample(&spec, batch, |n| rng.below(n))
+}
+
+/// Prioritised replay's importance weights scale each sequence's loss and gradient, and the
+/// update reports the TD errors the priorities are set from.
+#[test]
+fn importance_weights_scale_the_loss_and_td_errors_are_reported() {
+    let shape = NetworkShape::paper(Skill::Search);
+    let batch = random_batch(9, 15, 0.7, 8);
     let halved: Vec<_> = batch
         .iter()
         .cloned()
@@ -356,36 +363,7 @@ fn importance_weights_scale_the_loss_and_td_errors_are_reported() {
 #[test]
 fn advantage_learning_widens_the_gap_below_the_greedy_action() {
     let shape = NetworkShape::paper(Skill::Search);
-    let mut pool = ReplayPool::new(ReplayConfig::default(), Skill::Search, shape);
-    let mut rng = SplitMix64::new(21, 2);
-    for e in 0..12u64 {
-        let steps: Vec<WireStep> = (0..10)
-            .map(|t| WireStep {
-                observation: std::array::from_fn(|_| rng.symmetric(1.0) as f32),
-                action: rng.below(4) as u8,
-                reward: if t == 9 { 0.4 } else { 0.0 },
-                done: t == 9,
-            })
-            .collect();
-        pool.insert(ExperienceChunk {
-            schema: SCHEMA_VERSION,
-            actor: "al".into(),
-            episode: e,
-            chunk: 0,
-            weight_version: 0,
-            skill: Skill::Search,
-            final_observation: [0.0; 7],
-            lstm_state: vec![0.0; shape.state_len()],
-            steps,
-        })
-        .unwrap();
-    }
-    let spec = SequenceSpec {
-        burn_in: 0,
-        length: None,
-        start: StartState::Zero,
-    };
-    let batch = pool.sample(&spec, 6, |n| rng.below(n));
+    let batch = random_batch(21, 10, 0.4, 6);
     let init = QNetwork::random(shape, 5).unwrap().to_flat();
     let mut plain = QLearner::new(shape, init.clone(), UpdateConfig::default()).unwrap();
     let al = UpdateConfig {
