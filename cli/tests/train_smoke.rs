@@ -3,6 +3,12 @@
 
 use std::process::Command;
 
+/// The run's `summary.json`, parsed.
+fn read_summary(out: &std::path::Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
 #[test]
 fn a_short_training_run_writes_metrics_weights_and_summary() {
     let out = std::env::temp_dir().join(format!("tenon-train-{}", std::process::id()));
@@ -40,8 +46,7 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
         .status()
         .expect("run tenon");
     assert!(status.success());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value = read_summary(&out);
     assert_eq!(summary["actors"], 1);
     let stage = &summary["stages"][0];
     assert_eq!(stage["stage"], "search-1mm");
@@ -153,8 +158,7 @@ fn several_actors_train_one_learner() {
         .status()
         .expect("run tenon");
     assert!(status.success());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value = read_summary(&out);
     assert_eq!(summary["actors"], 3);
     let stage = &summary["stages"][0];
     let episodes = stage["episodes"].as_u64().unwrap();
@@ -235,8 +239,7 @@ fn one_skill_per_configuration() {
         .output()
         .expect("run tenon");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value = read_summary(&out);
     let names: Vec<&str> = summary["stages"]
         .as_array()
         .unwrap()
