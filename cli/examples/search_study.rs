@@ -127,7 +127,7 @@ fn main() -> anyhow::Result<()> {
                         s.transform(Skill::Search, rng.below(skills::symmetry::SYMMETRIES));
                     }
                 }
-                learner.update(&b);
+                learner.update(&b)?;
             }
         }
         if (e + 1) % 23 == 0 {

@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
 use sim_robot::SimConfig;
 
@@ -463,7 +463,7 @@ fn run() -> Result<()> {
                 let shape = protocol::wire::NetworkShape::paper(protocol::Skill::Insertion);
                 let init = skills::network::QNetwork::random(shape, 1)?.to_flat();
                 let report = learner::bench::run(shape, init, updates, batch, length)
-                    .context("could not set up the learner benchmark")?;
+                    .map_err(|e| anyhow!("learner benchmark: {e}"))?;
                 println!("{}", serde_json::to_string(&report)?);
             }
             Bench::Transport {

@@ -33,7 +33,7 @@ pub fn run(
     updates: usize,
     batch: usize,
     length: usize,
-) -> Option<LearnerBenchReport> {
+) -> Result<LearnerBenchReport, String> {
     let mut rng = SplitMix64::new(7, 7);
     let mut pool = ReplayPool::new(ReplayConfig::default(), Skill::Insertion, shape);
     for e in 0..100u64 {
@@ -60,10 +60,13 @@ pub fn run(
                     .collect(),
                 steps: s.to_vec(),
             };
-            pool.insert(chunk).ok()?;
+            pool
+                .insert(chunk)
+                .map_err(|e| format!("benchmark episode refused: {e:?}"))?;
         }
     }
-    let mut learner = QLearner::new(shape, initial, UpdateConfig::default())?;
+    let mut learner = QLearner::new(shape, initial, UpdateConfig::default())
+        .ok_or("initial weights do not fit the network")?;
     let spec = SequenceSpec {
         burn_in: 0,
         length: Some(length),
@@ -75,10 +78,10 @@ pub fn run(
         let t0 = Instant::now();
         let b = pool.sample(&spec, batch, |n| rng.below(n));
         sample_s += t0.elapsed().as_secs_f64();
-        learner.update(&b);
+        learner.update(&b).map_err(|e| e.to_string())?;
     }
     let wall = start.elapsed().as_secs_f64();
-    Some(LearnerBenchReport {
+    Ok(LearnerBenchReport {
         bench: "learner",
         updates_per_s: updates as f64 / wall,
         samples_per_s: (updates * batch * length) as f64 / wall,

@@ -16,6 +16,7 @@
 
 pub mod bench;
 pub mod config;
+pub mod qnet;
 pub mod recurrent;
 pub mod replay;
 pub mod service;

@@ -166,6 +166,8 @@ pub enum ServiceError {
     Config(String),
     #[error("checkpoint {path}: {why}")]
     Checkpoint { path: String, why: String },
+    #[error(transparent)]
+    Update(#[from] crate::update::UpdateError),
 }
 
 /// Magic first field of a checkpoint file.
@@ -632,7 +634,7 @@ impl LearnerService {
                     );
                 }
             }
-            let stats = self.learner.update(&batch);
+            let stats = self.learner.update(&batch)?;
             self.pool
                 .set_priorities(&batch, self.learner.last_td_errors());
             self.limiter.sampled(1);

@@ -3,10 +3,18 @@
 //! selection (van Hasselt et al. 2016), optional n-step returns, the Huber loss, gradient
 //! clipping by global norm and Adam (Kingma & Ba 2015).
 
+use candle_core::{Device, Tensor, Var};
 use protocol::wire::NetworkShape;
 
-use crate::recurrent::{Buffers, Layout, Trace, time_major};
+use crate::qnet::{SharedBuffers, input_tensors, q_values};
+use crate::recurrent::{Layout, time_major};
 use crate::replay::Sequence;
+
+/// An update that candle could not compute (a fault of this crate: its inputs are checked
+/// before they reach the pool).
+#[derive(Debug, thiserror::Error)]
+#[error("update: {0}")]
+pub struct UpdateError(#[from] candle_core::Error);
 
 /// Every knob of the update, with its default. The paper leaves γ, the optimiser, the
 /// learning rate and the target network open (PAPER.md, "Left open").
@@ -133,10 +141,9 @@ pub struct QLearner {
 /// none, and two learners compare equal whatever their buffers hold).
 #[derive(Default)]
 struct Workspace {
-    online: Trace,
-    target: Trace,
+    online: SharedBuffers,
+    target: SharedBuffers,
     grad: Vec<f32>,
-    back: Buffers,
     /// TD errors δ = Q − y of the last batch: [sequence][step], 0 where no loss was taken.
     td: Vec<Vec<f32>>,
 }
@@ -234,21 +241,33 @@ impl QLearner {
 
     /// The loss of a batch; its gradient with respect to the online parameters is left in
     /// the workspace (`self.work.grad`).
-    fn loss_and_gradient(&mut self, batch: &[Sequence]) -> UpdateStats {
+    ///
+    /// A candle graph: the network op gives Q for every step of every sequence; Q(s_t, a_t)
+    /// is gathered and the loss L = Σ w·huber(Q(s_t, a_t) − y_t) / N over the N trained steps
+    /// differentiated by candle's autograd. The targets y are constants (no gradient flows
+    /// into the target network or through the bootstrap), computed from the two networks'
+    /// Q-values as eqs. (8)–(10) say.
+    fn loss_and_gradient(&mut self, batch: &[Sequence]) -> Result<UpdateStats, UpdateError> {
         let c = &self.config;
         let b_len = batch.len();
         let t_len = batch.iter().map(|s| s.actions.len()).max().unwrap_or(0);
         let a_len = self.layout.actions;
+        let nothing = UpdateStats {
+            loss: 0.0,
+            mean_q: 0.0,
+            grad_norm: 0.0,
+            trained_steps: 0,
+        };
+        let work = &mut self.work;
+        work.grad.clear();
+        work.grad.resize(self.layout.total, 0.0);
+        work.td.resize_with(b_len, Vec::new);
+        for (d, s) in work.td.iter_mut().zip(batch) {
+            d.clear();
+            d.resize(s.actions.len(), 0.0);
+        }
         if b_len == 0 || t_len == 0 {
-            let stats = UpdateStats {
-                loss: 0.0,
-                mean_q: 0.0,
-                grad_norm: 0.0,
-                trained_steps: 0,
-            };
-            self.work.grad.clear();
-            self.work.grad.resize(self.layout.total, 0.0);
-            return stats;
+            return Ok(nothing);
         }
         // Inputs s_0 … s_{T−1} and s_T (the last step's next state): Q at input t+1 is the
         // bootstrap value of step t, from the LSTM state the sequence itself built.
@@ -261,25 +280,31 @@ impl QLearner {
                 v
             })
             .collect();
-        let x = time_major(&inputs, t_len + 1);
-        let states: Vec<Vec<f32>> = batch.iter().map(|s| s.initial_state.clone()).collect();
-        let dims = (t_len + 1, b_len);
-        let work = &mut self.work;
-        work.td.resize_with(b_len, Vec::new);
-        for (d, s) in work.td.iter_mut().zip(batch) {
-            d.clear();
-            d.resize(s.actions.len(), 0.0);
-        }
+        let states: Vec<&[f32]> = batch.iter().map(|s| &s.initial_state[..]).collect();
         let layout = &self.layout;
-        layout.forward_into(&self.params, &x, dims, &states, &mut work.online);
-        layout.forward_into(&self.target, &x, dims, &states, &mut work.target);
-        let (online, target) = (&work.online, &work.target);
+        let (x, s0) = input_tensors(
+            layout,
+            time_major(&inputs, t_len + 1),
+            (t_len + 1, b_len),
+            &states,
+        )?;
+        let dev = Device::Cpu;
+        let theta = Var::from_slice(&self.params, layout.total, &dev)?;
+        let q_online = q_values(layout, &work.online, &x, theta.as_tensor(), &s0)?;
+        let target = Tensor::from_slice(&self.target, layout.total, &dev)?;
+        let q_target = q_values(layout, &work.target, &x, &target, &s0)?.detach();
+        let online = q_online.flatten_all()?.to_vec1::<f32>()?;
+        let targets = q_target.flatten_all()?.to_vec1::<f32>()?;
+        let at = |q: &'_ [f32], t: usize, b: usize| -> std::ops::Range<usize> {
+            let i = (t * b_len + b) * a_len;
+            debug_assert!(i + a_len <= q.len());
+            i..i + a_len
+        };
 
         let argmax =
             |q: &[f32]| (0..q.len()).fold(0, |best, a| if q[a] > q[best] { a } else { best });
-        let mut dq = vec![0.0f32; (t_len + 1) * b_len * a_len];
-        let (mut loss, mut sum_q, mut count) = (0.0f64, 0.0f64, 0usize);
-        let mut deltas = Vec::new();
+        let (mut index, mut ys, mut ws) = (Vec::new(), Vec::new(), Vec::new());
+        let mut sum_q = 0.0f64;
         for (b, s) in batch.iter().enumerate() {
             let len = s.actions.len();
             for t in 0..len {
@@ -302,9 +327,9 @@ impl QLearner {
                     }
                 }
                 let y = if bootstrap {
-                    let q_next = target.q(j, b);
+                    let q_next = &targets[at(&targets, j, b)];
                     let a_star = if c.double_dqn {
-                        argmax(online.q(j, b))
+                        argmax(&online[at(&online, j, b)])
                     } else {
                         argmax(q_next)
                     };
@@ -316,41 +341,48 @@ impl QLearner {
                 // Advantage learning: less for an action the target network ranks below its
                 // best at s_t.
                 let y = if c.advantage_alpha > 0.0 {
-                    let qt = target.q(t, b);
+                    let qt = &targets[at(&targets, t, b)];
                     y - c.advantage_alpha * (qt[argmax(qt)] - qt[a])
                 } else {
                     y
                 };
-                let q = online.q(t, b)[a];
-                let delta = q - y;
-                work.td[b][t] = delta;
-                let k = c.huber_kappa;
+                let i = at(&online, t, b).start + a;
+                work.td[b][t] = online[i] - y;
+                sum_q += online[i] as f64;
+                index.push(i as u32);
+                ys.push(y);
                 // The importance weight of prioritised replay scales the step's loss (1 when
                 // sampling is uniform).
-                let w = s.weight;
-                loss += w as f64
-                    * if delta.abs() <= k {
-                        0.5 * (delta * delta) as f64
-                    } else {
-                        (k * (delta.abs() - 0.5 * k)) as f64
-                    };
-                sum_q += q as f64;
-                count += 1;
-                deltas.push(((t * b_len + b) * a_len + a, w * delta.clamp(-k, k)));
+                ws.push(s.weight);
             }
         }
-        let n = count.max(1) as f32;
-        for (i, d) in deltas {
-            dq[i] += d / n;
+        let count = index.len();
+        if count == 0 {
+            return Ok(nothing);
         }
-        layout.backward_into(&self.params, online, &dq, &mut work.grad, &mut work.back);
+        let n = count as f64;
+        let index = Tensor::from_vec(index, count, &dev)?;
+        let y = Tensor::from_vec(ys, count, &dev)?;
+        let w = Tensor::from_vec(ws, count, &dev)?;
+        // Huber: ½δ² for |δ| ≤ κ, κ(|δ| − ½κ) beyond, as ½q² + κ(|δ| − q) with q = min(|δ|, κ);
+        // its derivative is clamp(δ, −κ, κ).
+        let k = c.huber_kappa as f64;
+        let delta = (q_online.flatten_all()?.index_select(&index, 0)? - y)?;
+        let abs = delta.abs()?;
+        let quad = abs.minimum(k)?;
+        let huber = ((quad.sqr()? * 0.5)? + ((abs - &quad)? * k)?)?;
+        let loss = ((huber * w)?.sum_all()? / n)?;
+        let grads = loss.backward()?;
+        if let Some(g) = grads.get(theta.as_tensor()) {
+            work.grad.copy_from_slice(&g.to_vec1::<f32>()?);
+        }
         let grad_norm = work.grad.iter().map(|g| (g * g) as f64).sum::<f64>().sqrt() as f32;
-        UpdateStats {
-            loss: (loss / count.max(1) as f64) as f32,
-            mean_q: (sum_q / count.max(1) as f64) as f32,
+        Ok(UpdateStats {
+            loss: loss.to_scalar::<f32>()?,
+            mean_q: (sum_q / n) as f32,
             grad_norm,
             trained_steps: count,
-        }
+        })
     }
 
     /// The TD errors δ = Q − y of the last update's batch, per sequence and step (0 where no
@@ -360,11 +392,11 @@ impl QLearner {
     }
 
     /// One update: loss, gradient, clipping, Adam, and the target network's period.
-    pub fn update(&mut self, batch: &[Sequence]) -> UpdateStats {
-        let stats = self.loss_and_gradient(batch);
+    pub fn update(&mut self, batch: &[Sequence]) -> Result<UpdateStats, UpdateError> {
+        let stats = self.loss_and_gradient(batch)?;
         let grad = &mut self.work.grad;
         if stats.trained_steps == 0 || !stats.grad_norm.is_finite() {
-            return stats;
+            return Ok(stats);
         }
         let c = &self.config;
         if stats.grad_norm > c.max_grad_norm {
@@ -384,6 +416,6 @@ impl QLearner {
         if self.updates.is_multiple_of(c.target_period.max(1)) {
             self.target.copy_from_slice(&self.params);
         }
-        stats
+        Ok(stats)
     }
 }

@@ -262,7 +262,7 @@ fn train_memory_task(memory: bool) -> f64 {
         let batch_size = if memory { 32 } else { 32 * task.len };
         for _ in 0..20 {
             let batch = pool.sample(&spec, batch_size, |n| rng.below(n));
-            learner.update(&batch);
+            learner.update(&batch).unwrap();
         }
         if round % 10 == 9 {
             best = best.max(greedy_success(
@@ -339,8 +339,8 @@ fn importance_weights_scale_the_loss_and_td_errors_are_reported() {
     let init = QNetwork::random(shape, 4).unwrap().to_flat();
     let mut a = QLearner::new(shape, init.clone(), UpdateConfig::default()).unwrap();
     let mut b = QLearner::new(shape, init, UpdateConfig::default()).unwrap();
-    let sa = a.update(&batch);
-    let sb = b.update(&halved);
+    let sa = a.update(&batch).unwrap();
+    let sb = b.update(&halved).unwrap();
     assert!(
         (sb.loss - 0.5 * sa.loss).abs() <= 1e-6 * sa.loss.abs().max(1e-6),
         "{sa:?} {sb:?}"
@@ -371,8 +371,8 @@ fn advantage_learning_widens_the_gap_below_the_greedy_action() {
         ..UpdateConfig::default()
     };
     let mut widened = QLearner::new(shape, init.clone(), al).unwrap();
-    plain.update(&batch);
-    widened.update(&batch);
+    plain.update(&batch).unwrap();
+    widened.update(&batch).unwrap();
     // δ = Q − y, so a lower target raises δ by α·gap ≥ 0; zero where a_t is the greedy one.
     let net = QNetwork::from_flat(shape, &init).unwrap();
     let (mut raised, mut unchanged) = (0, 0);
