@@ -60,8 +60,7 @@ pub fn run(
                     .collect(),
                 steps: s.to_vec(),
             };
-            pool
-                .insert(chunk)
+            pool.insert(chunk)
                 .map_err(|e| format!("benchmark episode refused: {e:?}"))?;
         }
     }

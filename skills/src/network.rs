@@ -221,7 +221,7 @@ impl QNetwork {
     /// All parameters in one vector, tensor after tensor in the order of the table above
     /// (lstm1 w_ih, w_hh, b_ih, b_hh; lstm2 likewise; head weight, bias), each row-major.
     pub fn to_flat(&self) -> Vec<f32> {
-        self.tensors()
+        self.named_tensors()
             .into_iter()
             .flat_map(|(_, _, d)| d.iter().copied())
             .collect()
@@ -231,8 +231,8 @@ impl QNetwork {
     /// be finite.
     pub fn from_flat(shape: NetworkShape, flat: &[f32]) -> Result<Self, NetworkError> {
         let mut net = Self::zeros(shape)?;
-        let names: Vec<String> = net.tensors().into_iter().map(|(n, _, _)| n).collect();
-        let total: usize = net.tensors().iter().map(|(_, _, d)| d.len()).sum();
+        let names: Vec<String> = net.named_tensors().into_iter().map(|(n, _, _)| n).collect();
+        let total: usize = net.named_tensors().iter().map(|(_, _, d)| d.len()).sum();
         if flat.len() != total {
             return Err(NetworkError::Shape(format!(
                 "{} parameters given, the shape has {total}",
@@ -254,7 +254,8 @@ impl QNetwork {
         Ok(net)
     }
 
-    fn tensors(&self) -> Vec<(String, Vec<usize>, &[f32])> {
+    /// Every parameter tensor in flat order: its PyTorch name, shape and values.
+    pub fn named_tensors(&self) -> Vec<(String, Vec<usize>, &[f32])> {
         let mut out = Vec::new();
         for (name, l) in [("lstm1", &self.l1), ("lstm2", &self.l2)] {
             let (n, m) = (l.hidden, l.inputs);
@@ -271,7 +272,7 @@ impl QNetwork {
 
     /// The checkpoint: safetensors, f32 little-endian, PyTorch names.
     pub fn to_safetensors(&self) -> Result<Vec<u8>, NetworkError> {
-        let tensors = self.tensors();
+        let tensors = self.named_tensors();
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
             .into_iter()
             .map(|(n, s, d)| (n, s, d.iter().flat_map(|v| v.to_le_bytes()).collect()))
@@ -293,8 +294,11 @@ impl QNetwork {
         let st =
             SafeTensors::deserialize(bytes).map_err(|e| NetworkError::Format(e.to_string()))?;
         let mut net = Self::zeros(shape)?;
-        let wanted: Vec<(String, Vec<usize>)> =
-            net.tensors().into_iter().map(|(n, s, _)| (n, s)).collect();
+        let wanted: Vec<(String, Vec<usize>)> = net
+            .named_tensors()
+            .into_iter()
+            .map(|(n, s, _)| (n, s))
+            .collect();
         for (name, dims) in wanted {
             let view = st.tensor(&name).map_err(|e| NetworkError::Tensor {
                 name: name.clone(),
