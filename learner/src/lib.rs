@@ -3,8 +3,9 @@
 //!
 //! Built so far: [`replay`], the pool of whole episodes assembled from the actors' experience
 //! chunks, its R2D2 sequence sampling, and Reverb's samples-per-insert rate limiter;
-//! [`recurrent`], the training network's fused forward and backward passes; [`update`], the
-//! double-DQN update with a target network, n-step returns, Huber loss, clipping and Adam.
+//! [`recurrent`], the training network's fused forward and backward passes, which [`qnet`]
+//! makes a candle op; [`update`], the double-DQN update as a candle graph with a target
+//! network, n-step returns, Huber loss, clipping and Adam.
 //! The Zenoh service, checkpoints and `tenon learner` are the rest of the learner's issue.
 //!
 //! ```

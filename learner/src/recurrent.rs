@@ -2,10 +2,11 @@
 //! (`skills::network`, same flat parameter order, PyTorch names in the checkpoint), with its
 //! forward and backward passes over whole batches of sequences written as fused loops.
 //!
-//! Why not a framework's LSTM: at this size (7 → 20 → 15 → 5, batch 64 × 40 steps) every
-//! framework op is overhead (candle issues #2913, #1241, #2877; STACK.md measured candle's stock
-//! LSTM several times slower than PyTorch here). One time step of one layer for the whole batch
-//! is here one pass of `axpy` loops over contiguous rows, which the compiler vectorises.
+//! These are the kernels behind the candle op of [`qnet`](crate::qnet): at this size
+//! (7 → 20 → 15 → 5, batch 64 × 40 steps) every framework op is overhead (candle issues #2913,
+//! #1241, #2877; STACK.md measured candle's stock LSTM several times slower than PyTorch here),
+//! so the whole two-layer network over a whole batch of sequences is one op, forward and
+//! backward, built from one register-tiled product kernel.
 //!
 //! Backpropagation through time for one LSTM layer (Werbos 1990), per step t going backward,
 //! with dh = ∂L/∂h_t (from above and from step t+1) and dc from step t+1:
