@@ -112,7 +112,13 @@ pub struct SimConfig {
     pub contact_frequency_hz: f64,
     /// Damping ratio of the contact constraints.
     pub contact_damping_ratio: f64,
-    /// Contact prediction distance, µm.
+    /// Contact prediction distance, µm: rapier turns a contact point into a solver
+    /// constraint (a speculative one while apart) only when its separation, or the separation
+    /// its current velocity predicts for the end of the step, is below this. It must cover
+    /// what a point of the peg can close in one 2 ms step: a tilted peg swinging on the mouth
+    /// edge closed 82 µm in one, and at 1 µm a 10 µm oversize peg, pressed with 60 N after a
+    /// few pushes and rotations, passed the mouth edge before any contact acted and sank 6 mm
+    /// into the bore (`tests/cell_physics.rs`). 100 µm: the flange's largest travel per cycle.
     pub prediction_um: f64,
     /// Penetration the solver leaves uncorrected, µm.
     pub allowed_error_um: f64,
@@ -158,7 +164,7 @@ impl Default for SimConfig {
             substeps: 8,
             contact_frequency_hz: 5000.0,
             contact_damping_ratio: 1.0,
-            prediction_um: 1.0,
+            prediction_um: 100.0,
             allowed_error_um: 0.05,
         }
     }

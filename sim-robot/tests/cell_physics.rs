@@ -78,34 +78,55 @@ fn aligned_s1_and_s2_insert_19mm_within_paper_time_and_wall_penetration_stays_su
 
 #[test]
 fn peg_10um_oversize_never_enters_whatever_is_commanded() {
-    let mut r = SimRobot::new(exact()).expect("cell");
-    r.reset(&explicit(35.010e-3, [0.0, 0.0, 0.1e-3]))
-        .expect("reset");
-    let commands = [
-        PRESS,
-        Command::new([0.0, 0.0, -60.0], [0.0, 0.0]),
-        Command::new([20.0, 0.0, -20.0], [0.0, 0.0]),
-        Command::new([-20.0, 0.0, -20.0], [0.0, 0.0]),
-        Command::new([0.0, 20.0, -20.0], [0.0, 0.0]),
-        Command::new([0.0, 0.0, -20.0], [0.0035, 0.0]),
-        Command::new([0.0, 0.0, -20.0], [0.0, -0.0035]),
-    ];
-    let r_peg = r.geometry().peg_radius;
-    let mut lowest = f64::INFINITY;
-    for k in 0..70 {
-        let c = commands[k % commands.len()];
-        r.send(&c).expect("command");
-        for _ in 0..SAMPLES_PER_STEP {
-            r.run_cycles(1).expect("cycle");
-            lowest = lowest.min(rim_top(&r.true_state(), r_peg));
+    // At the default lateral gain and at the training cell's (`tenon train`: 1.25e-4 (m/s)/N):
+    // at the latter, with rapier's solver contacts cut at 1 µm of predicted separation, the
+    // 60 N press after a few lateral pushes and rotations drove the tilted peg's rim past the
+    // mouth edge before any contact acted, and it sank 6 mm into the bore.
+    for gain in [SimConfig::default().lateral_admittance_m_s_n, 1.25e-4] {
+        let mut r = SimRobot::new(SimConfig {
+            lateral_admittance_m_s_n: gain,
+            ..exact()
+        })
+        .expect("cell");
+        r.reset(&explicit(35.010e-3, [0.0, 0.0, 0.1e-3]))
+            .expect("reset");
+        let commands = [
+            PRESS,
+            Command::new([0.0, 0.0, -60.0], [0.0, 0.0]),
+            Command::new([20.0, 0.0, -20.0], [0.0, 0.0]),
+            Command::new([-20.0, 0.0, -20.0], [0.0, 0.0]),
+            Command::new([0.0, 20.0, -20.0], [0.0, 0.0]),
+            Command::new([0.0, 0.0, -20.0], [0.0035, 0.0]),
+            Command::new([0.0, 0.0, -20.0], [0.0, -0.0035]),
+        ];
+        let r_peg = r.geometry().peg_radius;
+        let (mut lowest, mut worst, mut tilt) = (f64::INFINITY, 0.0f64, 0.0f64);
+        for k in 0..70 {
+            let c = commands[k % commands.len()];
+            r.send(&c).expect("command");
+            for _ in 0..SAMPLES_PER_STEP {
+                r.run_cycles(1).expect("cycle");
+                let st = r.true_state();
+                lowest = lowest.min(rim_top(&st, r_peg));
+                worst = worst.max(st.max_penetration);
+                let a = st.axis_in_plate;
+                tilt = tilt.max((a.x * a.x + a.y * a.y).sqrt().asin());
+            }
         }
+        println!(
+            "gain {gain:e}: tilt up to {:.2}°, highest rim point at least {lowest:.3e} m above \
+             the mouth, deepest penetration {worst:.3e} m",
+            tilt.to_degrees()
+        );
+        // A peg that entered has its whole bottom rim below the mouth; tilting on the mouth
+        // dips one side of the rim but lifts the other.
+        assert!(
+            lowest > -1e-6,
+            "gain {gain:e}: oversize peg's rim went {lowest:.3e} m below the mouth"
+        );
+        // The commands did tilt the peg on the mouth (the case that failed).
+        assert!(tilt > 0.5f64.to_radians(), "gain {gain:e}: tilt {tilt:e}");
     }
-    // A peg that entered has its whole bottom rim below the mouth; tilting on the mouth dips
-    // one side of the rim but lifts the other.
-    assert!(
-        lowest > -1e-6,
-        "oversize peg's rim went {lowest:.3e} m below the mouth"
-    );
 }
 
 #[test]
