@@ -63,10 +63,10 @@ pub struct SkillParams {
 }
 
 impl Default for SkillParams {
-    /// Rd = 0.02°, moments about the sensor's origin.
+    /// Rd = 0.1° (`skills::SkillSpec::rotation_rad`), moments about the sensor's origin.
     fn default() -> Self {
         Self {
-            rotation_step_rad: 0.02f64.to_radians(),
+            rotation_step_rad: 0.1f64.to_radians(),
             moment_reference_m: 0.0,
         }
     }

@@ -78,8 +78,9 @@ enum Command {
         #[arg(long, value_delimiter = ',')]
         stages: Vec<String>,
         /// Rotation step Rd of the insertion's rotating actions, degrees (the paper leaves it
-        /// open; larger steps jam the peg while exploring: see `skills::SkillSpec`).
-        #[arg(long, default_value_t = 0.02)]
+        /// open; the 1.6° case needs the peg turned to the plate's tilt, and much smaller steps
+        /// cannot do it within kmax: see `skills::SkillSpec`).
+        #[arg(long, default_value_t = 0.1)]
         rotation_step_deg: f64,
         /// Discount γ of the TD target (eq. 4; the paper leaves it open) [default:
         /// presets/train.toml's, 0.95].

@@ -456,14 +456,19 @@ impl SimRobot {
         }
         self.flange_set.translation += delta;
 
-        // Protective limit, as a robot controller's load supervision: no rotation step is
-        // applied while the measured moment is at the sensor's rated range.
+        // Protective limit, as a robot controller's load supervision: while the measured
+        // moment is at the sensor's rated range, no rotation step is applied that would load
+        // the wrist further. A step that unloads it goes on: a rotation by Δθ turns the stiff
+        // wrist spring's moment by about K·Δθ, so it unloads when Δθ · M < 0 (M the moment
+        // the robot exerts, in the world frame). Blocking every rotation instead left a peg
+        // rotated against the bore wall stuck at 4 N·m for the rest of the episode.
         let moment = Vector::from(measured.moment_nm);
         let overloaded = moment.abs().max_element() >= c.moment_range_nm * 0.95;
-        if self.rotation_cycles_left > 0 && !overloaded {
+        let [rx, ry] = self.active.rotation_rad;
+        let unloads = (self.flange_set.rotation * moment).dot(Vector::new(rx, ry, 0.0)) < 0.0;
+        if self.rotation_cycles_left > 0 && (!overloaded || unloads) {
             self.rotation_cycles_left -= 1;
             let n = SAMPLES_PER_STEP as f64;
-            let [rx, ry] = self.active.rotation_rad;
             if rx != 0.0 || ry != 0.0 {
                 let step = Rotation::from_rotation_x(rx / n) * Rotation::from_rotation_y(ry / n);
                 let tcp = self.flange_set.transform_point(self.tip_offset());

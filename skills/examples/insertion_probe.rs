@@ -1,20 +1,27 @@
 //! Insertion from the simulator's placement just inside the mouth (a study): scripted
-//! "push straight down" and the same with a share ε of random actions, per Table II case.
-//! `cargo run --release -p skills --example insertion_probe -- [epsilon] [rotation_step_deg] [episodes]`
+//! "push straight down" (or comply with the moment) and the same with a share ε of random
+//! actions, per Table II case.
+//! `cargo run --release -p skills --example insertion_probe -- [epsilon] [rotation_step_deg] [episodes] [moment_threshold]`
+//! (with a threshold: `baseline::ComplyWithMoment` instead of pushing)
 use protocol::rng::SplitMix64;
 use protocol::{PegPreset, Scenario};
 use sim_robot::{SimConfig, SimRobot};
+use skills::baseline::ComplyWithMoment;
 use skills::{EpisodeOutcome, Observation, Policy, SkillSpec, run_episode};
 
 struct PushDown {
     epsilon: f64,
     rng: SplitMix64,
+    /// Comply with the moment above this threshold instead of pushing.
+    follow: Option<f32>,
 }
 
 impl Policy for PushDown {
-    fn act(&mut self, _: &Observation) -> usize {
+    fn act(&mut self, o: &Observation) -> usize {
         if self.rng.uniform() < self.epsilon {
             self.rng.below(5)
+        } else if let Some(threshold) = self.follow {
+            ComplyWithMoment { threshold }.act(o)
         } else {
             0
         }
@@ -31,6 +38,7 @@ fn main() {
     let epsilon = arg(1, 0.0);
     let rd_deg = arg(2, 0.2);
     let episodes = arg(3, 12.0) as u64;
+    let follow = std::env::args().nth(4).map(|_| arg(4, 0.2) as f32);
     let cfg = SimConfig {
         lateral_admittance_m_s_n: 1.25e-4,
         ..SimConfig::default()
@@ -51,8 +59,29 @@ fn main() {
             let mut p = PushDown {
                 epsilon,
                 rng: SplitMix64::new(e, 9),
+                follow,
             };
             let rec = run_episode(&mut r, &spec, &mut p, &sc).expect("episode");
+            if std::env::var("TRACE").is_ok() && tilt_deg > 0.0 {
+                let z = rec
+                    .final_samples
+                    .last()
+                    .map(|s| s.tip_position_m[2])
+                    .unwrap_or(0.0);
+                println!(
+                    "episode {e} axis {:.0}°: {:?}, tip z {:.2} mm",
+                    axis.to_degrees(),
+                    rec.outcome,
+                    z * 1e3
+                );
+                for (k, st) in rec.steps.iter().enumerate().step_by(10) {
+                    let o = st.observation;
+                    println!(
+                        "  k {k:3} a {} Fz {:+.2} Mx {:+.3} My {:+.3}",
+                        st.action, o[2], o[3], o[4]
+                    );
+                }
+            }
             if rec.outcome == EpisodeOutcome::Success {
                 ok += 1;
                 steps += rec.steps.len();

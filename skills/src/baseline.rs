@@ -1,4 +1,5 @@
-//! A scripted search policy for comparison and studies: follow the moment.
+//! Scripted policies for comparison and studies: the search follows the moment, the insertion
+//! complies with it.
 //!
 //! Pressed off-centre, the peg rests on the side of the plate away from the hole, so the moment
 //! the robot exerts about its sensor is offset × (−Fz ẑ) and z × M points at the hole
@@ -46,6 +47,32 @@ impl Policy for FollowTipMoment {
     }
 }
 
+/// Insertion by compliance (the remote-centre-compliance idea, Whitney 1982, as a policy):
+/// while the moment about the tip exceeds `threshold` (in the state's scaled units, M / 0.2
+/// N·m), rotate about the axis of its larger component so as to unload it (−Rd where M > 0);
+/// otherwise push straight down. In two-point contact the wall's couple on the tilted peg
+/// turns it toward the bore's axis, so unloading the moment aligns the peg. Actions of
+/// eq. (2): 0 push, 1 +Rdx, 2 −Rdx, 3 +Rdy, 4 −Rdy. No memory, no position.
+#[derive(Clone, Copy, Debug)]
+pub struct ComplyWithMoment {
+    pub threshold: f32,
+}
+
+impl Policy for ComplyWithMoment {
+    fn act(&mut self, o: &Observation) -> usize {
+        let (mx, my) = (o[3], o[4]);
+        if mx.abs().max(my.abs()) < self.threshold {
+            0
+        } else if mx.abs() >= my.abs() {
+            if mx > 0.0 { 2 } else { 1 }
+        } else if my > 0.0 {
+            4
+        } else {
+            3
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -57,5 +84,15 @@ mod tests {
         assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0]), 1);
         // Hole at +y: offset −y gives Mx > 0.
         assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.5, 0.1, 0.0, 0.0]), 2);
+    }
+
+    #[test]
+    fn complies_with_the_larger_moment_and_pushes_when_unloaded() {
+        let mut p = ComplyWithMoment { threshold: 0.2 };
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.1, -0.1, 0.0, 0.0]), 0);
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, 3.0, -1.0, 0.0, 0.0]), 2);
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, -3.0, 1.0, 0.0, 0.0]), 1);
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.5, 2.0, 0.0, 0.0]), 4);
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.5, -2.0, 0.0, 0.0]), 3);
     }
 }

@@ -23,11 +23,12 @@ pub struct SkillSpec {
     /// Desired force magnitude Fd of every action, N (20 in the paper: Fig. 8 study).
     pub force_n: f64,
     /// Rotation step Rd of the insertion's rotating actions, radians. Left open by the paper;
-    /// 0.02° (80 steps for a 1.6° misalignment) because exploring rotations must not jam the
-    /// peg: pushing straight down with 10 % random actions inserts 7 of 8 flat S1 pegs at
-    /// 0.02°, 3 of 8 at 0.05°, 1 of 8 at 0.2°, and `tenon train --stages insertion` learns
-    /// the flat cases to 100 % at 0.02° and none at 0.05° or 0.2°
-    /// (`cargo run --release -p skills --example insertion_probe -- 0.1 0.02`).
+    /// 0.1°. The 1.6° case needs the peg turned to the plate's tilt: complying with the
+    /// moment (`baseline::ComplyWithMoment`) inserts 12 of 12 tilted S2 pegs at 0.1° and 0.2°
+    /// (161 and 109 steps), 10 of 12 at 0.05° (267 steps) and none at 0.02°; with only random
+    /// actions 10 of 12 tilted and 12 of 12 flat insert at 0.1°, 10 and 10 at 0.2°, 0 and 12
+    /// at 0.05° (`cargo run --release -p skills --example insertion_probe -- 1 0.1 12`).
+    /// `tenon train --stages insertion` reached 96 % greedy at episode 180 at 0.1°.
     pub rotation_rad: f64,
     /// Most steps in an episode: kmax (100 for search, 300 for insertion).
     pub k_max: usize,
@@ -75,7 +76,7 @@ impl SkillSpec {
         Self {
             skill: Skill::Insertion,
             force_n: 20.0,
-            rotation_rad: 0.02f64.to_radians(),
+            rotation_rad: 0.1f64.to_radians(),
             k_max: 300,
             d0_m: 0.0,
             grid_m: 3e-3,

@@ -146,3 +146,42 @@ fn insertion_continues_where_the_search_left_the_peg() {
     // 19 mm more than where the search left it.
     assert!(-r.true_state().tip_in_plate.z >= depth_after_search + 19e-3 - 1e-4);
 }
+
+/// Table II's third case (20 µm clearance, plate at 1.6°) needs the peg turned to the plate's
+/// tilt. Complying with the moment does it from the insertion start, whatever the tilt's axis:
+/// so the cell's rotation steps, moment signal and load supervision admit the strategy the
+/// learned insertion has to find. (The controller used to block every rotation while the
+/// moment was at the sensor's rating, unloading ones included; then 1 of these 6 inserted,
+/// the others stuck at 4 N·m.)
+#[test]
+fn complying_with_the_moment_inserts_into_the_tilted_plate() {
+    use skills::baseline::ComplyWithMoment;
+    let cfg = SimConfig {
+        lateral_admittance_m_s_n: 1.25e-4,
+        ..SimConfig::default()
+    };
+    let mut spec = SkillSpec::insertion();
+    spec.moment_reference_m = cfg.sensor_height_mm * 1e-3;
+    spec.rotation_rad = 0.1f64.to_radians();
+    let mut r = SimRobot::new(cfg).expect("cell");
+    let mut inserted = 0;
+    let n = 6;
+    for e in 0..n {
+        let axis = e as f64 * std::f64::consts::TAU / n as f64 + 0.3;
+        let sc = Scenario::insertion(PegPreset::S2, 1.6f64.to_radians(), axis, 40 + e);
+        let rec = run_episode(&mut r, &spec, &mut ComplyWithMoment { threshold: 0.2 }, &sc)
+            .expect("episode");
+        if rec.outcome == EpisodeOutcome::Success {
+            inserted += 1;
+        }
+        // Pushing straight down jams at two-point contact: the rotation is what inserts.
+        let mut push = Fixed(0);
+        let jam = run_episode(&mut r, &spec, &mut push, &sc).expect("episode");
+        assert_ne!(
+            jam.outcome,
+            EpisodeOutcome::Success,
+            "axis {axis}: pushing inserted"
+        );
+    }
+    assert_eq!(inserted, n, "complying inserted {inserted} of {n}");
+}
