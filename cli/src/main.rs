@@ -100,8 +100,8 @@ enum Command {
         /// Learner preset in TOML: any of gamma, learning_rate, n_step, target_period,
         /// double_dqn, huber_kappa, max_grad_norm, batch, updates_per_episode, publish_every,
         /// replay_capacity_steps, min_episodes, sequence_length (0: whole episodes), burn_in,
-        /// start_state ("zero" or "stored"), advantage_alpha, priority_exponent,
-        /// importance_exponent, priority_eta, symmetry_augmentation; over the embedded
+        /// start_state ("zero" or "stored"), advantage_alpha, weight_averaging,
+        /// priority_exponent, importance_exponent, priority_eta, symmetry_augmentation; over the embedded
         /// defaults (presets/train.toml, themselves over the paper's); the flags above
         /// override it.
         #[arg(long)]

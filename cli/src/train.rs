@@ -719,7 +719,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             net.to_safetensors()?,
         )?;
         if stage.spec.skill == Skill::Search {
-            search_weights = Some(svc.learner().params.clone());
+            search_weights = Some(svc.learner().acting_params().to_vec());
         }
         let by_case = last.case_rates();
         let cases: Vec<String> = by_case

@@ -49,6 +49,8 @@ pub struct LearnerFile {
     pub max_grad_norm: Option<f32>,
     /// Advantage learning's α (0: plain Q-learning).
     pub advantage_alpha: Option<f32>,
+    /// Polyak averaging τ of the acting weights (0: act on the last update's weights).
+    pub weight_averaging: Option<f32>,
     /// Sequences per minibatch (P_batch).
     pub batch: Option<usize>,
     /// Updates allowed per inserted episode (samples per insert).
@@ -95,6 +97,7 @@ impl LearnerFile {
             huber_kappa,
             max_grad_norm,
             advantage_alpha,
+            weight_averaging,
             batch,
             updates_per_episode,
             publish_every,
@@ -131,6 +134,7 @@ impl LearnerFile {
         set!(huber_kappa => u.huber_kappa);
         set!(max_grad_norm => u.max_grad_norm);
         set!(advantage_alpha => u.advantage_alpha);
+        set!(weight_averaging => u.weight_averaging);
         set!(batch => cfg.batch);
         set!(updates_per_episode => cfg.updates_per_episode);
         set!(publish_every => cfg.publish_every);
@@ -185,6 +189,7 @@ mod tests {
             huber_kappa: Some(2.0),
             max_grad_norm: Some(5.0),
             advantage_alpha: Some(0.9),
+            weight_averaging: Some(0.99),
             batch: Some(32),
             updates_per_episode: Some(2.5),
             publish_every: Some(4),
@@ -211,7 +216,7 @@ mod tests {
             (u.double_dqn, u.huber_kappa, u.max_grad_norm),
             (false, 2.0, 5.0)
         );
-        assert_eq!(u.advantage_alpha, 0.9);
+        assert_eq!((u.advantage_alpha, u.weight_averaging), (0.9, 0.99));
         assert_eq!(
             (c.batch, c.updates_per_episode, c.publish_every),
             (32, 2.5, 4)
@@ -276,6 +281,10 @@ mod tests {
                 ..Default::default()
             },
             LearnerFile {
+                weight_averaging: Some(1.0),
+                ..Default::default()
+            },
+            LearnerFile {
                 importance_exponent: Some(2.0),
                 ..Default::default()
             },
@@ -292,6 +301,7 @@ mod tests {
             "advantage_alpha",
             "symmetry_augmentation",
             "priority_exponent",
+            "weight_averaging",
             "importance_exponent",
         ];
         for (f, name) in cases.iter().zip(names) {

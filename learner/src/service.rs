@@ -495,11 +495,11 @@ impl LearnerService {
         self.version
     }
 
-    /// The current weights as the acting network.
+    /// The current acting weights (Polyak-averaged with `weight_averaging`) as a network.
     pub fn network(&self) -> Result<QNetwork, ServiceError> {
         Ok(QNetwork::from_flat(
             self.config.shape,
-            &self.learner.params,
+            self.learner.acting_params(),
         )?)
     }
 

@@ -41,6 +41,10 @@ pub struct UpdateConfig {
     /// gap"): the target becomes y − α·(max_b Q̂(s, b) − Q̂(s, a)) with Q̂ the target network,
     /// which widens the gap between the greedy action and the others. 0: plain Q-learning.
     pub advantage_alpha: f32,
+    /// Polyak averaging of the acting weights (Polyak & Juditsky 1992): after each update
+    /// θ̄ ← τ·θ̄ + (1 − τ)·θ, and the actors (and the stage's saved skill) act on θ̄ rather
+    /// than on the last update's θ; training is unchanged. 0: act on θ.
+    pub weight_averaging: f32,
 }
 
 impl Default for UpdateConfig {
@@ -57,6 +61,7 @@ impl Default for UpdateConfig {
             huber_kappa: 1.0,
             max_grad_norm: 10.0,
             advantage_alpha: 0.0,
+            weight_averaging: 0.0,
         }
     }
 }
@@ -76,6 +81,12 @@ impl UpdateConfig {
             return Err(format!(
                 "advantage_alpha {}: must lie in [0, 1)",
                 self.advantage_alpha
+            ));
+        }
+        if !(self.weight_averaging.is_finite() && (0.0..1.0).contains(&self.weight_averaging)) {
+            return Err(format!(
+                "weight_averaging {}: must lie in [0, 1)",
+                self.weight_averaging
             ));
         }
         unit("adam_beta1", self.adam_beta1)?;
@@ -118,6 +129,8 @@ pub struct UpdateStats {
 pub struct LearnerParts {
     pub params: Vec<f32>,
     pub target: Vec<f32>,
+    /// The Polyak-averaged acting weights θ̄ (a copy of `params` while averaging is off).
+    pub averaged: Vec<f32>,
     pub adam_m: Vec<f32>,
     pub adam_v: Vec<f32>,
     pub updates: u64,
@@ -131,6 +144,7 @@ pub struct QLearner {
     shape: NetworkShape,
     pub params: Vec<f32>,
     pub target: Vec<f32>,
+    averaged: Vec<f32>,
     adam_m: Vec<f32>,
     adam_v: Vec<f32>,
     pub updates: u64,
@@ -178,6 +192,7 @@ impl QLearner {
             layout,
             shape,
             target: params.clone(),
+            averaged: params.clone(),
             adam_m: vec![0.0; params.len()],
             adam_v: vec![0.0; params.len()],
             params,
@@ -202,6 +217,7 @@ impl QLearner {
         let fits = |v: &[f32]| v.len() == layout.total && v.iter().all(|x| x.is_finite());
         if !(fits(&parts.params)
             && fits(&parts.target)
+            && fits(&parts.averaged)
             && fits(&parts.adam_m)
             && fits(&parts.adam_v))
         {
@@ -213,6 +229,7 @@ impl QLearner {
             shape,
             params: parts.params,
             target: parts.target,
+            averaged: parts.averaged,
             adam_m: parts.adam_m,
             adam_v: parts.adam_v,
             updates: parts.updates,
@@ -225,9 +242,19 @@ impl QLearner {
         LearnerParts {
             params: self.params.clone(),
             target: self.target.clone(),
+            averaged: self.averaged.clone(),
             adam_m: self.adam_m.clone(),
             adam_v: self.adam_v.clone(),
             updates: self.updates,
+        }
+    }
+
+    /// The weights to act on: θ̄ with `weight_averaging`, else the online weights θ.
+    pub fn acting_params(&self) -> &[f32] {
+        if self.config.weight_averaging > 0.0 {
+            &self.averaged
+        } else {
+            &self.params
         }
     }
 
@@ -412,6 +439,14 @@ impl QLearner {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
             *p -= lr * *m / (v.sqrt() + c.adam_epsilon);
+        }
+        let tau = c.weight_averaging;
+        if tau > 0.0 {
+            for (a, p) in self.averaged.iter_mut().zip(&self.params) {
+                *a = tau * *a + (1.0 - tau) * p;
+            }
+        } else {
+            self.averaged.copy_from_slice(&self.params);
         }
         if self.updates.is_multiple_of(c.target_period.max(1)) {
             self.target.copy_from_slice(&self.params);

@@ -404,3 +404,34 @@ fn advantage_learning_widens_the_gap_below_the_greedy_action() {
     }
     assert!(raised > 0 && unchanged > 0, "{raised} {unchanged}");
 }
+
+/// Polyak averaging changes what the actors act on, not what is trained: θ̄ follows
+/// θ̄ ← τ·θ̄ + (1 − τ)·θ after every update, θ is the same as without it, and θ̄ survives a
+/// checkpoint.
+#[test]
+fn polyak_averaged_acting_weights_follow_the_recursion() {
+    let shape = NetworkShape::paper(Skill::Search);
+    let batch = random_batch(31, 12, 0.7, 8);
+    let init = QNetwork::random(shape, 6).unwrap().to_flat();
+    let tau = 0.9f32;
+    let averaging = UpdateConfig {
+        weight_averaging: tau,
+        ..UpdateConfig::default()
+    };
+    let mut a = QLearner::new(shape, init.clone(), averaging).unwrap();
+    let mut plain = QLearner::new(shape, init.clone(), UpdateConfig::default()).unwrap();
+    let mut want = init.clone();
+    for _ in 0..5 {
+        a.update(&batch).unwrap();
+        plain.update(&batch).unwrap();
+        for (w, p) in want.iter_mut().zip(&a.params) {
+            *w = tau * *w + (1.0 - tau) * p;
+        }
+    }
+    assert_eq!(a.params, plain.params);
+    assert_eq!(a.acting_params(), &want[..]);
+    assert_ne!(a.acting_params(), &a.params[..]);
+    assert_eq!(plain.acting_params(), &plain.params[..]);
+    let back = QLearner::from_parts(shape, a.config.clone(), a.to_parts()).unwrap();
+    assert_eq!(back.acting_params(), a.acting_params());
+}
