@@ -251,9 +251,12 @@ pub fn run_actor<R: Robot + ?Sized>(
         let Some((version, _, net)) = follow.weights.clone() else {
             continue;
         };
-        if config.lockstep
-            && (control.episodes < report.episodes || version < control.weight_version)
-        {
+        let held = if config.lockstep {
+            control.episodes < report.episodes || version < control.weight_version
+        } else {
+            control.episodes >= control.episodes_allowed
+        };
+        if held {
             std::thread::sleep(Duration::from_micros(200));
             continue;
         }

@@ -177,6 +177,53 @@ fn several_actors_train_one_learner() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// Several actors cannot run ahead of the learner (the insert side of the samples-per-insert
+/// limit): an actor starts an episode only while the episodes finished are fewer than
+/// E_threshold, or than the updates done allow plus one per actor. So by the time the n-th
+/// episode is in, at least upe·(n − E_threshold − actors) updates are done, however slow the
+/// learner (here 40 updates of 64 sequences per episode, slower than three actors' search).
+#[test]
+fn several_actors_wait_for_the_updates_their_episodes_allow() {
+    let out = std::env::temp_dir().join(format!("tenon-train-limit-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let status = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["train", "--actors", "3", "--stages", "search-1mm"])
+        .args([
+            "--episodes",
+            "24",
+            "--eval-every",
+            "100",
+            "--eval-episodes",
+            "1",
+        ])
+        .args(["--updates-per-episode", "40", "--seed", "5"])
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .expect("run tenon");
+    assert!(status.success());
+    let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    let mut worst = i64::MAX;
+    for l in metrics.lines() {
+        let l: serde_json::Value = serde_json::from_str(l).unwrap();
+        if l["kind"] != "train" {
+            continue;
+        }
+        let (n, updates) = (
+            l["episode"].as_i64().unwrap(),
+            l["updates"].as_i64().unwrap(),
+        );
+        let floor = 40 * (n - 10 - 3).max(0);
+        worst = worst.min(updates - floor);
+        assert!(
+            updates >= floor,
+            "episode {n} arrived after only {updates} updates (at least {floor})"
+        );
+    }
+    assert!(worst < i64::MAX, "no training episodes logged");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 /// The preset `presets/<name>`, parsed.
 fn preset(name: &str) -> learner::config::LearnerFile {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))

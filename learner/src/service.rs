@@ -542,8 +542,24 @@ impl LearnerService {
             epsilon: self.config.schedule.epsilon(episodes) as f32,
             episodes,
             weight_version: self.version,
+            episodes_allowed: self.episodes_allowed(),
             stop: self.stopping,
         }
+    }
+
+    /// Episodes the actors together may have finished before one starts another: E_threshold
+    /// to fill the pool, then one more per actor in view than the updates done so far have
+    /// used (samples per insert), so acting overlaps learning by at most an episode per actor
+    /// and the number of updates behind each episode does not depend on how many actors run
+    /// or how fast. Unlimited when no updates are asked for.
+    fn episodes_allowed(&self) -> u64 {
+        let spi = self.config.updates_per_episode;
+        if spi <= 0.0 {
+            return u64::MAX;
+        }
+        let caught_up = (self.limiter.total_sampled() / spi).floor() as u64;
+        let actors = self.actors.len().max(1) as u64;
+        (caught_up + actors).max(self.config.replay.min_episodes as u64)
     }
 
     fn publish_control(&mut self, force: bool) -> Result<(), ServiceError> {

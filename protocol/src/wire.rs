@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Version of every message's layout; a receiver rejects any other.
-pub const SCHEMA_VERSION: u16 = 1;
+pub const SCHEMA_VERSION: u16 = 2;
 /// Length of a state vector on the wire: [Fx, Fy, Fz, Mx, My, P̃x, P̃y] (eq. 1 / eq. 11).
 pub const OBSERVATION_DIM: usize = 7;
 /// Most steps in one experience chunk.
@@ -286,6 +286,11 @@ pub struct Control {
     pub episodes: u64,
     /// The newest weights' version when this was sent: in lockstep, an actor waits for them.
     pub weight_version: u64,
+    /// The insert side of the samples-per-insert limit (Reverb's rate limiter blocks writers
+    /// as well as readers): an actor starts an episode only while `episodes` is below this,
+    /// so actors cannot run ahead of the updates their experience allows. `u64::MAX`: no
+    /// limit.
+    pub episodes_allowed: u64,
     pub stop: bool,
 }
 

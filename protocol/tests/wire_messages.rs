@@ -33,6 +33,7 @@ fn control(epsilon: f32) -> Control {
         epsilon,
         episodes: 10,
         weight_version: 3,
+        episodes_allowed: 12,
         stop: false,
     }
 }
