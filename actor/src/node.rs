@@ -218,11 +218,17 @@ pub fn run_actor<R: Robot + ?Sized>(
     let mut report = ActorReport::default();
     let mut episode_id = first_episode_id();
     let mut policy: Option<EpsilonGreedy> = None;
+    // (the control's episode count, this actor's episodes when that count was first seen): the
+    // episodes this actor finished since are not in the count yet, as far as it knows.
+    let mut counted = (u64::MAX, 0u64);
     loop {
         follow.drain(&control_sub, &weights_sub);
         let Some(control) = follow.control.clone() else {
             break;
         };
+        if control.episodes != counted.0 {
+            counted = (control.episodes, report.episodes);
+        }
         if control.stop || stop.load(Ordering::Relaxed) {
             break;
         }
@@ -254,7 +260,8 @@ pub fn run_actor<R: Robot + ?Sized>(
         let held = if config.lockstep {
             control.episodes < report.episodes || version < control.weight_version
         } else {
-            control.episodes >= control.episodes_allowed
+            let finished = control.episodes + (report.episodes - counted.1);
+            finished >= control.episodes_allowed
         };
         if held {
             std::thread::sleep(Duration::from_micros(200));

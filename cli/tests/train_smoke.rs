@@ -9,6 +9,23 @@ fn read_summary(out: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&text).expect("summary.json is JSON")
 }
 
+/// Runs `tenon train --actors 3 --stages search-1mm` with `run` and `learner` options into a
+/// fresh folder named after `name`; returns the folder.
+fn train_three_actors(name: &str, run: &[&str], learner: &[&str]) -> std::path::PathBuf {
+    let out = std::env::temp_dir().join(format!("tenon-train-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let status = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["train", "--actors", "3", "--stages", "search-1mm"])
+        .args(run)
+        .args(learner)
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .expect("run tenon");
+    assert!(status.success());
+    out
+}
+
 #[test]
 fn a_short_training_run_writes_metrics_weights_and_summary() {
     let out = std::env::temp_dir().join(format!("tenon-train-{}", std::process::id()));
@@ -140,24 +157,18 @@ fn bad_arguments_are_clear_errors() {
 /// finishes exactly the updates those episodes allow, however fast the actors ran.
 #[test]
 fn several_actors_train_one_learner() {
-    let out = std::env::temp_dir().join(format!("tenon-train-actors-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
-    let status = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(["train", "--actors", "3", "--stages", "search-1mm"])
-        .args([
+    let out = train_three_actors(
+        "actors",
+        &[
             "--episodes",
             "12",
             "--eval-every",
             "6",
             "--eval-episodes",
             "2",
-        ])
-        .args(["--updates-per-episode", "2", "--batch", "4", "--seed", "4"])
-        .arg("--out")
-        .arg(&out)
-        .status()
-        .expect("run tenon");
-    assert!(status.success());
+        ],
+        &["--updates-per-episode", "2", "--batch", "4", "--seed", "4"],
+    );
     let summary: serde_json::Value = read_summary(&out);
     assert_eq!(summary["actors"], 3);
     let stage = &summary["stages"][0];
@@ -180,28 +191,24 @@ fn several_actors_train_one_learner() {
 /// Several actors cannot run ahead of the learner (the insert side of the samples-per-insert
 /// limit): an actor starts an episode only while the episodes finished are fewer than
 /// E_threshold, or than the updates done allow plus one per actor. So by the time the n-th
-/// episode is in, at least upe·(n − E_threshold − actors) updates are done, however slow the
-/// learner (here 40 updates of 64 sequences per episode, slower than three actors' search).
+/// episode is in, at least upe·(n − E_threshold − 2·actors) updates are done (one episode
+/// per actor in flight, one more per actor that the learner may not have counted yet when
+/// its control went out), however slow the learner (here 40 updates of 64 sequences per
+/// episode, slower than three actors' search).
 #[test]
 fn several_actors_wait_for_the_updates_their_episodes_allow() {
-    let out = std::env::temp_dir().join(format!("tenon-train-limit-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
-    let status = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(["train", "--actors", "3", "--stages", "search-1mm"])
-        .args([
+    let out = train_three_actors(
+        "limit",
+        &[
             "--episodes",
             "24",
             "--eval-every",
             "100",
             "--eval-episodes",
             "1",
-        ])
-        .args(["--updates-per-episode", "40", "--seed", "5"])
-        .arg("--out")
-        .arg(&out)
-        .status()
-        .expect("run tenon");
-    assert!(status.success());
+        ],
+        &["--updates-per-episode", "40", "--seed", "5"],
+    );
     let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
     let mut worst = i64::MAX;
     for l in metrics.lines() {
@@ -213,7 +220,7 @@ fn several_actors_wait_for_the_updates_their_episodes_allow() {
             l["episode"].as_i64().unwrap(),
             l["updates"].as_i64().unwrap(),
         );
-        let floor = 40 * (n - 10 - 3).max(0);
+        let floor = 40 * (n - 10 - 2 * 3).max(0);
         worst = worst.min(updates - floor);
         assert!(
             updates >= floor,
