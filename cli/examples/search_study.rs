@@ -3,7 +3,7 @@
 //! scripted policy instead of uniform random actions? Separates "the data lacks the
 //! behaviour" from "the learner cannot learn it".
 //! Set STUDY_SAVE=FILE to keep the final weights.
-//! `cargo run --release -p tenon --example search_study -- [explore: random|baseline] [episodes] [gamma] [n_step] [updates_per_episode] [seed] [advantage_alpha] [plain|augment] [learning_rate] [target_period]`
+//! `cargo run --release -p tenon --example search_study -- [explore: random|baseline] [episodes] [gamma] [n_step] [updates_per_episode] [seed] [advantage_alpha] [plain|augment] [learning_rate] [target_period] [learning_rate_final]`
 use actor::EpsilonGreedy;
 use actor::curriculum::{SkillParams, stage};
 use learner::replay::{ReplayConfig, ReplayPool, SequenceSpec, StartState};
@@ -63,6 +63,7 @@ fn main() -> anyhow::Result<()> {
     let augment = arg(8, "plain") == "augment";
     let learning_rate: f32 = arg(9, "1e-3").parse()?;
     let target_period: u64 = arg(10, "100").parse()?;
+    let learning_rate_final: Option<f32> = a.get(11).map(|v| v.parse()).transpose()?;
     let scripted = if arg(1, "random") == "baseline" {
         0.5
     } else {
@@ -76,8 +77,17 @@ fn main() -> anyhow::Result<()> {
         moment_reference_m: sim.sensor_height_mm * 1e-3,
         ..SkillParams::default()
     };
-    let st = stage("search-1mm", &params).expect("stage");
-    let shape = NetworkShape::paper(Skill::Search);
+    // STUDY_STAGE picks another search stage (e.g. paper-B_search-1mm); STUDY_H1/STUDY_H2 the
+    // hidden sizes (the paper's 20 and 15 by default).
+    let stage_name = std::env::var("STUDY_STAGE").unwrap_or_else(|_| "search-1mm".into());
+    let st = stage(&stage_name, &params).expect("stage");
+    let mut shape = NetworkShape::paper(Skill::Search);
+    if let Some(h) = std::env::var("STUDY_H1").ok().and_then(|v| v.parse().ok()) {
+        shape.h1 = h;
+    }
+    if let Some(h) = std::env::var("STUDY_H2").ok().and_then(|v| v.parse().ok()) {
+        shape.h2 = h;
+    }
     let mut robot = SimRobot::new(sim.clone())?;
     let mut eval_robot = SimRobot::new(sim)?;
     let mut learner = QLearner::new(
@@ -89,6 +99,8 @@ fn main() -> anyhow::Result<()> {
             advantage_alpha,
             learning_rate,
             target_period,
+            learning_rate_final,
+            lr_decay_updates: (episodes * upe) as u64,
             ..UpdateConfig::default()
         },
     )

@@ -101,7 +101,7 @@ enum Command {
         /// double_dqn, huber_kappa, max_grad_norm, batch, updates_per_episode, publish_every,
         /// replay_capacity_steps, min_episodes, sequence_length (0: whole episodes), burn_in,
         /// start_state ("zero" or "stored"), advantage_alpha, weight_averaging,
-        /// priority_exponent, importance_exponent, priority_eta, symmetry_augmentation; over the embedded
+        /// learning_rate_final, lr_decay_updates, priority_exponent, importance_exponent, priority_eta, symmetry_augmentation; over the embedded
         /// defaults (presets/train.toml, themselves over the paper's); the flags above
         /// override it.
         #[arg(long)]

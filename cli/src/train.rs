@@ -518,6 +518,8 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         let mut cfg = ServiceConfig::paper(RUN, stage.spec.skill, stage.name);
         cfg.shape = shape;
         cfg.schedule = stage.schedule;
+        // The stage's length first: a decaying step size spans its planned updates.
+        cfg.max_episodes = Some(opts.episodes as u64);
         opts.learner
             .apply(&mut cfg)
             .map_err(|e| anyhow::anyhow!("learner preset: {e}"))?;
@@ -525,7 +527,6 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
         if opts.learner.publish_every.is_none() {
             cfg.publish_every = (cfg.updates_per_episode.round() as u64).max(1);
         }
-        cfg.max_episodes = Some(opts.episodes as u64);
         cfg.lockstep = opts.actors == 1;
         cfg.seed = rng.next_u64();
         let mut svc =

@@ -266,8 +266,8 @@ fn the_paper_preset_is_the_default() {
     // Every key is written out.
     let keys = toml::Table::try_from(&file).expect("serialise").len();
     assert_eq!(
-        keys, 21,
-        "presets/paper.toml should set every key but lockstep and seed"
+        keys, 22,
+        "presets/paper.toml should set every key but lockstep, seed and learning_rate_final"
     );
 }
 

@@ -51,6 +51,12 @@ pub struct LearnerFile {
     pub advantage_alpha: Option<f32>,
     /// Polyak averaging τ of the acting weights (0: act on the last update's weights).
     pub weight_averaging: Option<f32>,
+    /// Adam's step size at the end of the decay (linear from `learning_rate`); unset:
+    /// constant.
+    pub learning_rate_final: Option<f32>,
+    /// Updates the step size decays over; unset or 0 with `learning_rate_final`: the stage's
+    /// planned updates (its episodes × `updates_per_episode`).
+    pub lr_decay_updates: Option<u64>,
     /// Sequences per minibatch (P_batch).
     pub batch: Option<usize>,
     /// Updates allowed per inserted episode (samples per insert).
@@ -98,6 +104,8 @@ impl LearnerFile {
             max_grad_norm,
             advantage_alpha,
             weight_averaging,
+            learning_rate_final,
+            lr_decay_updates,
             batch,
             updates_per_episode,
             publish_every,
@@ -135,6 +143,10 @@ impl LearnerFile {
         set!(max_grad_norm => u.max_grad_norm);
         set!(advantage_alpha => u.advantage_alpha);
         set!(weight_averaging => u.weight_averaging);
+        if let Some(f) = self.learning_rate_final {
+            u.learning_rate_final = Some(f);
+        }
+        set!(lr_decay_updates => u.lr_decay_updates);
         set!(batch => cfg.batch);
         set!(updates_per_episode => cfg.updates_per_episode);
         set!(publish_every => cfg.publish_every);
@@ -155,6 +167,16 @@ impl LearnerFile {
                 StartStateName::Stored => StartState::Stored,
                 StartStateName::Zero => StartState::Zero,
             };
+        }
+        let planned = cfg
+            .max_episodes
+            .map(|n| (n as f64 * cfg.updates_per_episode).round() as u64);
+        let u = &mut cfg.update;
+        if u.learning_rate_final.is_some()
+            && u.lr_decay_updates == 0
+            && let Some(n) = planned
+        {
+            u.lr_decay_updates = n;
         }
         cfg.validate()
     }
@@ -190,6 +212,8 @@ mod tests {
             max_grad_norm: Some(5.0),
             advantage_alpha: Some(0.9),
             weight_averaging: Some(0.99),
+            learning_rate_final: Some(1e-4),
+            lr_decay_updates: Some(5000),
             batch: Some(32),
             updates_per_episode: Some(2.5),
             publish_every: Some(4),
@@ -218,6 +242,10 @@ mod tests {
         );
         assert_eq!((u.advantage_alpha, u.weight_averaging), (0.9, 0.99));
         assert_eq!(
+            (u.learning_rate_final, u.lr_decay_updates),
+            (Some(1e-4), 5000)
+        );
+        assert_eq!(
             (c.batch, c.updates_per_episode, c.publish_every),
             (32, 2.5, 4)
         );
@@ -229,6 +257,31 @@ mod tests {
         assert!(c.symmetry_augmentation);
         assert!(c.lockstep);
         assert_eq!(c.seed, 9);
+    }
+
+    #[test]
+    fn the_step_size_decays_over_the_stages_planned_updates() {
+        let mut c = paper();
+        c.max_episodes = Some(230);
+        c.updates_per_episode = 32.0;
+        LearnerFile {
+            learning_rate: Some(1e-3),
+            learning_rate_final: Some(1e-4),
+            ..Default::default()
+        }
+        .apply(&mut c)
+        .unwrap();
+        let u = &c.update;
+        assert_eq!(u.lr_decay_updates, 230 * 32);
+        assert_eq!(u.step_size(0), 1e-3);
+        assert!((u.step_size(230 * 16) - 5.5e-4).abs() < 1e-9);
+        assert!((u.step_size(230 * 32) - 1e-4).abs() < 1e-9);
+        assert!((u.step_size(1 << 40) - 1e-4).abs() < 1e-9);
+        // Without a final step size it stays constant.
+        assert_eq!(
+            paper().update.step_size(1 << 20),
+            paper().update.learning_rate
+        );
     }
 
     #[test]
@@ -288,6 +341,16 @@ mod tests {
                 importance_exponent: Some(2.0),
                 ..Default::default()
             },
+            // No decay horizon: neither lr_decay_updates nor a stage length.
+            LearnerFile {
+                learning_rate_final: Some(1e-4),
+                ..Default::default()
+            },
+            LearnerFile {
+                learning_rate_final: Some(-1e-4),
+                lr_decay_updates: Some(100),
+                ..Default::default()
+            },
         ];
         let names = [
             "gamma",
@@ -303,6 +366,8 @@ mod tests {
             "priority_exponent",
             "weight_averaging",
             "importance_exponent",
+            "learning_rate_final",
+            "learning_rate_final",
         ];
         for (f, name) in cases.iter().zip(names) {
             let e = f.apply(&mut paper()).unwrap_err();

@@ -45,6 +45,12 @@ pub struct UpdateConfig {
     /// θ̄ ← τ·θ̄ + (1 − τ)·θ, and the actors (and the stage's saved skill) act on θ̄ rather
     /// than on the last update's θ; training is unchanged. 0: act on θ.
     pub weight_averaging: f32,
+    /// Adam's step size at update `lr_decay_updates`, reached by linear decay from
+    /// `learning_rate` and kept after (a step-size schedule: late in a stage the greedy policy
+    /// then stops swinging with each minibatch). `None`: constant.
+    pub learning_rate_final: Option<f32>,
+    /// Updates over which the step size decays (see `learning_rate_final`).
+    pub lr_decay_updates: u64,
 }
 
 impl Default for UpdateConfig {
@@ -62,11 +68,25 @@ impl Default for UpdateConfig {
             max_grad_norm: 10.0,
             advantage_alpha: 0.0,
             weight_averaging: 0.0,
+            learning_rate_final: None,
+            lr_decay_updates: 0,
         }
     }
 }
 
 impl UpdateConfig {
+    /// Adam's step size for the update after `updates` updates: `learning_rate`, decayed
+    /// linearly to `learning_rate_final` over `lr_decay_updates` when one is set.
+    pub fn step_size(&self, updates: u64) -> f32 {
+        match self.learning_rate_final {
+            Some(end) if self.lr_decay_updates > 0 => {
+                let f = (updates as f64 / self.lr_decay_updates as f64).min(1.0) as f32;
+                self.learning_rate + (end - self.learning_rate) * f
+            }
+            _ => self.learning_rate,
+        }
+    }
+
     /// Refuses values no update can use.
     pub fn validate(&self) -> Result<(), String> {
         let unit = |name: &str, v: f32| {
@@ -99,6 +119,14 @@ impl UpdateConfig {
             }
         };
         positive("learning_rate", self.learning_rate)?;
+        if let Some(f) = self.learning_rate_final {
+            positive("learning_rate_final", f)?;
+            if self.lr_decay_updates == 0 {
+                return Err(format!(
+                    "learning_rate_final {f}: needs lr_decay_updates > 0 (the updates to decay over)"
+                ));
+            }
+        }
         positive("adam_epsilon", self.adam_epsilon)?;
         positive("huber_kappa", self.huber_kappa)?;
         positive("max_grad_norm", self.max_grad_norm)?;
@@ -430,10 +458,11 @@ impl QLearner {
             let s = c.max_grad_norm / stats.grad_norm;
             grad.iter_mut().for_each(|g| *g *= s);
         }
+        let step = c.step_size(self.updates);
         self.updates += 1;
-        let t = self.updates as i32;
+        let t = self.updates.min(i32::MAX as u64) as i32;
         let (b1, b2) = (c.adam_beta1, c.adam_beta2);
-        let lr = c.learning_rate * (1.0 - b2.powi(t)).sqrt() / (1.0 - b1.powi(t));
+        let lr = step * (1.0 - b2.powi(t)).sqrt() / (1.0 - b1.powi(t));
         let moments = self.adam_m.iter_mut().zip(self.adam_v.iter_mut());
         for ((p, g), (m, v)) in self.params.iter_mut().zip(grad.iter()).zip(moments) {
             *m = b1 * *m + (1.0 - b1) * g;

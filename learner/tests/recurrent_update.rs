@@ -435,3 +435,40 @@ fn polyak_averaged_acting_weights_follow_the_recursion() {
     let back = QLearner::from_parts(shape, a.config.clone(), a.to_parts()).unwrap();
     assert_eq!(back.acting_params(), a.acting_params());
 }
+
+/// A decaying step size scales Adam's steps: with the same gradients and moments, an update
+/// whose step size has decayed to a tenth moves every weight a tenth as far, and before the
+/// decay starts the learner is the constant-rate one.
+#[test]
+fn a_decayed_step_size_scales_the_update() {
+    let shape = NetworkShape::paper(Skill::Search);
+    let batch = random_batch(32, 12, 0.7, 8);
+    let init = QNetwork::random(shape, 7).unwrap().to_flat();
+    let decaying = UpdateConfig {
+        learning_rate_final: Some(1e-4),
+        lr_decay_updates: 1,
+        ..UpdateConfig::default()
+    };
+    let mut plain = QLearner::new(shape, init.clone(), UpdateConfig::default()).unwrap();
+    let mut d = QLearner::new(shape, init.clone(), decaying).unwrap();
+    // The first update runs at the initial step size: both learners agree.
+    plain.update(&batch).unwrap();
+    d.update(&batch).unwrap();
+    assert_eq!(plain.params, d.params);
+    // The second runs at the final one (1e-4 against 1e-3), with the same moments.
+    let before = d.params.clone();
+    plain.update(&batch).unwrap();
+    d.update(&batch).unwrap();
+    let mut compared = 0;
+    for ((p, q), b) in plain.params.iter().zip(&d.params).zip(&before) {
+        let (full, tenth) = (p - b, q - b);
+        if full.abs() > 1e-6 {
+            assert!(
+                (tenth - 0.1 * full).abs() <= 1e-3 * full.abs() + 1e-9,
+                "{tenth} vs {full}"
+            );
+            compared += 1;
+        }
+    }
+    assert!(compared > 100, "{compared}");
+}

@@ -1,6 +1,7 @@
 //! Which actions a trained search network takes greedily (a study): action counts and the
 //! final distance from the hole over 16 episodes, one per direction.
 //! `cargo run --release -p skills --example policy_actions -- WEIGHTS.safetensors [lateral_gain]`.
+//! TILT=deg runs the S2 peg on a plate tilted that much, about axis 0.7·direction rad.
 use protocol::Robot;
 use protocol::wire::NetworkShape;
 use protocol::{PegPreset, Scenario, Skill};
@@ -56,12 +57,24 @@ fn main() {
         net,
         counts: [0; 4],
     };
+    let tilt_deg: f64 = std::env::var("TILT")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
+    let scenario = |dir: u8| {
+        if tilt_deg > 0.0 {
+            Scenario::search(PegPreset::S2, 1e-3, dir, 500 + dir as u64)
+                .with_tilt(tilt_deg.to_radians(), dir as f64 * 0.7)
+        } else {
+            Scenario::search(PegPreset::S1, 1e-3, dir, 500 + dir as u64)
+        }
+    };
     // TRACE=d: the positions, moments and actions of direction d's episode, step by step.
     if let Some(dir) = std::env::var("TRACE")
         .ok()
         .and_then(|v| v.parse::<u8>().ok())
     {
-        let sc = Scenario::search(PegPreset::S1, 1e-3, dir, 500 + dir as u64);
+        let sc = scenario(dir);
         r.reset(&sc).expect("reset");
         let s0 = r.poll().expect("poll");
         let mut ep = skills::Episode::new(spec.clone(), s0.last().expect("a sample"));
@@ -93,7 +106,7 @@ fn main() {
     }
     for dir in 0..16u8 {
         p.counts = [0; 4];
-        let sc = Scenario::search(PegPreset::S1, 1e-3, dir, 500 + dir as u64);
+        let sc = scenario(dir);
         let rec = run_episode(&mut r, &spec, &mut p, &sc).expect("episode");
         let t = r.true_state();
         println!(
