@@ -60,14 +60,18 @@ pub struct SkillParams {
     /// Where the state's moment is taken (`SkillSpec::moment_reference_m`), metres below the
     /// sensor's origin.
     pub moment_reference_m: f64,
+    /// The search's success drop Δzs (`skills::SkillSpec::search_drop_m`), metres.
+    pub search_drop_m: f64,
 }
 
 impl Default for SkillParams {
-    /// Rd = 0.1° (`skills::SkillSpec::rotation_rad`), moments about the sensor's origin.
+    /// Rd = 0.1° (`skills::SkillSpec::rotation_rad`), moments about the sensor's origin, the
+    /// paper's Δzs = 0.5 mm.
     fn default() -> Self {
         Self {
             rotation_step_rad: 0.1f64.to_radians(),
             moment_reference_m: 0.0,
+            search_drop_m: 0.5e-3,
         }
     }
 }
@@ -79,6 +83,7 @@ pub fn curriculum(params: &SkillParams) -> Vec<Stage> {
     insertion.moment_reference_m = params.moment_reference_m;
     let search = |d0_m: f64| SkillSpec {
         moment_reference_m: params.moment_reference_m,
+        search_drop_m: params.search_drop_m,
         ..SkillSpec::search(d0_m)
     };
     vec![
@@ -261,5 +266,24 @@ mod per_configuration_tests {
             Skill::Insertion
         );
         assert!(stage("paper-C_insertion", &p).is_none());
+    }
+
+    #[test]
+    fn the_skill_parameters_reach_every_stage() {
+        let p = SkillParams {
+            rotation_step_rad: 0.2f64.to_radians(),
+            moment_reference_m: 0.1,
+            search_drop_m: 0.6e-3,
+        };
+        for s in curriculum(&p).into_iter().chain(per_configuration(&p)) {
+            assert_eq!(s.spec.moment_reference_m, 0.1, "{}", s.name);
+            match s.spec.skill {
+                Skill::Search => assert_eq!(s.spec.search_drop_m, 0.6e-3, "{}", s.name),
+                Skill::Insertion => assert_eq!(s.spec.rotation_rad, 0.2f64.to_radians()),
+            }
+        }
+        // The paper's Δzs by default.
+        let d = stage("search-1mm", &SkillParams::default()).unwrap();
+        assert_eq!(d.spec.search_drop_m, 0.5e-3);
     }
 }

@@ -73,8 +73,13 @@ fn main() -> anyhow::Result<()> {
         lateral_admittance_m_s_n: 1.25e-4,
         ..SimConfig::default()
     };
+    // STUDY_DROP=mm: the search's success drop Δzs (the paper's 0.5 mm by default).
     let params = SkillParams {
         moment_reference_m: sim.sensor_height_mm * 1e-3,
+        search_drop_m: std::env::var("STUDY_DROP")
+            .ok()
+            .and_then(|v| v.parse::<f64>().ok())
+            .map_or(0.5e-3, |mm| mm * 1e-3),
         ..SkillParams::default()
     };
     // STUDY_STAGE picks another search stage (e.g. paper-B_search-1mm); STUDY_H1/STUDY_H2 the

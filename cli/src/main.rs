@@ -82,6 +82,11 @@ enum Command {
         /// cannot do it within kmax: see `skills::SkillSpec`).
         #[arg(long, default_value_t = 0.1)]
         rotation_step_deg: f64,
+        /// The search's success drop Δzs, mm: the search succeeds once Pz has fallen this far
+        /// (the paper's 0.5 mm). On the 1.6° plate a vertical peg straddling the mouth falls
+        /// R·tan θ = 0.49 mm without entering (docs/ARCHITECTURE.md, "Learning the search").
+        #[arg(long, default_value_t = 0.5)]
+        search_drop_mm: f64,
         /// Discount γ of the TD target (eq. 4; the paper leaves it open) [default:
         /// presets/train.toml's, 0.95].
         #[arg(long)]
@@ -360,6 +365,7 @@ fn run() -> Result<()> {
             batch,
             stages,
             rotation_step_deg,
+            search_drop_mm,
             gamma,
             learning_rate,
             n_step,
@@ -393,6 +399,7 @@ fn run() -> Result<()> {
                 learner,
                 stages,
                 rotation_step_deg,
+                search_drop_mm,
                 full_evaluations,
                 per_configuration,
             };

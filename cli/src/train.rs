@@ -59,6 +59,8 @@ pub struct TrainOptions {
     pub stages: Vec<String>,
     /// Rotation step Rd of the insertion's rotating actions, degrees (left open by the paper).
     pub rotation_step_deg: f64,
+    /// The search's success drop Δzs, mm (the paper's 0.5).
+    pub search_drop_mm: f64,
     /// Run every periodic evaluation to the end, even once 95 % is out of reach.
     pub full_evaluations: bool,
     /// One skill per Table II configuration, as the paper trained them (seven stages),
@@ -74,6 +76,7 @@ impl TrainOptions {
         SkillParams {
             rotation_step_rad: self.rotation_step_deg.to_radians(),
             moment_reference_m: self.sim.sensor_height_mm * 1e-3,
+            search_drop_m: self.search_drop_mm * 1e-3,
         }
     }
 }

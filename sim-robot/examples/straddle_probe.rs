@@ -33,6 +33,12 @@ fn main() {
         tilt_axis_rad: 0.0,
         seed: 5,
     };
+    // INSERTION=1: the S1 peg at the insertion start on the tilted plate instead.
+    let sc = if std::env::var("INSERTION").is_ok() {
+        Scenario::insertion(PegPreset::S1, tilt, 0.0, 4)
+    } else {
+        sc
+    };
     r.reset(&sc).expect("reset");
     let press = Command::new([0.0, 0.0, -20.0], [0.0, 0.0]);
     let push = Command::new([0.0, -slide, -20.0], [0.0, 0.0]);
@@ -47,6 +53,20 @@ fn main() {
         let t = r.true_state();
         let cs = r.contacts(0.5e-6);
         let d = cs.iter().min_by(|a, b| a.dist.total_cmp(&b.dist));
+        if std::env::var("CONTACTS").is_ok() {
+            for c in r.contacts(5e-6) {
+                println!(
+                    "      dist {:+7.2} µm plate (rho {:.4} z {:+.4}) peg z {:+.4} mm n [{:+.3} {:+.3} {:+.3}]",
+                    c.dist * 1e6,
+                    c.on_plate.x.hypot(c.on_plate.y) * 1e3,
+                    c.on_plate.z * 1e3,
+                    c.on_peg.z * 1e3,
+                    c.normal.x,
+                    c.normal.y,
+                    c.normal.z
+                );
+            }
+        }
         println!(
             "k {k:3} tip plate [{:+.3} {:+.3} {:+.4}] mm  Fz {:+.2}  pen {:6.2} µm {}",
             t.tip_in_plate.x * 1e3,

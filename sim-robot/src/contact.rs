@@ -46,6 +46,11 @@ const REFINE_ITERATIONS: usize = 32;
 /// flat on it: 2 µm (a tilt of 57 µrad across the peg). Below it the lowest point lies at most
 /// spread·(1 − cos(π/32))/2 ≈ 5 nm under the nearest sample, so refining it gains nothing.
 const FLAT_FACE_TOLERANCE: Real = 2e-6;
+/// Height band about a plate edge circle within which a peg edge crossing its cylinder makes
+/// an edge-against-edge contact (see `edge_crossings`): 0.2 mm.
+const EDGE_BAND: Real = 2e-4;
+/// Smallest vertical component of an edge-against-edge normal (see `edge_crossings`).
+const MIN_CROSSING_NORMAL_Z: Real = 0.05;
 /// At most this many local minima per edge circle on curved surfaces (the deepest ones).
 const MAX_CURVED_PER_CIRCLE: usize = 2;
 /// Samples each side of a curved local minimum that also become contacts (3 × 11.25° = ±34°;
@@ -308,6 +313,112 @@ pub fn peg_plate_contacts(
                 }
             },
         );
+    }
+    // Edge against edge: where a peg edge circle crosses the cylinder of a plate edge circle.
+    for (ci, &(rho_p, z_p)) in peg_circles[..n_peg].iter().enumerate() {
+        for (cj, &(rho_m, z_m)) in plate_circles[..n_plate].iter().enumerate() {
+            edge_crossings(
+                peg,
+                (rho_p, z_p, phase_peg),
+                (rho_m, z_m),
+                prediction,
+                0x4000 | ((ci as u32 * 2 + cj as u32) << 8),
+                out,
+            );
+        }
+    }
+}
+
+/// Contacts of a peg edge circle (radius ρp at height zp in the peg frame) with a plate edge
+/// circle (radius ρm at height zm, the bore's axis) where the first crosses the cylinder
+/// ρ = ρm of the second: two sharp edges crossing. Their contact normal is perpendicular to
+/// both edges (n = t_plate × t_peg), and their separation is the distance between the edges'
+/// tangent lines along it, (q − c)·n, with q the peg edge's point on the cylinder and c the
+/// plate edge's point of the same azimuth. The point-against-surface contacts cannot give
+/// this: a rim point just past a sharp mouth edge is nearest the wall or the top face, and two
+/// such wall contacts on either side of a straddling peg push sideways against each other while
+/// nothing holds the peg up (measured: a vertical S2 peg slid across the mouth of the 1.6° plate
+/// under 20 N sank 14–30 µm into the corner).
+fn edge_crossings(
+    peg: &Pose,
+    (rho_p, z_p, phase): (Real, Real, Real),
+    (rho_m, z_m): (Real, Real),
+    prediction: Real,
+    fid_base: u32,
+    out: &mut Vec<PegPlateContact>,
+) {
+    const N: usize = SAMPLES_PER_CIRCLE;
+    let step = std::f64::consts::TAU / N as Real;
+    let at = |phi: Real| {
+        let (s, c) = (phi + phase).sin_cos();
+        let q = peg.transform_point(Vector::new(rho_p * c, rho_p * s, z_p));
+        (
+            q,
+            (q.x * q.x + q.y * q.y).sqrt() - rho_m,
+            peg.rotation * Vector::new(-s, c, 0.0),
+        )
+    };
+    let mut prev = at(0.0);
+    for k in 1..=N {
+        let next = at(k as Real * step);
+        if (prev.1 < 0.0) != (next.1 < 0.0) {
+            // Bisection on the crossing's angle: 40 halvings of 11.25° put it within 2e-13 rad.
+            let (mut a, mut b) = ((k - 1) as Real * step, k as Real * step);
+            let a_inside = prev.1 < 0.0;
+            for _ in 0..40 {
+                let m = 0.5 * (a + b);
+                if (at(m).1 < 0.0) == a_inside {
+                    a = m;
+                } else {
+                    b = m;
+                }
+            }
+            let (q, _, t_peg) = at(0.5 * (a + b));
+            let azimuth = q.y.atan2(q.x);
+            let (sa, ca) = azimuth.sin_cos();
+            let c = Vector::new(rho_m * ca, rho_m * sa, z_m);
+            let t_plate = Vector::new(-sa, ca, 0.0);
+            let n = t_plate.cross(t_peg);
+            // Nearly parallel edges (coaxial rims) have no crossing normal; the surface
+            // contacts hold them.
+            if n.length() > 1e-3 {
+                let mut n = n.normalize();
+                // Out of the plate: toward the bore's axis and up, the bisector of the mouth
+                // corner's normal cone.
+                if n.dot(Vector::new(-ca, -sa, 1.0)) < 0.0 {
+                    n = -n;
+                }
+                let dist = (q - c).dot(n);
+                // Edge against edge only where the normal lies in both edges' normal cones:
+                // the mouth corner's (between its top face's +z and its wall's −ρ̂) and, negated,
+                // the peg edge's (between its bottom face's −ẑ_peg and its side's +ρ̂_peg).
+                // Elsewhere a face meets the other edge, which the surface contacts hold.
+                let radial_plate = Vector::new(ca, sa, 0.0);
+                let (sp, cp) = (0.5 * (a + b) + phase).sin_cos();
+                let radial_peg = peg.rotation * Vector::new(cp, sp, 0.0);
+                let axis_peg = peg.rotation * Vector::Z;
+                // A nearly horizontal crossing normal is the wall's own (the edges then cross in
+                // a nearly vertical plane, as a peg just inside the mouth has them), which the
+                // wall contacts already hold; only a sloped one adds the support they lack.
+                let in_cones = n.z >= MIN_CROSSING_NORMAL_Z
+                    && n.dot(radial_plate) <= 0.0
+                    && n.dot(axis_peg) >= 0.0
+                    && n.dot(radial_peg) <= 0.0;
+                // Only a crossing near the edge (within the band the surface contacts leave to
+                // it) and within the prediction.
+                if in_cones && dist < prediction && (q.z - z_m).abs() < EDGE_BAND {
+                    out.push(PegPlateContact {
+                        on_plate: c,
+                        on_peg: q,
+                        normal: n,
+                        dist,
+                        fid: fid_base | k as u32,
+                        group: Group::Curved,
+                    });
+                }
+            }
+        }
+        prev = next;
     }
 }
 

@@ -187,6 +187,54 @@ fn plate_penetration_stays_below_a_micron_at_30n() {
     assert!(worst < 1e-6, "plate penetration {worst:.3e} m at 30 N");
 }
 
+/// A vertical S2 peg pushed across the mouth of the 1.6° plate, as the tilted search does:
+/// where its rim crosses the sharp mouth edge, the two edges' contact holds it up. With surface
+/// contacts alone, the two wall contacts either side of the straddling peg pushed sideways
+/// against each other while nothing held it, and it sank 14–30 µm into the corner.
+#[test]
+fn a_peg_slid_across_the_mouth_of_the_tilted_plate_does_not_cut_into_the_edge() {
+    let tilt = 1.6f64.to_radians();
+    let mut r = SimRobot::new(SimConfig {
+        lateral_admittance_m_s_n: 1.25e-4,
+        ..exact()
+    })
+    .expect("cell");
+    for (offset, push) in [(0.8e-3, 20.0), (1.5e-3, 20.0), (-1.5e-3, -20.0)] {
+        // Tilted about x: the slope runs along y; the tip starts 1 mm above the plate.
+        let sc = Scenario {
+            kind: ScenarioKind::Explicit {
+                tip_position_m: [0.0, offset, 1e-3 - offset * tilt.tan()],
+                peg_tilt_rad: [0.0, 0.0],
+            },
+            peg_diameter_m: PegPreset::S2.diameter_m(),
+            plate_tilt_rad: tilt,
+            tilt_axis_rad: 0.0,
+            seed: 5,
+        };
+        r.reset(&sc).expect("reset");
+        let slide = Command::new([0.0, -push, -20.0], [0.0, 0.0]);
+        let (mut worst, mut crossed) = (0.0f64, false);
+        for k in 0..75 {
+            r.send(if k < 25 { &PRESS } else { &slide })
+                .expect("command");
+            for _ in 0..SAMPLES_PER_STEP {
+                r.run_cycles(1).expect("cycle");
+                let t = r.true_state();
+                worst = worst.max(t.max_penetration);
+                crossed |= t.tip_in_plate.y.abs() < 0.2e-3;
+            }
+        }
+        assert!(
+            crossed,
+            "offset {offset}: the peg never reached the mouth's middle"
+        );
+        assert!(
+            worst < 2e-6,
+            "offset {offset}, push {push} N: penetration {worst:.3e} m at the mouth edge"
+        );
+    }
+}
+
 /// The moment measured pressed off-centre, averaged over a step.
 fn pressed_moment(cfg: SimConfig, offset: f64, direction: u8, force: f64) -> [f64; 2] {
     let cfg = SimConfig {

@@ -25,7 +25,14 @@ fn main() {
         PegPreset::S1
     };
     let mut r = SimRobot::new(cfg).unwrap();
-    let spec = SkillSpec::search(1e-3);
+    // DROP=mm: the search's success drop Δzs (the paper's 0.5 mm by default).
+    let spec = SkillSpec {
+        search_drop_m: std::env::var("DROP")
+            .ok()
+            .and_then(|v| v.parse::<f64>().ok())
+            .map_or(0.5e-3, |mm| mm * 1e-3),
+        ..SkillSpec::search(1e-3)
+    };
     let (mut ok, mut steps, mut drops) = (0, 0, Vec::new());
     for e in 0..episodes {
         let sc = Scenario::search(peg, 1e-3, (e % 16) as u8, 1000 + e).with_tilt(

@@ -365,6 +365,13 @@ mod tests {
         let mut s = SkillSpec::insertion();
         s.force_n = 500.0;
         assert!(s.validate().is_err());
+        for drop in [f64::NAN, -1e-3, 0.0, 19e-3, 1.0] {
+            let s = SkillSpec {
+                search_drop_m: drop,
+                ..SkillSpec::search(1e-3)
+            };
+            assert!(s.validate().is_err(), "search_drop_m {drop}");
+        }
         assert!(SkillSpec::search(1e-3).validate().is_ok());
         assert!(SkillSpec::search(3e-3).validate().is_ok());
         assert_eq!(SkillSpec::search(3e-3).grid_m, 5e-3);

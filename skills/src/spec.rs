@@ -102,6 +102,12 @@ impl SkillSpec {
                 return bad(format!("{name} = {v} must be finite and greater than zero"));
             }
         }
+        if self.search_drop_m >= self.goal_depth_m {
+            return bad(format!(
+                "search_drop_m = {} must be below the goal depth {} (a search cannot fall further)",
+                self.search_drop_m, self.goal_depth_m
+            ));
+        }
         if !(self.rotation_rad.is_finite() && self.rotation_rad >= 0.0) {
             return bad(format!(
                 "rotation_rad = {} must be finite and ≥ 0",
