@@ -7,11 +7,12 @@
 //! weights of that moment are evaluated on `eval_episodes` greedy episodes that feed nothing
 //! back, on the evaluator's own cells; the first evaluation that succeeds ≥ 95% gives
 //! `episodes_to_95`. With one actor the learner and actor alternate (lockstep), so a run is
-//! reproducible from its seed.
+//! reproducible from its seed, its periodic evaluations included (each evaluates the weights
+//! after every update its episodes allow).
 //!
-//! Not yet: TensorBoard scalars and the Fig. 9 plots. Insertion episodes start where the
-//! simulator puts a peg that a successful search left ("just inside the mouth"), not after a
-//! greedy search run.
+//! Insertion episodes start where the trained search, run greedily, leaves the peg; where it
+//! fails, from the simulator's placement just inside the mouth. Writes `metrics.jsonl`,
+//! TensorBoard scalars under `tb/`, the Fig. 9 plot per stage and `summary.json`.
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -127,6 +128,8 @@ struct EvalResult {
     failures: usize,
     /// (episodes run, successes) per Table II case (`actor::curriculum::CASE_NAMES`).
     by_case: [(usize, usize); 3],
+    /// The learner's update count of the evaluated weights (periodic evaluations).
+    updates: Option<u64>,
 }
 
 impl EvalResult {
@@ -227,6 +230,7 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
         episodes_run: run,
         failures: run - ok,
         by_case,
+        updates: None,
     })
 }
 
@@ -238,7 +242,7 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
 /// Evaluations run beside training on their own thread: (episode count, weights) in,
 /// (episode count, rate, mean time) out.
 struct Evaluator {
-    tx: Option<mpsc::Sender<(usize, QNetwork)>>,
+    tx: Option<mpsc::Sender<(usize, QNetwork, u64)>>,
     rx: mpsc::Receiver<Result<(usize, EvalResult)>>,
     handle: Option<std::thread::JoinHandle<()>>,
     pending: usize,
@@ -246,11 +250,19 @@ struct Evaluator {
 
 impl Evaluator {
     fn start(setup: EvalSetup, give_up_after: Option<usize>) -> Self {
-        let (tx, jobs) = mpsc::channel::<(usize, QNetwork)>();
+        let (tx, jobs) = mpsc::channel::<(usize, QNetwork, u64)>();
         let (done, rx) = mpsc::channel();
         let handle = std::thread::spawn(move || {
-            for (at, net) in jobs {
-                let r = evaluate(&setup, &net, give_up_after).map(|e| (at, e));
+            for (at, net, updates) in jobs {
+                let r = evaluate(&setup, &net, give_up_after).map(|e| {
+                    (
+                        at,
+                        EvalResult {
+                            updates: Some(updates),
+                            ..e
+                        },
+                    )
+                });
                 if done.send(r).is_err() {
                     break;
                 }
@@ -264,11 +276,11 @@ impl Evaluator {
         }
     }
 
-    fn submit(&mut self, at: usize, net: QNetwork) -> Result<()> {
+    fn submit(&mut self, at: usize, net: QNetwork, updates: u64) -> Result<()> {
         self.tx
             .as_ref()
             .context("evaluator closed")?
-            .send((at, net))
+            .send((at, net, updates))
             .map_err(|_| anyhow::anyhow!("the evaluation thread ended"))?;
         self.pending += 1;
         Ok(())
@@ -411,7 +423,7 @@ impl Log {
             serde_json::json!({
                 "kind": "eval", "stage": stage, "episode": at, "greedy_success": e.rate,
                 "reached_95": e.rate.is_some_and(|r| r >= 0.95),
-                "episodes_run": e.episodes_run, "failures": e.failures,
+                "episodes_run": e.episodes_run, "failures": e.failures, "updates": e.updates,
             })
         )?;
         if let Some(rate) = e.rate {
@@ -640,8 +652,14 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                 progress.epsilon = m.epsilon as f64;
                 log.train(stage.name, &m, &svc, &mut progress)?;
             }
-            while svc.episodes() as usize >= next_eval && next_eval <= opts.episodes {
-                eval.submit(next_eval, svc.network()?)?;
+            // With one actor (lockstep) the evaluated weights are those after every update
+            // the first `next_eval` episodes allow, so a run's evaluations, like its training,
+            // follow from its seed (the poll loop used to catch the learner part-way).
+            while svc.episodes() as usize >= next_eval
+                && next_eval <= opts.episodes
+                && (opts.actors > 1 || svc.caught_up())
+            {
+                eval.submit(next_eval, svc.network()?, svc.learner().updates)?;
                 next_eval += opts.eval_every;
             }
             while let Some(r) = eval.try_take() {
@@ -695,6 +713,11 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                     log.train(stage.name, &m, &svc, &mut progress)?;
                 }
             }
+        }
+        // Evaluations the loop left for the last updates (now done).
+        while svc.episodes() as usize >= next_eval && next_eval <= opts.episodes {
+            eval.submit(next_eval, svc.network()?, svc.learner().updates)?;
+            next_eval += opts.eval_every;
         }
         while eval.pending > 0 {
             let r = eval.take();

@@ -93,7 +93,17 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(lines.iter().filter(|l| l["kind"] == "train").count(), 12);
-    assert_eq!(lines.iter().filter(|l| l["kind"] == "eval").count(), 2);
+    let evals: Vec<_> = lines.iter().filter(|l| l["kind"] == "eval").collect();
+    assert_eq!(evals.len(), 2);
+    // Each periodic evaluation takes the weights after every update its episodes allow
+    // (lockstep): none before E_threshold, all 24 at the last episode.
+    assert_eq!(
+        evals
+            .iter()
+            .map(|l| (l["episode"].as_u64(), l["updates"].as_u64()))
+            .collect::<Vec<_>>(),
+        [(Some(6), Some(0)), (Some(12), Some(24))]
+    );
     let weights = std::fs::read(out.join("search-1mm.safetensors")).unwrap();
     let shape = protocol::wire::NetworkShape::paper(protocol::Skill::Search);
     assert!(skills::network::QNetwork::from_safetensors(shape, &weights).is_ok());

@@ -706,6 +706,12 @@ impl LearnerService {
         self.pool.ready() && self.limiter.may_sample(1, self.pool.inserted_episodes())
     }
 
+    /// Every update the episodes received so far allow is done: the weights are those of
+    /// exactly that many updates, whatever the pace of the polling.
+    pub fn caught_up(&self) -> bool {
+        !self.may_train()
+    }
+
     /// The stage is over: the stop signal is out and every update the episodes allow is done,
     /// so the number of updates does not depend on how fast the actors ran.
     pub fn finished(&self) -> bool {
