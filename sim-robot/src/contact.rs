@@ -9,7 +9,9 @@
 //!   bore wall: the bottom cap resting on the plate, the tip rim on the wall;
 //! - the bore's mouth edge (and chamfer edge) against the peg's bottom face, chamfer or side:
 //!   the peg pivoting on the rim during search, the mouth edge on the peg side in two-point
-//!   contact (Whitney 1982).
+//!   contact (Whitney 1982);
+//! - a peg edge circle crossing a plate edge circle: edge against edge, with the normal
+//!   perpendicular to both (`edge_crossings`), as a peg straddling a tilted plate's mouth has.
 //!
 //! For each edge circle the signed distance to the other part is exact (see [`geometry`]);
 //! it is sampled around the circle and every local minimum is refined by golden-section
