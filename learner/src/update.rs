@@ -46,8 +46,9 @@ pub struct UpdateConfig {
     /// than on the last update's θ; training is unchanged. 0: act on θ.
     pub weight_averaging: f32,
     /// Adam's step size at update `lr_decay_updates`, reached by linear decay from
-    /// `learning_rate` and kept after (a step-size schedule: late in a stage the greedy policy
-    /// then stops swinging with each minibatch). `None`: constant.
+    /// `learning_rate` and kept after (a step-size schedule, meant to steady the greedy policy
+    /// late in a stage; on the search it did not lift the tilted case, docs/ARCHITECTURE.md).
+    /// `None`: constant.
     pub learning_rate_final: Option<f32>,
     /// Updates over which the step size decays (see `learning_rate_final`).
     pub lr_decay_updates: u64,
