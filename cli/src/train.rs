@@ -234,6 +234,21 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
     })
 }
 
+/// Submits the periodic evaluations whose episode count the learner has reached, each with the
+/// learner's current weights and update count.
+fn submit_due(
+    eval: &mut Evaluator,
+    svc: &LearnerService,
+    next_eval: &mut usize,
+    opts: &TrainOptions,
+) -> Result<()> {
+    while svc.episodes() as usize >= *next_eval && *next_eval <= opts.episodes {
+        eval.submit(*next_eval, svc.network()?, svc.learner().updates)?;
+        *next_eval += opts.eval_every;
+    }
+    Ok(())
+}
+
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(value)?;
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
@@ -655,12 +670,8 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             // With one actor (lockstep) the evaluated weights are those after every update
             // the first `next_eval` episodes allow, so a run's evaluations, like its training,
             // follow from its seed (the poll loop used to catch the learner part-way).
-            while svc.episodes() as usize >= next_eval
-                && next_eval <= opts.episodes
-                && (opts.actors > 1 || svc.caught_up())
-            {
-                eval.submit(next_eval, svc.network()?, svc.learner().updates)?;
-                next_eval += opts.eval_every;
+            if opts.actors > 1 || svc.caught_up() {
+                submit_due(&mut eval, &svc, &mut next_eval, opts)?;
             }
             while let Some(r) = eval.try_take() {
                 handle_eval(r, &mut log, &mut progress.greedy, &mut episodes_to_95)?;
@@ -715,10 +726,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             }
         }
         // Evaluations the loop left for the last updates (now done).
-        while svc.episodes() as usize >= next_eval && next_eval <= opts.episodes {
-            eval.submit(next_eval, svc.network()?, svc.learner().updates)?;
-            next_eval += opts.eval_every;
-        }
+        submit_due(&mut eval, &svc, &mut next_eval, opts)?;
         while eval.pending > 0 {
             let r = eval.take();
             handle_eval(r, &mut log, &mut progress.greedy, &mut episodes_to_95)?;

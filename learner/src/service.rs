@@ -715,7 +715,7 @@ impl LearnerService {
     /// The stage is over: the stop signal is out and every update the episodes allow is done,
     /// so the number of updates does not depend on how fast the actors ran.
     pub fn finished(&self) -> bool {
-        self.stopping && !self.may_train()
+        self.stopping && self.caught_up()
     }
 
     fn publish_metrics(&mut self) -> Result<(), ServiceError> {
