@@ -4,15 +4,12 @@
 //! 20 µm at 1.6° about a random horizontal axis (the 3 mm case for the 3 mm stage).
 
 use protocol::rng::SplitMix64;
-use protocol::wire::MAX_CHUNK_STEPS;
 use protocol::{PegPreset, Robot, Scenario, Skill};
-use skills::network::QNetwork;
+use skills::network::{GreedyPolicy, QNetwork};
 use skills::{
     EpisodeError, EpisodeOutcome, EpisodeRecord, EpsilonSchedule, Policy, SkillSpec,
     continue_episode, run_episode,
 };
-
-use crate::EpsilonGreedy;
 
 /// The paper's three Table II cases: (peg, plate tilt in degrees).
 pub const CASES: [(PegPreset, f64); 3] = [
@@ -219,7 +216,7 @@ pub fn insertion_after_search<R: Robot + ?Sized, P: Policy + ?Sized>(
     let d = insertion.draw(rng);
     let start = Scenario::search(d.peg, search.spec.d0_m, d.direction, d.seed)
         .with_tilt(d.plate_tilt_rad, d.tilt_axis_rad);
-    let mut greedy = EpsilonGreedy::new(search.net.clone(), 0.0, d.seed, MAX_CHUNK_STEPS);
+    let mut greedy = GreedyPolicy::new(search.net.clone());
     let found = run_episode(robot, &search.spec, &mut greedy, &start)?;
     if found.outcome == EpisodeOutcome::Success {
         Ok((

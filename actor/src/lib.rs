@@ -20,7 +20,7 @@ pub mod node;
 use protocol::rng::SplitMix64;
 use protocol::wire::{ExperienceChunk, MAX_CHUNK_STEPS, SCHEMA_VERSION, WireStep};
 pub use skills::EpsilonSchedule;
-use skills::network::{LstmState, QNetwork};
+use skills::network::{LstmState, QNetwork, argmax};
 use skills::{EpisodeRecord, Observation, Policy};
 
 /// ε-greedy over the LSTM Q-network. The LSTM state advances on every step, exploring or not,
@@ -91,13 +91,7 @@ impl Policy for EpsilonGreedy {
         if self.rng.uniform() < self.epsilon {
             self.rng.below(self.q.len())
         } else {
-            let mut best = 0;
-            for a in 1..self.q.len() {
-                if self.q[a] > self.q[best] {
-                    best = a;
-                }
-            }
-            best
+            argmax(&self.q)
         }
     }
 }

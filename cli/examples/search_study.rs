@@ -4,7 +4,6 @@
 //! behaviour" from "the learner cannot learn it".
 //! Set STUDY_SAVE=FILE to keep the final weights.
 //! `cargo run --release -p tenon --example search_study -- [explore: random|baseline] [episodes] [gamma] [n_step] [updates_per_episode] [seed] [advantage_alpha] [plain|augment] [learning_rate] [target_period] [learning_rate_final]`
-use actor::EpsilonGreedy;
 use actor::curriculum::{SkillParams, stage};
 use learner::replay::{ReplayConfig, ReplayPool, SequenceSpec, StartState};
 use learner::update::{QLearner, UpdateConfig};
@@ -13,13 +12,13 @@ use protocol::rng::SplitMix64;
 use protocol::wire::NetworkShape;
 use sim_robot::{SimConfig, SimRobot};
 use skills::baseline::FollowTipMoment;
-use skills::network::QNetwork;
+use skills::network::{GreedyPolicy, QNetwork};
 use skills::{EpisodeOutcome, EpsilonSchedule, Observation, Policy, run_episode};
 
 /// ε-greedy on the network, where the exploring action comes from the baseline (with
 /// probability `scripted`) or uniformly at random.
 struct Explorer {
-    greedy: EpsilonGreedy,
+    greedy: GreedyPolicy,
     rng: SplitMix64,
     epsilon: f64,
     scripted: f64,
@@ -123,7 +122,10 @@ fn main() -> anyhow::Result<()> {
         let net = QNetwork::from_flat(shape, &learner.params)?;
         let eps = schedule.epsilon(e as u64);
         let mut p = Explorer {
-            greedy: EpsilonGreedy::new(net, 0.0, rng.next_u64(), 40),
+            greedy: {
+                rng.next_u64(); // the draw an ε-greedy policy's seed took: same study streams
+                GreedyPolicy::new(net)
+            },
             rng: SplitMix64::new(rng.next_u64(), 1),
             epsilon: eps,
             scripted,
@@ -153,7 +155,7 @@ fn main() -> anyhow::Result<()> {
             let (mut flat, mut tilted, mut nf, mut nt) = (0, 0, 0, 0);
             let mut erng = SplitMix64::new(999, 1);
             for _ in 0..48 {
-                let mut g = EpsilonGreedy::new(net.clone(), 0.0, 1, 40);
+                let mut g = GreedyPolicy::new(net.clone());
                 let d = st.draw(&mut erng);
                 let sc = st.scenario_of(&d);
                 let r = run_episode(&mut eval_robot, &st.spec, &mut g, &sc)?;

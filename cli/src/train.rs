@@ -21,7 +21,6 @@ use std::sync::atomic::AtomicBool;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use actor::EpsilonGreedy;
 use actor::curriculum::{
     STAGE_NAMES, SearchInPlace, SkillParams, Stage, curriculum, insertion_after_search,
     per_configuration,
@@ -38,7 +37,7 @@ use protocol::rng::SplitMix64;
 use protocol::wire::{EpisodeMetrics, Keys, NetworkShape};
 use serde::Serialize;
 use sim_robot::{SimConfig, SimRobot};
-use skills::network::QNetwork;
+use skills::network::{GreedyPolicy, QNetwork};
 use skills::{EpisodeOutcome, run_episode};
 
 /// The options of one run.
@@ -144,6 +143,32 @@ impl EvalResult {
     }
 }
 
+/// Lowers the calling thread's scheduling priority (its nice value + 10, this thread only).
+///
+/// In one process the learner is the critical path: every stage needs its planned updates,
+/// and several actors wait for them anyway (the samples-per-insert limit). The evaluations,
+/// and the actors when there are several, run at a lower priority so that they fill the cores
+/// the learner leaves idle instead of taking them from it: with 4 actors on 2 cores they
+/// slowed its updates (insertion 13.6 updates/s against 18.4 with 1 actor).
+fn yield_to_learner() {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: nice(2) only changes a scheduling attribute; on Linux the nice value is
+        // per thread, so it applies to the calling thread alone, and raising one's own nice
+        // (capped at 19) needs no privilege. It returns the new value, or −1 with errno set.
+        let r = unsafe {
+            *libc::__errno_location() = 0;
+            libc::nice(10)
+        };
+        if r == -1 && std::io::Error::last_os_error().raw_os_error() != Some(0) {
+            tracing::debug!(
+                "could not lower a worker thread's priority: {}",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+}
+
 /// Greedy episodes that feed nothing back, spread over `threads` cells. Episode j's scenario
 /// comes from its own stream, so every evaluation of a stage sees the same scenarios and two
 /// evaluations differ only by their weights. With `give_up_after` failures allowed, the
@@ -169,8 +194,9 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
             .map(|t| {
                 let failures = &failures;
                 scope.spawn(move || -> Result<Tally> {
+                    yield_to_learner();
                     let mut robot = SimRobot::new(sim.clone())?;
-                    let mut policy = EpsilonGreedy::new(net.clone(), 0.0, seed, 40);
+                    let mut policy = GreedyPolicy::new(net.clone());
                     let (mut run, mut ok, mut time) = (0usize, 0usize, 0.0);
                     let mut by_case = [(0usize, 0usize); 3];
                     for j in (t..episodes).step_by(threads) {
@@ -596,7 +622,13 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
                 cfg.skill_params = opts.skill_params();
                 cfg.lockstep = opts.actors == 1;
                 cfg.search_in_place = search_in_place.clone();
+                let several = opts.actors > 1;
                 std::thread::spawn(move || -> Result<actor::node::ActorReport> {
+                    // One actor in lockstep is on the critical path itself: it and the learner
+                    // take turns.
+                    if several {
+                        yield_to_learner();
+                    }
                     let mut robot = SimRobot::new(sim)?;
                     Ok(run_actor(&s, &mut robot, &cfg, &stop)?)
                 })
@@ -792,4 +824,27 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     let path = opts.out.join("summary.json");
     write_json(&path, &summary)?;
     Ok(path)
+}
+
+#[cfg(all(test, target_os = "linux"))]
+mod tests {
+    fn own_nice() -> i32 {
+        // SAFETY: getpriority reads the calling thread's nice value (PRIO_PROCESS, who = 0).
+        unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) }
+    }
+
+    #[test]
+    fn a_worker_lowers_its_own_priority_and_no_other_threads() {
+        let before = own_nice();
+        let (worker_before, worker_after) = std::thread::spawn(|| {
+            let b = own_nice();
+            super::yield_to_learner();
+            (b, own_nice())
+        })
+        .join()
+        .expect("worker");
+        assert_eq!(worker_before, before);
+        assert_eq!(worker_after, (before + 10).min(19));
+        assert_eq!(own_nice(), before, "the calling thread keeps its priority");
+    }
 }

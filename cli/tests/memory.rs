@@ -69,7 +69,7 @@ fn episode(
         let a = if rng.uniform() < eps {
             rng.below(q.len())
         } else {
-            (0..q.len()).fold(0, |b, a| if q[a] > q[b] { a } else { b })
+            skills::network::argmax(&q)
         };
         let last = t + 1 == LEN;
         if last {

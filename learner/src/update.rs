@@ -9,6 +9,7 @@ use protocol::wire::NetworkShape;
 use crate::qnet::{SharedBuffers, input_tensors, q_values};
 use crate::recurrent::{Layout, time_major};
 use crate::replay::Sequence;
+use skills::network::argmax;
 
 /// An update that candle could not compute (a fault of this crate: its inputs are checked
 /// before they reach the pool).
@@ -357,8 +358,6 @@ impl QLearner {
             i..i + a_len
         };
 
-        let argmax =
-            |q: &[f32]| (0..q.len()).fold(0, |best, a| if q[a] > q[best] { a } else { best });
         let (mut index, mut ys, mut ws) = (Vec::new(), Vec::new(), Vec::new());
         let mut sum_q = 0.0f64;
         for (b, s) in batch.iter().enumerate() {

@@ -8,24 +8,8 @@ use protocol::wire::NetworkShape;
 use protocol::{PegPreset, Robot, Scenario, Skill};
 use sim_robot::{SimConfig, SimRobot};
 use skills::baseline::ComplyWithMoment;
-use skills::network::{LstmState, QNetwork};
+use skills::network::{GreedyPolicy, QNetwork};
 use skills::{EpisodeOutcome, Observation, Policy, SkillSpec, continue_episode, run_episode};
-
-struct Greedy {
-    net: QNetwork,
-    state: LstmState,
-    q: Vec<f32>,
-}
-
-impl Policy for Greedy {
-    fn begin_episode(&mut self) {
-        self.state = LstmState::zeros(&self.net.shape());
-    }
-    fn act(&mut self, o: &Observation) -> usize {
-        self.net.step(&mut self.state, o, &mut self.q);
-        (0..self.q.len()).fold(0, |b, a| if self.q[a] > self.q[b] { a } else { b })
-    }
-}
 
 struct Push;
 impl Policy for Push {
@@ -62,11 +46,7 @@ fn main() {
             let axis = rng.uniform() * std::f64::consts::TAU;
             let sc = Scenario::search(peg, 1e-3, (e % 16) as u8, 3000 + e)
                 .with_tilt(tilt_deg.to_radians(), axis);
-            let mut g = Greedy {
-                state: LstmState::zeros(&net.shape()),
-                q: vec![0.0; 4],
-                net: net.clone(),
-            };
+            let mut g = GreedyPolicy::new(net.clone());
             // The search step by step, for the deepest penetration on its way.
             r.reset(&sc).expect("reset");
             let s0 = r.poll().expect("poll");

@@ -6,7 +6,7 @@ use protocol::Robot;
 use protocol::wire::NetworkShape;
 use protocol::{PegPreset, Scenario, Skill};
 use sim_robot::{SimConfig, SimRobot};
-use skills::network::{LstmState, QNetwork};
+use skills::network::{LstmState, QNetwork, argmax};
 use skills::{Observation, Policy, SkillSpec, run_episode};
 
 struct Greedy {
@@ -22,12 +22,7 @@ impl Policy for Greedy {
     }
     fn act(&mut self, o: &Observation) -> usize {
         self.net.step(&mut self.state, o, &mut self.q);
-        let mut best = 0;
-        for a in 1..self.q.len() {
-            if self.q[a] > self.q[best] {
-                best = a;
-            }
-        }
+        let best = argmax(&self.q);
         self.counts[best] += 1;
         best
     }

@@ -31,6 +31,49 @@ pub enum NetworkError {
     Tensor { name: String, why: String },
 }
 
+/// The index of the largest value (the greedy action of eq. (8)'s max over Q(s, ·)); ties go
+/// to the lowest index, and an empty slice gives 0.
+pub fn argmax(q: &[f32]) -> usize {
+    let mut best = 0;
+    for a in 1..q.len() {
+        if q[a] > q[best] {
+            best = a;
+        }
+    }
+    best
+}
+
+/// A network acting greedily, its LSTM state carried through the episode and zeroed at each
+/// start: the policy of the greedy evaluations and of the studies.
+#[derive(Clone, Debug)]
+pub struct GreedyPolicy {
+    net: QNetwork,
+    state: LstmState,
+}
+
+impl GreedyPolicy {
+    pub fn new(net: QNetwork) -> Self {
+        Self {
+            state: LstmState::zeros(&net.shape()),
+            net,
+        }
+    }
+
+    pub fn network(&self) -> &QNetwork {
+        &self.net
+    }
+}
+
+impl crate::Policy for GreedyPolicy {
+    fn begin_episode(&mut self) {
+        self.state = LstmState::zeros(&self.net.shape());
+    }
+
+    fn act(&mut self, observation: &crate::Observation) -> usize {
+        self.net.greedy(&mut self.state, observation)
+    }
+}
+
 /// One LSTM layer's parameters, PyTorch layout, f32.
 #[derive(Clone, Debug, PartialEq)]
 struct Lstm {
@@ -209,13 +252,7 @@ impl QNetwork {
         let mut q = [0.0f32; 64];
         let n = self.shape.actions as usize;
         self.step(state, x, &mut q[..n]);
-        let mut best = 0;
-        for a in 1..n {
-            if q[a] > q[best] {
-                best = a;
-            }
-        }
-        best
+        argmax(&q[..n])
     }
 
     /// All parameters in one vector, tensor after tensor in the order of the table above

@@ -2,7 +2,8 @@
 
 use protocol::wire::{NetworkShape, Skill};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
-use skills::network::{LstmState, QNetwork};
+use skills::Policy;
+use skills::network::{GreedyPolicy, LstmState, QNetwork, argmax};
 
 /// Reads a tensor as f64, row-major.
 fn read(st: &SafeTensors, name: &str) -> Vec<f64> {
@@ -170,4 +171,47 @@ fn greedy_takes_the_largest_q_and_carries_the_state() {
     assert_eq!(a, best);
     assert_eq!(s1, s2);
     assert_ne!(s1, LstmState::zeros(&shape));
+}
+
+#[test]
+fn argmax_takes_the_first_of_equal_largest_values() {
+    assert_eq!(argmax(&[0.1, 0.3, -2.0, 0.2]), 1);
+    assert_eq!(argmax(&[0.5, 0.5, 0.5]), 0);
+    assert_eq!(argmax(&[-1.0, 2.0, 2.0]), 1);
+    assert_eq!(argmax(&[]), 0);
+}
+
+#[test]
+fn the_greedy_policy_carries_its_state_through_an_episode_and_zeroes_it_at_the_next() {
+    let shape = NetworkShape::paper(Skill::Search);
+    let xs: Vec<[f32; 7]> = (0..16)
+        .map(|k| {
+            let t = k as f32 * 0.9;
+            let (s, c) = (3.0 * t.sin(), 3.0 * t.cos());
+            [s, c, -1.0, 2.0 * c, -2.0 * s, 0.0, 0.0]
+        })
+        .collect();
+    // A network whose greedy actions here depend on the state it carries, so the check below
+    // tells a carried state from a fresh one at every step.
+    let carried = |net: &QNetwork| -> Vec<usize> {
+        let mut state = LstmState::zeros(&shape);
+        xs.iter().map(|x| net.greedy(&mut state, x)).collect()
+    };
+    let stateless = |net: &QNetwork| -> Vec<usize> {
+        xs.iter()
+            .map(|x| net.greedy(&mut LstmState::zeros(&shape), x))
+            .collect()
+    };
+    let net = (0..200)
+        .map(|seed| QNetwork::random(shape, seed).unwrap())
+        .find(|n| carried(n) != stateless(n))
+        .expect("a random network whose actions depend on its state");
+    let want = carried(&net);
+    let mut policy = GreedyPolicy::new(net.clone());
+    assert_eq!(policy.network(), &net);
+    for _ in 0..2 {
+        policy.begin_episode();
+        let got: Vec<usize> = xs.iter().map(|x| policy.act(x)).collect();
+        assert_eq!(got, want);
+    }
 }
