@@ -126,6 +126,12 @@ fn peg_10um_oversize_never_enters_whatever_is_commanded() {
         );
         // The commands did tilt the peg on the mouth (the case that failed).
         assert!(tilt > 0.5f64.to_radians(), "gain {gain:e}: tilt {tilt:e}");
+        // Tilted on the mouth edge under 60 N, the peg does not cut into it: 0.42–0.48 µm with
+        // the edge-against-edge contacts, 49 µm at the default gain with them turned off.
+        assert!(
+            worst < 1e-6,
+            "gain {gain:e}: penetration {worst:.3e} m with the peg tilted on the mouth"
+        );
     }
 }
 
