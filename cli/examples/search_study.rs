@@ -2,7 +2,8 @@
 //! and update as the learner service): does the Q-network learn when exploration follows a
 //! scripted policy instead of uniform random actions? Separates "the data lacks the
 //! behaviour" from "the learner cannot learn it".
-//! Set STUDY_SAVE=FILE to keep the final weights.
+//! Set STUDY_SAVE=FILE to keep the final weights; STUDY_REPEAT=N holds each exploring action
+//! for a zeta-distributed number of steps up to N (temporally extended ε-greedy).
 //! `cargo run --release -p tenon --example search_study -- [explore: random|baseline] [episodes] [gamma] [n_step] [updates_per_episode] [seed] [advantage_alpha] [plain|augment] [learning_rate] [target_period] [learning_rate_final]`
 use actor::curriculum::{SkillParams, stage};
 use learner::replay::{ReplayConfig, ReplayPool, SequenceSpec, StartState};
@@ -22,14 +23,45 @@ struct Explorer {
     rng: SplitMix64,
     epsilon: f64,
     scripted: f64,
+    /// STUDY_REPEAT=N: an exploring action is held for a duration drawn from a zeta
+    /// distribution (exponent 2) capped at N steps (ez-greedy, Dabney et al. 2020); 0: one step.
+    repeat_max: usize,
+    held: Option<(usize, usize)>,
+}
+
+impl Explorer {
+    fn duration(&mut self) -> usize {
+        // zeta(2) by inversion over 1..=max: P(n) ∝ n^-2.
+        let max = self.repeat_max.max(1);
+        let z: f64 = (1..=max).map(|n| 1.0 / (n * n) as f64).sum();
+        let mut u = self.rng.uniform() * z;
+        for n in 1..=max {
+            u -= 1.0 / (n * n) as f64;
+            if u <= 0.0 {
+                return n;
+            }
+        }
+        max
+    }
 }
 
 impl Policy for Explorer {
     fn begin_episode(&mut self) {
         self.greedy.begin_episode();
+        self.held = None;
     }
     fn act(&mut self, o: &Observation) -> usize {
         let g = self.greedy.act(o); // keeps the LSTM state moving
+        if let Some((a, n)) = self.held {
+            self.held = (n > 1).then_some((a, n - 1));
+            return a;
+        }
+        if self.repeat_max > 0 && self.rng.uniform() < self.epsilon {
+            let a = self.rng.below(4);
+            let n = self.duration();
+            self.held = (n > 1).then_some((a, n - 1));
+            return a;
+        }
         if self.rng.uniform() < self.epsilon {
             if self.rng.uniform() < self.scripted {
                 FollowTipMoment {
@@ -129,6 +161,11 @@ fn main() -> anyhow::Result<()> {
             rng: SplitMix64::new(rng.next_u64(), 1),
             epsilon: eps,
             scripted,
+            repeat_max: std::env::var("STUDY_REPEAT")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0),
+            held: None,
         };
         let sc = st.scenario(&mut rng);
         let rec = run_episode(&mut robot, &st.spec, &mut p, &sc)?;

@@ -18,6 +18,14 @@ impl Policy for Push {
     }
 }
 
+/// Uniformly random insertion actions (the exploration an insertion learner starts from).
+struct Random(SplitMix64);
+impl Policy for Random {
+    fn act(&mut self, _: &Observation) -> usize {
+        self.0.below(5)
+    }
+}
+
 fn main() {
     let path = std::env::args().nth(1).expect("search weights");
     let episodes: u64 = std::env::args()
@@ -42,6 +50,7 @@ fn main() {
         ("tilted", PegPreset::S2, 1.6),
     ] {
         let (mut found, mut push_ok, mut comply_ok, mut fresh_ok) = (0, 0, 0, 0);
+        let (mut random_ok, mut random_n) = (0, 0);
         for e in 0..episodes {
             let axis = rng.uniform() * std::f64::consts::TAU;
             let sc = Scenario::search(peg, 1e-3, (e % 16) as u8, 3000 + e)
@@ -155,6 +164,21 @@ fn main() {
                 false
             };
             comply_ok += comply as usize;
+            // And for random actions, three tries from the same hand-over.
+            for t in 0..3 {
+                let rec = run_episode(&mut r, &search, &mut g, &sc).expect("search");
+                if rec.outcome == EpisodeOutcome::Success {
+                    let ins = continue_episode(
+                        &mut r,
+                        &insertion,
+                        &mut Random(SplitMix64::new(e, t)),
+                        &rec,
+                    )
+                    .expect("random");
+                    random_ok += (ins.outcome == EpisodeOutcome::Success) as usize;
+                    random_n += 1;
+                }
+            }
             let fresh = Scenario::insertion(peg, tilt_deg.to_radians(), axis, 3000 + e);
             let ins = run_episode(
                 &mut r,
@@ -172,7 +196,7 @@ fn main() {
             );
         }
         println!(
-            "{name}: search found {found}/{episodes}; from its hand-over push inserts {push_ok}, comply {comply_ok}; from the simulator's placement comply {fresh_ok}"
+            "{name}: search found {found}/{episodes}; from its hand-over push inserts {push_ok}, comply {comply_ok}, random actions {random_ok} of {random_n} tries; from the simulator's placement comply {fresh_ok}"
         );
     }
 }
