@@ -35,7 +35,8 @@ struct Cli {
 enum Command {
     /// Learn the search and insertion skills on the simulated cell: the paper's curriculum
     /// (search at 1 mm, search at 3 mm from those weights, insertion), with periodic greedy
-    /// evaluations, writing DIR/metrics.jsonl, DIR/<stage>.safetensors and DIR/summary.json.
+    /// evaluations, writing DIR/metrics.jsonl, DIR/<stage>.safetensors, DIR/summary.json and
+    /// DIR/results.md (the results against the paper's Table II, also printed at the end).
     Train {
         /// Simulated robots, each an actor node over loopback Zenoh (1: the paper's setting;
         /// learner and actor then alternate, and the run is reproducible from its seed).
@@ -404,7 +405,11 @@ fn run() -> Result<()> {
                 per_configuration,
             };
             let summary = train::run(&opts)?;
-            println!("summary: {}", summary.display());
+            println!(
+                "summary: {}, results: {}",
+                summary.display(),
+                summary.with_file_name("results.md").display()
+            );
         }
         Command::Learner(args) => service::learner(args)?,
         Command::Actor {

@@ -68,6 +68,8 @@ pub struct TrainOptions {
     pub per_configuration: bool,
 }
 
+mod results;
+
 const RUN: &str = "train";
 
 impl TrainOptions {
@@ -87,11 +89,15 @@ struct StageSummary {
     episodes: usize,
     episodes_to_95: Option<usize>,
     greedy_success: f64,
+    /// The skill the stage trains: "search" or "insertion".
+    skill: &'static str,
     /// The final evaluation's success rate per Table II case it drew from (paper-1: 10 µm
     /// at 0° from 1 mm; paper-A: from 3 mm; paper-B: 20 µm at 1.6°).
     greedy_success_by_case: std::collections::BTreeMap<&'static str, f64>,
     /// Mean time of the successful greedy episodes of the final evaluation, s.
     greedy_mean_time_s: Option<f64>,
+    /// The same per Table II case (cases with a success).
+    greedy_mean_time_s_by_case: std::collections::BTreeMap<&'static str, f64>,
     updates: u64,
     wall_s: f64,
 }
@@ -125,8 +131,9 @@ struct EvalResult {
     mean_time_s: Option<f64>,
     episodes_run: usize,
     failures: usize,
-    /// (episodes run, successes) per Table II case (`actor::curriculum::CASE_NAMES`).
-    by_case: [(usize, usize); 3],
+    /// (episodes run, successes, their summed time in s) per Table II case
+    /// (`actor::curriculum::CASE_NAMES`).
+    by_case: [(usize, usize, f64); 3],
     /// The learner's update count of the evaluated weights (periodic evaluations).
     updates: Option<u64>,
 }
@@ -137,8 +144,18 @@ impl EvalResult {
         actor::curriculum::CASE_NAMES
             .iter()
             .zip(self.by_case)
-            .filter(|(_, (n, _))| *n > 0)
-            .map(|(name, (n, ok))| (*name, ok as f64 / n as f64))
+            .filter(|(_, (n, _, _))| *n > 0)
+            .map(|(name, (n, ok, _))| (*name, ok as f64 / n as f64))
+            .collect()
+    }
+
+    /// Mean time of the successful episodes per case that had one, s.
+    fn case_times(&self) -> std::collections::BTreeMap<&'static str, f64> {
+        actor::curriculum::CASE_NAMES
+            .iter()
+            .zip(self.by_case)
+            .filter(|(_, (_, ok, _))| *ok > 0)
+            .map(|(name, (_, ok, time))| (*name, time / ok as f64))
             .collect()
     }
 }
@@ -188,7 +205,7 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
     let search = search.as_ref();
     let threads = (*threads).clamp(1, episodes.max(1));
     let failures = AtomicUsize::new(0);
-    type Tally = (usize, usize, f64, [(usize, usize); 3]);
+    type Tally = (usize, usize, f64, [(usize, usize, f64); 3]);
     let results: Vec<Result<Tally>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
@@ -198,7 +215,7 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
                     let mut robot = SimRobot::new(sim.clone())?;
                     let mut policy = GreedyPolicy::new(net.clone());
                     let (mut run, mut ok, mut time) = (0usize, 0usize, 0.0);
-                    let mut by_case = [(0usize, 0usize); 3];
+                    let mut by_case = [(0usize, 0usize, 0.0); 3];
                     for j in (t..episodes).step_by(threads) {
                         if give_up_after.is_some_and(|g| failures.load(Ordering::Relaxed) > g) {
                             break;
@@ -221,6 +238,7 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
                         if rec.outcome == EpisodeOutcome::Success {
                             ok += 1;
                             by_case[case].1 += 1;
+                            by_case[case].2 += rec.duration_s;
                             time += rec.duration_s;
                         } else {
                             failures.fetch_add(1, Ordering::Relaxed);
@@ -239,7 +257,7 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
             .collect()
     });
     let (mut run, mut ok, mut time) = (0usize, 0usize, 0.0);
-    let mut by_case = [(0usize, 0usize); 3];
+    let mut by_case = [(0usize, 0usize, 0.0); 3];
     for r in results {
         let (n, o, t, c) = r?;
         run += n;
@@ -248,6 +266,7 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
         for (all, this) in by_case.iter_mut().zip(c) {
             all.0 += this.0;
             all.1 += this.1;
+            all.2 += this.2;
         }
     }
     Ok(EvalResult {
@@ -810,8 +829,13 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             episodes: svc.episodes() as usize,
             episodes_to_95,
             greedy_success: rate,
+            skill: match stage.spec.skill {
+                Skill::Search => "search",
+                Skill::Insertion => "insertion",
+            },
             greedy_success_by_case: by_case,
             greedy_mean_time_s: mean_time,
+            greedy_mean_time_s_by_case: last.case_times(),
             updates: svc.learner().updates,
             wall_s: stage_start.elapsed().as_secs_f64(),
         });
@@ -823,6 +847,11 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     };
     let path = opts.out.join("summary.json");
     write_json(&path, &summary)?;
+    let table = results::table_ii(&summary.stages);
+    let results_path = opts.out.join("results.md");
+    std::fs::write(&results_path, &table)
+        .with_context(|| format!("writing {}", results_path.display()))?;
+    println!("\n{table}");
     Ok(path)
 }
 

@@ -104,6 +104,26 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
             .collect::<Vec<_>>(),
         [(Some(6), Some(0)), (Some(12), Some(24))]
     );
+    // The results against Table II: the searched cases carry the final evaluation's rate, the
+    // cases and skills this run did not train say so.
+    let results = std::fs::read_to_string(out.join("results.md")).expect("results.md");
+    let row = |case: &str| {
+        results
+            .lines()
+            .find(|l| l.starts_with(&format!("| {case}:")))
+            .unwrap_or_else(|| panic!("no {case} row in {results}"))
+            .to_string()
+    };
+    for case in ["paper-1", "paper-B"] {
+        let rate = by_case[case].as_f64().unwrap();
+        let search_cell = row(case).split(" | ").nth(1).unwrap().to_string();
+        assert!(
+            search_cell.starts_with(&format!("{:.0} %", 100.0 * rate)),
+            "{search_cell} against {rate}"
+        );
+        assert!(row(case).contains("| not trained (paper"), "{}", row(case));
+    }
+    assert!(row("paper-A").contains("| not trained (paper 2.26 s) | not trained (paper 1.33 s) |"));
     let weights = std::fs::read(out.join("search-1mm.safetensors")).unwrap();
     let shape = protocol::wire::NetworkShape::paper(protocol::Skill::Search);
     assert!(skills::network::QNetwork::from_safetensors(shape, &weights).is_ok());
