@@ -89,7 +89,7 @@ struct StageSummary {
     episodes: usize,
     episodes_to_95: Option<usize>,
     greedy_success: f64,
-    /// The skill the stage trains: "search" or "insertion".
+    /// The skill the stage trains (`Skill::name`: "search" or "insertion").
     skill: &'static str,
     /// The final evaluation's success rate per Table II case it drew from (paper-1: 10 µm
     /// at 0° from 1 mm; paper-A: from 3 mm; paper-B: 20 µm at 1.6°).
@@ -829,10 +829,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             episodes: svc.episodes() as usize,
             episodes_to_95,
             greedy_success: rate,
-            skill: match stage.spec.skill {
-                Skill::Search => "search",
-                Skill::Insertion => "insertion",
-            },
+            skill: stage.spec.skill.name(),
             greedy_success_by_case: by_case,
             greedy_mean_time_s: mean_time,
             greedy_mean_time_s_by_case: last.case_times(),

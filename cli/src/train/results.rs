@@ -4,6 +4,7 @@
 
 use super::StageSummary;
 use actor::curriculum::CASE_NAMES;
+use protocol::Skill;
 
 /// One Table II row of the paper: what the case is, and its mean search, insertion and total
 /// times, s (100 trials each after learning, 100 % success in every case).
@@ -39,11 +40,11 @@ const PAPER: [PaperCase; 3] = [
 /// The last stage of `skill` whose final evaluation drew `case`: its success rate there and
 /// the mean time of its successful episodes (`None` without a success). Stages run in
 /// curriculum order, so for paper-A the search from 3 mm wins over the one from 1 mm.
-fn result_of(stages: &[StageSummary], skill: &str, case: &str) -> Option<(f64, Option<f64>)> {
+fn result_of(stages: &[StageSummary], skill: Skill, case: &str) -> Option<(f64, Option<f64>)> {
     stages
         .iter()
         .rev()
-        .filter(|s| s.skill == skill)
+        .filter(|s| s.skill == skill.name())
         .find_map(|s| {
             let rate = *s.greedy_success_by_case.get(case)?;
             Some((rate, s.greedy_mean_time_s_by_case.get(case).copied()))
@@ -69,8 +70,8 @@ pub(super) fn table_ii(stages: &[StageSummary]) -> String {
          | case | search | insertion | search + insertion |\n|---|---|---|---|\n",
     );
     for (name, paper) in CASE_NAMES.iter().zip(&PAPER) {
-        let search = result_of(stages, "search", name);
-        let insertion = result_of(stages, "insertion", name);
+        let search = result_of(stages, Skill::Search, name);
+        let insertion = result_of(stages, Skill::Insertion, name);
         let total = match (search, insertion) {
             (Some((_, Some(s))), Some((_, Some(i)))) => {
                 format!("{:.2} s (paper {:.2} s)", s + i, paper.total_s)
