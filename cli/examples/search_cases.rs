@@ -6,9 +6,10 @@
 //! state units) and says where uphill is, not where the hole is. With the hole uphill (the
 //! rim over the mouth), the peg straddles the mouth edge, already about 0.2–0.45 mm lower, and
 //! only a real entry falls Δzs further. A straddling start and its mirror image in the line
-//! through the peg's axis perpendicular to the offset (the hole on the other side) read the
-//! same force and moment (F is a vector along the mirror line, M a pseudovector along the
-//! offset), so its first observation cannot say on which side the hole is.
+//! through the peg's axis perpendicular to the offset (the hole on the other side) read nearly
+//! the same force and moment (F lies nearly along the mirror line, M, a pseudovector, nearly
+//! along the offset; `skills` example `mirror_starts`), so its first observation hardly says
+//! on which side the hole is.
 //! A success is an *entry* when the tip ends more than 0.3 mm below the mouth, otherwise a
 //! *straddle*: the peg fell Δzs by sliding half over the mouth, where no insertion can finish
 //! (`skills` example `handover_study`).
@@ -24,7 +25,7 @@ use protocol::wire::NetworkShape;
 use protocol::{Robot, Skill};
 use sim_robot::{SimConfig, SimRobot};
 use skills::network::{GreedyPolicy, QNetwork};
-use skills::{EpisodeOutcome, Policy, run_episode};
+use skills::{EpisodeOutcome, run_episode};
 
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().collect();
@@ -67,7 +68,6 @@ fn main() -> anyhow::Result<()> {
             "straddling"
         };
         let mut g = GreedyPolicy::new(net.clone());
-        g.begin_episode();
         let rec = run_episode(&mut r, &st.spec, &mut g, &sc)?;
         let t = r.true_state();
         let outcome = match rec.outcome {

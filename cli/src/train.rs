@@ -205,7 +205,8 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
     let search = search.as_ref();
     let threads = (*threads).clamp(1, episodes.max(1));
     let failures = AtomicUsize::new(0);
-    type Tally = (usize, usize, f64, [(usize, usize, f64); 3]);
+    /// (episodes run, successes, their summed time in s) per Table II case.
+    type Tally = [(usize, usize, f64); 3];
     let results: Vec<Result<Tally>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
@@ -214,8 +215,7 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
                     yield_to_learner();
                     let mut robot = SimRobot::new(sim.clone())?;
                     let mut policy = GreedyPolicy::new(net.clone());
-                    let (mut run, mut ok, mut time) = (0usize, 0usize, 0.0);
-                    let mut by_case = [(0usize, 0usize, 0.0); 3];
+                    let mut by_case: Tally = [(0, 0, 0.0); 3];
                     for j in (t..episodes).step_by(threads) {
                         if give_up_after.is_some_and(|g| failures.load(Ordering::Relaxed) > g) {
                             break;
@@ -233,18 +233,15 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
                                 run_episode(&mut robot, &stage.spec, &mut policy, &sc)?
                             }
                         };
-                        run += 1;
                         by_case[case].0 += 1;
                         if rec.outcome == EpisodeOutcome::Success {
-                            ok += 1;
                             by_case[case].1 += 1;
                             by_case[case].2 += rec.duration_s;
-                            time += rec.duration_s;
                         } else {
                             failures.fetch_add(1, Ordering::Relaxed);
                         }
                     }
-                    Ok((run, ok, time, by_case))
+                    Ok(by_case)
                 })
             })
             .collect();
@@ -256,19 +253,17 @@ fn evaluate(setup: &EvalSetup, net: &QNetwork, give_up_after: Option<usize>) -> 
             })
             .collect()
     });
-    let (mut run, mut ok, mut time) = (0usize, 0usize, 0.0);
-    let mut by_case = [(0usize, 0usize, 0.0); 3];
+    let mut by_case: Tally = [(0, 0, 0.0); 3];
     for r in results {
-        let (n, o, t, c) = r?;
-        run += n;
-        ok += o;
-        time += t;
-        for (all, this) in by_case.iter_mut().zip(c) {
+        for (all, this) in by_case.iter_mut().zip(r?) {
             all.0 += this.0;
             all.1 += this.1;
             all.2 += this.2;
         }
     }
+    let run: usize = by_case.iter().map(|c| c.0).sum();
+    let ok: usize = by_case.iter().map(|c| c.1).sum();
+    let time: f64 = by_case.iter().map(|c| c.2).sum();
     Ok(EvalResult {
         rate: (run == episodes).then(|| ok as f64 / episodes.max(1) as f64),
         mean_time_s: (ok > 0).then(|| time / ok as f64),
