@@ -201,33 +201,68 @@ pub struct SearchInPlace {
     pub net: QNetwork,
 }
 
-/// An insertion episode the paper's way, "with the search skill already in place": the search
-/// runs greedily from d0 in the draw's case and direction, and where it succeeds the insertion
-/// continues from there without a reset. Where it fails, the insertion starts from the
-/// simulator's placement just inside the mouth. Returns the insertion's record and whether the
-/// search handed over.
-pub fn insertion_after_search<R: Robot + ?Sized, P: Policy + ?Sized>(
-    robot: &mut R,
-    insertion: &Stage,
-    search: &SearchInPlace,
-    policy: &mut P,
-    rng: &mut SplitMix64,
-) -> Result<(EpisodeRecord, bool), EpisodeError> {
-    let d = insertion.draw(rng);
-    let start = Scenario::search(d.peg, search.spec.d0_m, d.direction, d.seed)
-        .with_tilt(d.plate_tilt_rad, d.tilt_axis_rad);
-    let mut greedy = GreedyPolicy::new(search.net.clone());
-    let found = run_episode(robot, &search.spec, &mut greedy, &start)?;
-    if found.outcome == EpisodeOutcome::Success {
-        Ok((
-            continue_episode(robot, &insertion.spec, policy, &found)?,
-            true,
-        ))
-    } else {
-        Ok((
-            run_episode(robot, &insertion.spec, policy, &insertion.scenario_of(&d))?,
-            false,
-        ))
+/// One episode of a stage, as [`Stage::run`] ran it.
+#[derive(Clone, Debug)]
+pub struct StageEpisode {
+    pub record: EpisodeRecord,
+    /// Which of [`CASES`] (and [`CASE_NAMES`]) the episode drew.
+    pub case: usize,
+    /// For an insertion after a search in place: whether the search handed over (`false`: it
+    /// failed and the insertion started from the simulator's placement). `None` otherwise.
+    pub handed_over: Option<bool>,
+}
+
+impl Stage {
+    /// Runs one episode of this stage, the one place that chooses how: an insertion stage with
+    /// a trained search in place runs the paper's way, "with the search skill already in
+    /// place": the search runs greedily from its d0 in the draw's case and direction, and where
+    /// it succeeds the insertion continues from there without a reset; where it fails, the
+    /// insertion starts from the simulator's placement just inside the mouth. Any other stage
+    /// runs its own scenario. `tenon train`'s evaluations and every actor call this.
+    pub fn run<R: Robot + ?Sized, P: Policy + ?Sized>(
+        &self,
+        robot: &mut R,
+        search: Option<&SearchInPlace>,
+        policy: &mut P,
+        rng: &mut SplitMix64,
+    ) -> Result<StageEpisode, EpisodeError> {
+        let d = self.draw(rng);
+        let (record, handed_over) = match search {
+            Some(search) if self.spec.skill == Skill::Insertion => {
+                let (record, handed) = self.insertion_after_search(robot, search, policy, &d)?;
+                (record, Some(handed))
+            }
+            _ => (
+                run_episode(robot, &self.spec, policy, &self.scenario_of(&d))?,
+                None,
+            ),
+        };
+        Ok(StageEpisode {
+            record,
+            case: d.case,
+            handed_over,
+        })
+    }
+
+    /// The insertion of draw `d` after `search`, as [`Stage::run`] describes; returns the
+    /// insertion's record and whether the search handed over.
+    fn insertion_after_search<R: Robot + ?Sized, P: Policy + ?Sized>(
+        &self,
+        robot: &mut R,
+        search: &SearchInPlace,
+        policy: &mut P,
+        d: &Draw,
+    ) -> Result<(EpisodeRecord, bool), EpisodeError> {
+        let start = Scenario::search(d.peg, search.spec.d0_m, d.direction, d.seed)
+            .with_tilt(d.plate_tilt_rad, d.tilt_axis_rad);
+        let mut greedy = GreedyPolicy::new(search.net.clone());
+        let found = run_episode(robot, &search.spec, &mut greedy, &start)?;
+        if found.outcome == EpisodeOutcome::Success {
+            Ok((continue_episode(robot, &self.spec, policy, &found)?, true))
+        } else {
+            let placed = run_episode(robot, &self.spec, policy, &self.scenario_of(d))?;
+            Ok((placed, false))
+        }
     }
 }
 

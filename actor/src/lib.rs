@@ -3,8 +3,9 @@
 //! schedule, and cut each episode into experience chunks that carry the LSTM state at their
 //! start.
 //!
-//! Built so far: [`EpsilonSchedule`], [`EpsilonGreedy`] and [`chunk_episode`]. Publishing over
-//! Zenoh, following weights and `tenon actor` are the rest of the actor's issue.
+//! [`EpsilonGreedy`] and [`chunk_episode`] here; [`curriculum`] holds the paper's stages and
+//! how one stage's episode runs ([`curriculum::Stage::run`]), and [`node`] is the actor over
+//! Zenoh (`run_actor`, what `tenon actor` and `tenon train` run).
 //!
 //! ```
 //! use actor::EpsilonSchedule;

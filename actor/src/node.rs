@@ -21,9 +21,9 @@ use protocol::rng::SplitMix64;
 use protocol::wire::{Control, EpisodeMetrics, Keys, SCHEMA_VERSION, WeightsMessage};
 use protocol::{Robot, RobotError};
 use skills::network::QNetwork;
-use skills::{EpisodeError, EpisodeOutcome, run_episode};
+use skills::{EpisodeError, EpisodeOutcome};
 
-use crate::curriculum::{STAGE_NAMES, SearchInPlace, SkillParams, insertion_after_search, stage};
+use crate::curriculum::{STAGE_NAMES, SearchInPlace, SkillParams, stage};
 use crate::{ChunkError, EpsilonGreedy, chunk_episode};
 
 /// How one actor runs.
@@ -276,18 +276,12 @@ pub fn run_actor<R: Robot + ?Sized>(
             )
         });
         p.update(net, control.epsilon as f64);
-        let rec = match (&config.search_in_place, control.skill) {
-            (Some(search), protocol::Skill::Insertion) => {
-                let (rec, handed) = insertion_after_search(robot, &st, search, p, &mut rng)?;
-                report.handovers += handed as u64;
-                report.search_failures += !handed as u64;
-                rec
-            }
-            _ => {
-                let scenario = st.scenario(&mut rng);
-                run_episode(robot, &st.spec, p, &scenario)?
-            }
-        };
+        let ep = st.run(robot, config.search_in_place.as_ref(), p, &mut rng)?;
+        if let Some(handed) = ep.handed_over {
+            report.handovers += handed as u64;
+            report.search_failures += !handed as u64;
+        }
+        let rec = ep.record;
         let chunks = chunk_episode(
             &rec,
             p.chunk_states(),

@@ -144,6 +144,11 @@ pub fn reliable_publisher(
         .map_err(zerr("declaring a publisher"))
 }
 
+/// Publishes bytes already encoded.
+pub fn put_raw(publisher: &zenoh::pubsub::Publisher<'_>, bytes: Vec<u8>) -> Result<(), BusError> {
+    publisher.put(bytes).wait().map_err(zerr("publishing"))
+}
+
 /// Encodes with the protocol codec and publishes.
 pub fn put_bin<T: Serialize>(
     publisher: &zenoh::pubsub::Publisher<'_>,
@@ -151,7 +156,7 @@ pub fn put_bin<T: Serialize>(
 ) -> Result<usize, BusError> {
     let bytes = protocol::codec::encode(value)?;
     let n = bytes.len();
-    publisher.put(bytes).wait().map_err(zerr("publishing"))?;
+    put_raw(publisher, bytes)?;
     Ok(n)
 }
 
@@ -160,8 +165,7 @@ pub fn put_json<T: Serialize>(
     publisher: &zenoh::pubsub::Publisher<'_>,
     value: &T,
 ) -> Result<(), BusError> {
-    let bytes = protocol::codec::to_json(value)?;
-    publisher.put(bytes).wait().map_err(zerr("publishing"))
+    put_raw(publisher, protocol::codec::to_json(value)?)
 }
 
 /// Asks a key's queryable for its value: the first reply's bytes, `None` when nobody answered
@@ -182,6 +186,71 @@ pub fn get_raw(
         }
     }
     Ok(None)
+}
+
+/// A subscriber whose samples wait in a FIFO of fixed capacity, read without blocking: what
+/// the orchestrator, the monitor and the benchmarks use to take topics without touching zenoh.
+pub struct Inbox {
+    subscriber:
+        zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+}
+
+/// Subscribes to `key` (a key expression, wildcards allowed) with room for `capacity` samples.
+pub fn subscribe(session: &Session, key: String, capacity: usize) -> Result<Inbox, BusError> {
+    let subscriber = session
+        .declare_subscriber(key)
+        .with(zenoh::handlers::FifoChannel::new(capacity))
+        .wait()
+        .map_err(zerr("declaring a subscriber"))?;
+    Ok(Inbox { subscriber })
+}
+
+impl Inbox {
+    /// The next sample's payload, if one has arrived.
+    pub fn try_recv(&self) -> Option<Vec<u8>> {
+        match self.subscriber.try_recv() {
+            Ok(Some(s)) => Some(s.payload().to_bytes().into_owned()),
+            _ => None,
+        }
+    }
+
+    /// The next sample's payload, waiting up to `timeout`.
+    pub fn recv_timeout(&self, timeout: Duration) -> Option<Vec<u8>> {
+        match self.subscriber.recv_timeout(timeout) {
+            Ok(Some(s)) => Some(s.payload().to_bytes().into_owned()),
+            _ => None,
+        }
+    }
+
+    /// The next sample decoded from JSON: `None` when nothing has arrived, `Some(Err)` for a
+    /// payload that is not the message (garbage on a metrics topic is the caller's to count).
+    pub fn try_recv_json<T: serde::de::DeserializeOwned>(
+        &self,
+    ) -> Option<Result<T, protocol::codec::CodecError>> {
+        self.try_recv().map(|b| protocol::codec::from_json(&b))
+    }
+}
+
+/// A subscriber that calls a function on each sample as it arrives (on zenoh's thread), until
+/// dropped: for timing an arrival where it happens.
+pub struct Callback {
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+/// Calls `f` with each sample's payload on `key`.
+pub fn on_sample(
+    session: &Session,
+    key: String,
+    f: impl Fn(&[u8]) + Send + Sync + 'static,
+) -> Result<Callback, BusError> {
+    let subscriber = session
+        .declare_subscriber(key)
+        .callback(move |sample| f(&sample.payload().to_bytes()))
+        .wait()
+        .map_err(zerr("declaring a subscriber"))?;
+    Ok(Callback {
+        _subscriber: subscriber,
+    })
 }
 
 /// Polls until the publisher has at least one matching subscriber (declarations propagate

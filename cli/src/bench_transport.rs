@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use bus::Endpoints;
-use bus::zenoh::Wait;
 use learner::service::{LearnerService, ServiceConfig};
 use protocol::Skill;
 use protocol::rng::SplitMix64;
@@ -101,8 +100,8 @@ pub fn run(actors: usize, episodes: usize, rounds: usize) -> Result<TransportRep
     let ep = bus::free_loopback_endpoint()?;
     let session = bus::open(&Endpoints::listen(&ep))?;
     let mut cfg = ServiceConfig::paper("bench", Skill::Search, "search-1mm");
-    cfg.updates_per_episode = 0.0; // ingest only: no training competes for the core
-    cfg.replay.max_pending_episodes = 4096;
+    cfg.train.updates_per_episode = 0.0; // ingest only: no training competes for the core
+    cfg.train.replay.max_pending_episodes = 4096;
     let init = QNetwork::random(cfg.shape, 1)?.to_flat();
     let mut svc = LearnerService::start(&session, cfg, init)?;
     let keys = Keys::new("bench")?;
@@ -132,10 +131,7 @@ pub fn run(actors: usize, episodes: usize, rounds: usize) -> Result<TransportRep
                 g.get_or_insert_with(Instant::now);
             }
             for p in payloads {
-                publisher
-                    .put(p)
-                    .wait()
-                    .map_err(|e| anyhow::anyhow!("put: {e}"))?;
+                bus::put_raw(&publisher, p)?;
             }
             Ok(())
         }));
@@ -176,28 +172,24 @@ pub fn run(actors: usize, episodes: usize, rounds: usize) -> Result<TransportRep
     for (a, s) in actor_sessions.iter().enumerate() {
         let held = held.clone();
         let failed = failed.clone();
-        let sub = s
-            .declare_subscriber(keys.weights(Skill::Insertion))
-            .callback(move |sample| {
-                let ok = protocol::codec::decode::<WeightsMessage>(&sample.payload().to_bytes())
-                    .ok()
-                    .filter(|m| m.validate().is_ok())
-                    .and_then(|m| {
-                        QNetwork::from_safetensors(m.shape, &m.safetensors)
-                            .ok()
-                            .map(|_| m.version)
-                    });
-                match ok {
-                    Some(v) => {
-                        if let Ok(mut g) = held[a].lock() {
-                            g.push((v, Instant::now()));
-                        }
+        let sub = bus::on_sample(s, keys.weights(Skill::Insertion), move |payload| {
+            let ok = protocol::codec::decode::<WeightsMessage>(payload)
+                .ok()
+                .filter(|m| m.validate().is_ok())
+                .and_then(|m| {
+                    QNetwork::from_safetensors(m.shape, &m.safetensors)
+                        .ok()
+                        .map(|_| m.version)
+                });
+            match ok {
+                Some(v) => {
+                    if let Ok(mut g) = held[a].lock() {
+                        g.push((v, Instant::now()));
                     }
-                    None => failed.store(true, Ordering::Relaxed),
                 }
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+                None => failed.store(true, Ordering::Relaxed),
+            }
+        })?;
         subs.push(sub);
     }
     let net = QNetwork::random(shape, 2)?;

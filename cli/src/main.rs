@@ -2,7 +2,7 @@
 //!
 //! This binary is the one entry point: `train` (the curriculum, learner and actors over
 //! loopback Zenoh in one process), `learner`, `actor` and `monitor` (the same services as
-//! processes), and `bench` (one JSON line per component).
+//! processes), and `bench sim|learner|policy|transport` (one JSON line per component).
 
 use std::path::PathBuf;
 
@@ -68,12 +68,6 @@ enum Command {
         /// search and one insertion skill serve all three, each episode drawing its case.
         #[arg(long)]
         per_configuration: bool,
-        /// Learner updates per training episode [default: presets/train.toml's, 32].
-        #[arg(long)]
-        updates_per_episode: Option<f64>,
-        /// Sequences per minibatch (the paper's P_batch) [default: 64].
-        #[arg(long)]
-        batch: Option<usize>,
         /// Only these stages (comma-separated: search-1mm, search-3mm, insertion; with
         /// --per-configuration also a case's own, e.g. paper-B_insertion).
         #[arg(long, value_delimiter = ',')]
@@ -88,34 +82,17 @@ enum Command {
         /// R·tan θ = 0.49 mm without entering (docs/ARCHITECTURE.md, "Learning the search").
         #[arg(long, default_value_t = 0.5)]
         search_drop_mm: f64,
-        /// Discount γ of the TD target (eq. 4; the paper leaves it open) [default:
-        /// presets/train.toml's, 0.95].
-        #[arg(long)]
-        gamma: Option<f32>,
-        /// Adam's step size [default: 0.001].
-        #[arg(long)]
-        learning_rate: Option<f32>,
-        /// Steps of the return before bootstrapping (1: the paper's one-step Q-learning)
-        /// [default: presets/train.toml's, 5].
-        #[arg(long)]
-        n_step: Option<usize>,
-        /// Updates between copies of the online weights into the target network
-        /// [default: 100].
-        #[arg(long)]
-        target_period: Option<u64>,
-        /// Learner preset in TOML: any of gamma, learning_rate, n_step, target_period,
-        /// double_dqn, huber_kappa, max_grad_norm, batch, updates_per_episode, publish_every,
-        /// replay_capacity_steps, min_episodes, sequence_length (0: whole episodes), burn_in,
-        /// start_state ("zero" or "stored"), advantage_alpha, weight_averaging,
-        /// learning_rate_final, lr_decay_updates, priority_exponent, importance_exponent, priority_eta, symmetry_augmentation; over the embedded
-        /// defaults (presets/train.toml, themselves over the paper's); the flags above
-        /// override it.
+        /// Learner preset in TOML: any of the learner's knobs (the flags under "Learner" name
+        /// them, with '_' for '-'), over the embedded defaults (presets/train.toml, themselves
+        /// over the paper's); the flags override it.
         #[arg(long)]
         learner_config: Option<PathBuf>,
         /// sim-robot configuration in TOML: any subset of `SimConfig`'s fields, over the
         /// training cell (the default cell with a 1.25e-4 (m/s)/N lateral force gain).
         #[arg(long)]
         config: Option<PathBuf>,
+        #[command(flatten, next_help_heading = "Learner (over presets/train.toml)")]
+        knobs: learner::config::LearnerFile,
     },
     /// Run the learner service (Algorithm 2): take experience from actors over Zenoh, train,
     /// publish weights (and serve the newest to late joiners), control and metrics.
@@ -251,6 +228,59 @@ enum Bench {
 /// `tenon train`'s learner defaults (over the paper's): `presets/train.toml`.
 const TRAIN_PRESET: &str = include_str!("../../presets/train.toml");
 
+fn train_preset() -> Result<learner::config::LearnerFile> {
+    toml::from_str(TRAIN_PRESET).context("in the embedded learner preset presets/train.toml")
+}
+
+/// The learner flags' help with their defaults, read from the configuration they set (one
+/// place for each default): the paper's, and for `train` also `presets/train.toml`'s.
+fn with_knob_defaults(mut cli: clap::Command) -> clap::Command {
+    use learner::config::LearnerFile;
+    let paper = LearnerFile::of(&learner::service::ServiceConfig::paper(
+        "help",
+        protocol::Skill::Search,
+        "search-1mm",
+    ));
+    let train = train_preset().unwrap_or_default();
+    let train_values: std::collections::BTreeMap<_, _> = train.values().into_iter().collect();
+    // Only the knobs that are flags (`lockstep` and `seed` are preset only, and `--seed` is
+    // the commands' own).
+    let flags = <LearnerFile as clap::Args>::augment_args(clap::Command::new("knobs"));
+    let is_flag = |key: &str| flags.get_arguments().any(|a| a.get_id() == key);
+    for (cmd, with_train) in [("train", true), ("learner", false)] {
+        let notes: std::collections::BTreeMap<&str, String> = paper
+            .values()
+            .into_iter()
+            .filter(|(key, _)| is_flag(key))
+            .filter_map(|(key, value)| {
+                let value = value?;
+                let over = train_values
+                    .get(key)
+                    .cloned()
+                    .flatten()
+                    .filter(|_| with_train);
+                Some((
+                    key,
+                    match over {
+                        Some(t) => format!("[default: {t}; the paper's: {value}]"),
+                        None => format!("[default: {value}]"),
+                    },
+                ))
+            })
+            .collect();
+        cli = cli.mut_subcommand(cmd, |c| {
+            c.mut_args(|a| match notes.get(a.get_id().as_str()) {
+                Some(note) => {
+                    let help = a.get_help().map(|h| h.to_string()).unwrap_or_default();
+                    a.help(format!("{help} {note}"))
+                }
+                None => a,
+            })
+        });
+    }
+    cli
+}
+
 /// A learner preset from TOML (an empty one without a file).
 pub fn load_learner_preset(path: Option<&PathBuf>) -> Result<learner::config::LearnerFile> {
     let Some(p) = path else {
@@ -350,8 +380,14 @@ fn run() -> Result<()> {
             }),
         )
         .with_writer(std::io::stderr)
+        // Colour for a person at a terminal, none in a file or a pipe.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    let cli = Cli::parse();
+    let cli = {
+        use clap::{CommandFactory, FromArgMatches};
+        let matches = with_knob_defaults(Cli::command()).get_matches();
+        Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
+    };
     match cli.command {
         Command::Train {
             actors,
@@ -362,32 +398,17 @@ fn run() -> Result<()> {
             eval_episodes,
             full_evaluations,
             per_configuration,
-            updates_per_episode,
-            batch,
             stages,
             rotation_step_deg,
             search_drop_mm,
-            gamma,
-            learning_rate,
-            n_step,
-            target_period,
             learner_config,
+            knobs,
             config,
         } => {
             // The embedded defaults, a preset file over them, the flags over both.
-            let mut learner: learner::config::LearnerFile = toml::from_str(TRAIN_PRESET)
-                .context("in the embedded learner preset presets/train.toml")?;
+            let mut learner = train_preset()?;
             learner.override_with(&load_learner_preset(learner_config.as_ref())?);
-            let flags = learner::config::LearnerFile {
-                gamma,
-                learning_rate,
-                n_step,
-                target_period,
-                batch,
-                updates_per_episode,
-                ..Default::default()
-            };
-            learner.override_with(&flags);
+            learner.override_with(&knobs);
             let sim = load_sim_config_over(training_cell(), config.as_ref())?;
             let opts = train::TrainOptions {
                 out,

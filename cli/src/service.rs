@@ -8,8 +8,6 @@ use actor::curriculum::{STAGE_NAMES, SkillParams, stage};
 use actor::node::{NodeConfig, run_actor};
 use anyhow::{Context, Result, bail};
 use bus::Endpoints;
-use bus::zenoh::Wait;
-use bus::zenoh::handlers::FifoChannel;
 use learner::service::{LearnerService, ServiceConfig};
 use protocol::Skill;
 use protocol::wire::{EpisodeMetrics, Keys, LearnerMetrics, NetworkShape};
@@ -69,13 +67,13 @@ pub struct LearnerArgs {
     /// Seed of the initial weights and the minibatch draws [default: the preset's, else 1].
     #[arg(long)]
     seed: Option<u64>,
-    /// Learner preset in TOML: gamma, learning_rate, n_step, target_period, double_dqn,
-    /// huber_kappa, max_grad_norm, batch, updates_per_episode, publish_every,
-    /// replay_capacity_steps, min_episodes, sequence_length (0: whole episodes), burn_in,
-    /// start_state ("zero" or "stored"), lockstep, seed; anything left out keeps the paper's
-    /// default.
+    /// Learner preset in TOML: any of the learner's knobs (the flags under "Learner" name
+    /// them, with '_' for '-'), and `lockstep` and `seed`; anything left out keeps the
+    /// paper's default (presets/paper.toml writes them all out). The flags override it.
     #[arg(long)]
     config: Option<std::path::PathBuf>,
+    #[command(flatten, next_help_heading = "Learner (over the paper's defaults)")]
+    knobs: learner::config::LearnerFile,
 }
 
 pub fn learner(args: LearnerArgs) -> Result<()> {
@@ -116,6 +114,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
         );
     }
     let mut preset = crate::load_learner_preset(args.config.as_ref())?;
+    preset.override_with(&args.knobs);
     if let Some(seed) = args.seed {
         preset.seed = Some(seed);
     }
@@ -134,7 +133,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     cfg.schedule = st.schedule;
     cfg.max_episodes = args.episodes;
     cfg.metrics_period = Duration::from_millis(args.metrics_period_ms);
-    cfg.seed = seed;
+    cfg.train.seed = seed;
     preset.apply(&mut cfg).map_err(|e| {
         anyhow::anyhow!(
             "learner preset {}: {e}",
@@ -219,24 +218,16 @@ pub fn monitor(connect: &str, run: &str, duration: Option<Duration>) -> Result<(
     let session = bus::open(&Endpoints::connect(connect))
         .with_context(|| format!("connecting to {connect}"))?;
     let keys = Keys::new(run)?;
-    let learner = session
-        .declare_subscriber(keys.metrics_learner())
-        .with(FifoChannel::new(1024))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing: {e}"))?;
-    let episodes = session
-        .declare_subscriber(keys.metrics_episode())
-        .with(FifoChannel::new(4096))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing: {e}"))?;
+    let learner = bus::subscribe(&session, keys.metrics_learner(), 1024)?;
+    let episodes = bus::subscribe(&session, keys.metrics_episode(), 4096)?;
     let start = Instant::now();
     let mut window: Vec<bool> = Vec::new();
     println!("watching tenon/{run}/metrics on {connect} (Ctrl-C to stop)");
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| start.elapsed() < d) {
         let mut idle = true;
-        while let Ok(Some(s)) = learner.try_recv() {
+        while let Some(m) = learner.try_recv_json::<LearnerMetrics>() {
             idle = false;
-            match protocol::codec::from_json::<LearnerMetrics>(&s.payload().to_bytes()) {
+            match m {
                 Ok(m) => println!(
                     "learner {:>9}  updates {:>7}  loss {:.5}  Q {:+.3}  replay {:>6} steps / {:>4} episodes  {:>7.0} samples/s  weights v{}  actors {}  refused {}",
                     m.skill,
@@ -253,9 +244,9 @@ pub fn monitor(connect: &str, run: &str, duration: Option<Duration>) -> Result<(
                 Err(e) => println!("learner metrics not understood: {e}"),
             }
         }
-        while let Ok(Some(s)) = episodes.try_recv() {
+        while let Some(m) = episodes.try_recv_json::<EpisodeMetrics>() {
             idle = false;
-            if let Ok(m) = protocol::codec::from_json::<EpisodeMetrics>(&s.payload().to_bytes()) {
+            if let Ok(m) = m {
                 window.push(m.success);
                 if window.len() > 20 {
                     window.remove(0);

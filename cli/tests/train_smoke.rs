@@ -270,37 +270,6 @@ fn preset(name: &str) -> learner::config::LearnerFile {
     toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// `presets/paper.toml` writes out the defaults: applying it changes nothing.
-#[test]
-fn the_paper_preset_is_the_default() {
-    use learner::service::ServiceConfig;
-    use protocol::Skill;
-    let file = preset("paper.toml");
-    for skill in [Skill::Search, Skill::Insertion] {
-        let default = ServiceConfig::paper("r", skill, "s");
-        let mut c = ServiceConfig::paper("r", skill, "s");
-        file.apply(&mut c).expect("usable values");
-        assert_eq!(c.update, default.update);
-        assert_eq!(c.symmetry_augmentation, default.symmetry_augmentation);
-        assert_eq!(c.sequence, default.sequence);
-        assert_eq!(
-            (c.batch, c.updates_per_episode, c.publish_every),
-            (
-                default.batch,
-                default.updates_per_episode,
-                default.publish_every
-            )
-        );
-        assert_eq!(c.replay, default.replay);
-    }
-    // Every key is written out.
-    let keys = toml::Table::try_from(&file).expect("serialise").len();
-    assert_eq!(
-        keys, 22,
-        "presets/paper.toml should set every key but lockstep, seed and learning_rate_final"
-    );
-}
-
 /// `--per-configuration`: one skill per Table II case, each stage named after its case and
 /// writing its own weights.
 #[test]

@@ -1,13 +1,14 @@
-//! `tenon bench learner`: full updates per second on one core at the paper's size.
+//! `tenon bench learner`: full training steps (`Trainer::sample_batch` and `Trainer::learn`)
+//! per second on one core at the paper's size.
 
 use std::time::Instant;
 
 use protocol::Skill;
 use protocol::rng::SplitMix64;
-use protocol::wire::{ExperienceChunk, NetworkShape, SCHEMA_VERSION, WireStep};
+use protocol::wire::{ExperienceChunk, NetworkShape, OBSERVATION_DIM, SCHEMA_VERSION, WireStep};
 
-use crate::replay::{ReplayConfig, ReplayPool, SequenceSpec, StartState};
-use crate::update::{QLearner, UpdateConfig};
+use crate::replay::{SequenceSpec, StartState};
+use crate::trainer::{Trainer, TrainerConfig};
 
 /// The report, one JSON line.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -35,7 +36,18 @@ pub fn run(
     length: usize,
 ) -> Result<LearnerBenchReport, String> {
     let mut rng = SplitMix64::new(7, 7);
-    let mut pool = ReplayPool::new(ReplayConfig::default(), Skill::Insertion, shape);
+    let config = TrainerConfig {
+        sequence: SequenceSpec {
+            burn_in: 0,
+            length: Some(length),
+            start: StartState::Stored,
+        },
+        batch,
+        seed: 7,
+        ..TrainerConfig::default()
+    };
+    let mut trainer = Trainer::new(Skill::Insertion, shape, config, initial)
+        .map_err(|e| format!("benchmark trainer: {e}"))?;
     for e in 0..100u64 {
         let len = 200;
         let steps: Vec<WireStep> = (0..len)
@@ -54,30 +66,25 @@ pub fn run(
                 chunk: i as u32,
                 weight_version: 0,
                 skill: Skill::Insertion,
-                final_observation: [0.0; 7],
+                final_observation: [0.0; OBSERVATION_DIM],
                 lstm_state: (0..shape.state_len())
                     .map(|_| rng.symmetric(0.5) as f32)
                     .collect(),
                 steps: s.to_vec(),
             };
-            pool.insert(chunk)
+            trainer
+                .insert(chunk)
                 .map_err(|e| format!("benchmark episode refused: {e:?}"))?;
         }
     }
-    let mut learner = QLearner::new(shape, initial, UpdateConfig::default())
-        .ok_or("initial weights do not fit the network")?;
-    let spec = SequenceSpec {
-        burn_in: 0,
-        length: Some(length),
-        start: StartState::Stored,
-    };
+    // Timed without the rate limiter: the benchmark asks how fast updates can go.
     let mut sample_s = 0.0;
     let start = Instant::now();
     for _ in 0..updates {
         let t0 = Instant::now();
-        let b = pool.sample(&spec, batch, |n| rng.below(n));
+        let b = trainer.sample_batch();
         sample_s += t0.elapsed().as_secs_f64();
-        learner.update(&b).map_err(|e| e.to_string())?;
+        trainer.learn(&b).map_err(|e| e.to_string())?;
     }
     let wall = start.elapsed().as_secs_f64();
     Ok(LearnerBenchReport {

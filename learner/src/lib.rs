@@ -1,12 +1,16 @@
 //! The paper's learning thread (Algorithm 2): the replay pool and the recurrent Q-learning
 //! that trains on it.
 //!
-//! Built so far: [`replay`], the pool of whole episodes assembled from the actors' experience
-//! chunks, its R2D2 sequence sampling, and Reverb's samples-per-insert rate limiter;
-//! [`recurrent`], the training network's fused forward and backward passes, which [`qnet`]
-//! makes a candle op; [`update`], the double-DQN update as a candle graph with a target
-//! network, n-step returns, Huber loss, clipping and Adam.
-//! The Zenoh service, checkpoints and `tenon learner` are the rest of the learner's issue.
+//! - [`replay`]: the pool of whole episodes assembled from the actors' experience chunks, its
+//!   R2D2 sequence sampling, and Reverb's samples-per-insert rate limiter;
+//! - [`recurrent`]: the training network's fused forward and backward passes, which [`qnet`]
+//!   makes a candle op;
+//! - [`update`]: the double-DQN update: the loss and its gradient a candle graph (target network,
+//!   n-step returns, Huber loss), then clipping and Adam on the flat gradient;
+//! - [`trainer`]: the training step without transport (pool, update, rate limiter,
+//!   augmentation, priorities), one type for the service, the benchmark and the studies;
+//! - [`service`]: the [`trainer::Trainer`] fed over Zenoh, with checkpoints; [`config`]: the
+//!   learner's knobs as a preset file and flags give them.
 //!
 //! ```
 //! use learner::replay::{ReplayConfig, ReplayPool};
@@ -21,4 +25,5 @@ pub mod qnet;
 pub mod recurrent;
 pub mod replay;
 pub mod service;
+pub mod trainer;
 pub mod update;

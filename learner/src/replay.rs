@@ -168,14 +168,25 @@ struct Pending {
     last: Option<u32>,
 }
 
-/// How a sampled sequence's LSTM state starts (R2D2, Sec. 3).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// How a sampled sequence's LSTM state starts (R2D2, Sec. 3); a preset spells it "zero" or
+/// "stored".
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
 pub enum StartState {
     /// From the state the actor had there (sequences start at a chunk boundary, burn-in
     /// included).
     Stored,
     /// From zeros, anywhere in an episode.
     Zero,
+}
+
+impl std::fmt::Display for StartState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            StartState::Stored => "stored",
+            StartState::Zero => "zero",
+        })
+    }
 }
 
 /// What to sample.

@@ -32,8 +32,9 @@ use protocol::{Skill, codec};
 use skills::EpsilonSchedule;
 use skills::network::QNetwork;
 
-use crate::replay::{RateLimiter, Rejection, ReplayConfig, ReplayPool, SequenceSpec, StartState};
-use crate::update::{QLearner, UpdateConfig};
+use crate::replay::{RateLimiter, Rejection, ReplayPool};
+use crate::trainer::{Trainer, TrainerConfig, TrainerError};
+use crate::update::QLearner;
 
 /// Every knob of the service.
 #[derive(Clone, Debug)]
@@ -45,19 +46,9 @@ pub struct ServiceConfig {
     pub stage: String,
     pub shape: NetworkShape,
     pub schedule: EpsilonSchedule,
-    pub replay: ReplayConfig,
-    pub update: UpdateConfig,
-    /// Sequences per minibatch (P_batch).
-    pub batch: usize,
-    pub sequence: SequenceSpec,
-    /// Train each sampled sequence in a random one of the cell's eight symmetric frames
-    /// (`skills::symmetry`: rotations and reflections in the plate's plane, under which the
-    /// task and its rewards are unchanged): eight times the data, and the symmetry learnt
-    /// rather than left to chance. Needs sequences that start from zeros.
-    pub symmetry_augmentation: bool,
-    /// Updates allowed per inserted episode (Reverb's samples per insert): results do not
-    /// depend on how fast the actors run.
-    pub updates_per_episode: f64,
+    /// The training step's knobs: pool, update, batch, sequences, augmentation, samples per
+    /// insert, seed.
+    pub train: TrainerConfig,
     /// Updates between weight publications.
     pub publish_every: u64,
     pub metrics_period: Duration,
@@ -72,12 +63,11 @@ pub struct ServiceConfig {
     /// replay pool), written atomically every `checkpoint_period` and at the end.
     pub checkpoint: Option<std::path::PathBuf>,
     pub checkpoint_period: Duration,
-    pub seed: u64,
 }
 
 impl ServiceConfig {
-    /// The paper's defaults for a skill: P_batch 64, whole-episode sequences, 16 updates per
-    /// episode, weights after every episode's worth of updates.
+    /// The paper's defaults for a skill (`TrainerConfig::default`), weights after every
+    /// episode's worth of updates (16).
     pub fn paper(run: &str, skill: Skill, stage: &str) -> Self {
         Self {
             run: run.to_string(),
@@ -85,71 +75,30 @@ impl ServiceConfig {
             stage: stage.to_string(),
             shape: NetworkShape::paper(skill),
             schedule: EpsilonSchedule::paper(),
-            replay: ReplayConfig::default(),
-            update: UpdateConfig::default(),
-            batch: 64,
-            sequence: SequenceSpec {
-                burn_in: 0,
-                length: None,
-                start: StartState::Zero,
-            },
-            symmetry_augmentation: false,
-            updates_per_episode: 16.0,
+            train: TrainerConfig::default(),
             publish_every: 16,
             metrics_period: Duration::from_millis(500),
             max_episodes: None,
             lockstep: false,
             checkpoint: None,
             checkpoint_period: Duration::from_secs(10),
-            seed: 1,
         }
     }
-}
 
-/// Largest minibatch a configuration may ask for (a bigger one is a typo, not a plan).
-pub const MAX_BATCH: usize = 4096;
-/// Largest replay pool, in steps (10⁸ steps are several GB of observations).
-pub const MAX_REPLAY_STEPS: usize = 100_000_000;
-
-impl ServiceConfig {
     /// Refuses values no learner can use; the message names the knob (as a preset spells
     /// it).
     pub fn validate(&self) -> Result<(), String> {
-        self.update.validate()?;
-        self.replay.priority.validate()?;
-        if !(1..=MAX_BATCH).contains(&self.batch) {
-            return Err(format!("batch {}: must lie in 1..={MAX_BATCH}", self.batch));
-        }
+        self.train.validate()?;
         if self.publish_every == 0 {
             return Err("publish_every 0: must be at least 1".into());
-        }
-        if !(self.updates_per_episode.is_finite() && self.updates_per_episode >= 0.0) {
-            return Err(format!(
-                "updates_per_episode {}: must be a finite number ≥ 0",
-                self.updates_per_episode
-            ));
-        }
-        if !(1..=MAX_REPLAY_STEPS).contains(&self.replay.capacity_steps) {
-            return Err(format!(
-                "replay_capacity_steps {}: must lie in 1..={MAX_REPLAY_STEPS}",
-                self.replay.capacity_steps
-            ));
-        }
-        if self.symmetry_augmentation
-            && self.sequence.start == StartState::Stored
-            && self.sequence.length.is_some()
-        {
-            return Err(
-                "symmetry_augmentation needs start_state \"zero\" (or whole episodes): stored LSTM states are in the actor's frame"
-                    .into(),
-            );
-        }
-        if self.sequence.burn_in > 10_000 || self.sequence.length.is_some_and(|n| n > 10_000) {
-            return Err("burn_in and sequence_length must be at most 10,000 steps".into());
         }
         Ok(())
     }
 }
+
+/// Experience payloads taken per turn of the loop at most, so that training and publishing
+/// keep their turn under a flood.
+pub const MAX_TAKEN_PER_POLL: usize = 4096;
 
 /// What stops the service from starting or running.
 #[derive(Debug, thiserror::Error)]
@@ -158,8 +107,8 @@ pub enum ServiceError {
     Bus(#[from] BusError),
     #[error("bad run or actor name: {0}")]
     Wire(#[from] protocol::wire::WireError),
-    #[error("the initial weights do not fit the {0:?} network")]
-    Weights(NetworkShape),
+    #[error(transparent)]
+    Trainer(#[from] TrainerError),
     #[error("network: {0}")]
     Network(#[from] skills::network::NetworkError),
     #[error("configuration: {0}")]
@@ -254,10 +203,7 @@ struct CheckpointRef<'a> {
 pub struct LearnerService {
     config: ServiceConfig,
     keys: Keys,
-    learner: QLearner,
-    pool: ReplayPool,
-    limiter: RateLimiter,
-    rng: SplitMix64,
+    trainer: Trainer,
     experience: Fifo,
     alive: Fifo,
     weights_pub: Publisher<'static>,
@@ -275,8 +221,6 @@ pub struct LearnerService {
     last_control: Option<Control>,
     stopping: bool,
     last_metrics: Instant,
-    last_loss: f64,
-    last_q: f64,
     started: Instant,
     last_checkpoint: Instant,
 }
@@ -323,12 +267,16 @@ impl LearnerService {
                 ),
             });
         }
-        let learner = QLearner::from_parts(config.shape, config.update.clone(), checkpoint.learner)
-            .ok_or(ServiceError::Weights(config.shape))?;
-        let mut s = Self::start_with(session, config, learner)?;
-        s.pool = checkpoint.pool;
-        s.limiter = checkpoint.limiter;
-        s.rng = checkpoint.rng;
+        let trainer = Trainer::restore(
+            config.skill,
+            config.shape,
+            config.train.clone(),
+            checkpoint.learner,
+            checkpoint.pool,
+            checkpoint.limiter,
+            checkpoint.rng,
+        )?;
+        let mut s = Self::start_with(session, config, trainer)?;
         s.version = checkpoint.weight_version;
         s.received = checkpoint.received;
         s.refusals = Refusals {
@@ -341,9 +289,9 @@ impl LearnerService {
         s.publish_weights()?;
         s.publish_control(true)?;
         tracing::info!(
-            updates = s.learner.updates,
-            replay_steps = s.pool.steps(),
-            episodes = s.pool.inserted_episodes(),
+            updates = s.learner().updates,
+            replay_steps = s.pool().steps(),
+            episodes = s.episodes(),
             "resumed from checkpoint"
         );
         Ok(s)
@@ -358,16 +306,17 @@ impl LearnerService {
             path: path.display().to_string(),
             why,
         };
+        let state = self.trainer.state();
         let c = CheckpointRef {
             magic: CHECKPOINT_MAGIC,
             schema: SCHEMA_VERSION,
             skill: self.config.skill,
             stage: &self.config.stage,
             shape: self.config.shape,
-            learner: self.learner.to_parts(),
-            pool: &self.pool,
-            limiter: &self.limiter,
-            rng: &self.rng,
+            learner: state.learner,
+            pool: state.pool,
+            limiter: state.limiter,
+            rng: state.rng,
             weight_version: self.version,
             received: self.received,
             undecodable: self.refusals.undecodable,
@@ -391,10 +340,8 @@ impl LearnerService {
         config: ServiceConfig,
         init: Vec<f32>,
     ) -> Result<Self, ServiceError> {
-        let shape = config.shape;
-        let learner = QLearner::new(shape, init, config.update.clone())
-            .ok_or(ServiceError::Weights(shape))?;
-        let mut s = Self::start_with(session, config, learner)?;
+        let trainer = Trainer::new(config.skill, config.shape, config.train.clone(), init)?;
+        let mut s = Self::start_with(session, config, trainer)?;
         s.publish_weights()?;
         s.publish_control(true)?;
         Ok(s)
@@ -403,11 +350,10 @@ impl LearnerService {
     fn start_with(
         session: &Session,
         config: ServiceConfig,
-        learner: QLearner,
+        trainer: Trainer,
     ) -> Result<Self, ServiceError> {
         config.validate().map_err(ServiceError::Config)?;
         let keys = Keys::new(&config.run)?;
-        let shape = config.shape;
         let experience = session
             .declare_subscriber(keys.experience_all())
             .with(FifoChannel::new(16_384))
@@ -433,10 +379,7 @@ impl LearnerService {
             weights_pub: bus::reliable_publisher(session, keys.weights(config.skill))?,
             control_pub: bus::reliable_publisher(session, keys.control())?,
             metrics_pub: bus::reliable_publisher(session, keys.metrics_learner())?,
-            pool: ReplayPool::new(config.replay.clone(), config.skill, shape),
-            limiter: RateLimiter::new(config.updates_per_episode, 0.0),
-            rng: SplitMix64::new(config.seed, 0x1ea7),
-            learner,
+            trainer,
             keys,
             experience,
             alive,
@@ -452,8 +395,6 @@ impl LearnerService {
             last_control: None,
             stopping: false,
             last_metrics: Instant::now(),
-            last_loss: 0.0,
-            last_q: 0.0,
             started: Instant::now(),
             last_checkpoint: Instant::now(),
             config,
@@ -479,16 +420,21 @@ impl LearnerService {
     }
 
     pub fn pool(&self) -> &ReplayPool {
-        &self.pool
+        self.trainer.pool()
     }
 
     pub fn learner(&self) -> &QLearner {
-        &self.learner
+        self.trainer.learner()
+    }
+
+    /// The training step this service feeds.
+    pub fn trainer(&self) -> &Trainer {
+        &self.trainer
     }
 
     /// Episodes of the stage completed in the pool, all actors together.
     pub fn episodes(&self) -> u64 {
-        self.pool.inserted_episodes()
+        self.pool().inserted_episodes()
     }
 
     pub fn weight_version(&self) -> u64 {
@@ -499,13 +445,15 @@ impl LearnerService {
     pub fn network(&self) -> Result<QNetwork, ServiceError> {
         Ok(QNetwork::from_flat(
             self.config.shape,
-            self.learner.acting_params(),
+            self.learner().acting_params(),
         )?)
     }
 
     /// The last update's loss and mean Q(s, a).
     pub fn last_stats(&self) -> (f64, f64) {
-        (self.last_loss, self.last_q)
+        self.trainer
+            .last_stats()
+            .map_or((0.0, 0.0), |u| (u.loss as f64, u.mean_q as f64))
     }
 
     /// Whether the termination signal has gone out.
@@ -553,13 +501,13 @@ impl LearnerService {
     /// and the number of updates behind each episode does not depend on how many actors run
     /// or how fast. Unlimited when no updates are asked for.
     fn episodes_allowed(&self) -> u64 {
-        let spi = self.config.updates_per_episode;
+        let spi = self.config.train.updates_per_episode;
         if spi <= 0.0 {
             return u64::MAX;
         }
-        let caught_up = (self.limiter.total_sampled() / spi).floor() as u64;
+        let caught_up = (self.trainer.limiter().total_sampled() / spi).floor() as u64;
         let actors = self.actors.len().max(1) as u64;
-        (caught_up + actors).max(self.config.replay.min_episodes as u64)
+        (caught_up + actors).max(self.config.train.replay.min_episodes as u64)
     }
 
     fn publish_control(&mut self, force: bool) -> Result<(), ServiceError> {
@@ -588,7 +536,7 @@ impl LearnerService {
                 tracing::warn!(key = %sample.key_expr(), error = %e, "undecodable experience refused");
             }
             Ok(chunk) => {
-                if let Err(why) = self.pool.insert(chunk) {
+                if let Err(why) = self.trainer.insert(chunk) {
                     *self.refusals.by_pool.entry(format!("{why:?}")).or_insert(0) += 1;
                     if why != Rejection::Duplicate {
                         tracing::warn!(key = %sample.key_expr(), ?why, "experience chunk refused");
@@ -625,7 +573,7 @@ impl LearnerService {
             self.take_liveliness(s);
         }
         let mut took = 0;
-        while took < 4096 {
+        while took < MAX_TAKEN_PER_POLL {
             match self.experience.try_recv() {
                 Ok(Some(s)) => {
                     self.take_experience(s);
@@ -634,41 +582,7 @@ impl LearnerService {
                 _ => break,
             }
         }
-        let mut trained = 0u64;
-        let budget = if self.config.lockstep { u64::MAX } else { 1 };
-        while trained < budget && self.may_train() {
-            let mut batch = self
-                .pool
-                .sample(&self.config.sequence, self.config.batch, |n| {
-                    self.rng.below(n)
-                });
-            if self.config.symmetry_augmentation {
-                for s in &mut batch {
-                    s.transform(
-                        self.config.skill,
-                        self.rng.below(skills::symmetry::SYMMETRIES),
-                    );
-                }
-            }
-            let stats = self.learner.update(&batch)?;
-            self.pool
-                .set_priorities(&batch, self.learner.last_td_errors());
-            self.limiter.sampled(1);
-            self.last_loss = stats.loss as f64;
-            self.last_q = stats.mean_q as f64;
-            trained += 1;
-            if !self.config.lockstep
-                && self
-                    .learner
-                    .updates
-                    .is_multiple_of(self.config.publish_every)
-            {
-                self.publish_weights()?;
-            }
-        }
-        if self.config.lockstep && trained > 0 {
-            self.publish_weights()?;
-        }
+        let trained = self.train()?;
         if trained == 0
             && took == 0
             && let Ok(Some(s)) = self.experience.recv_timeout(wait)
@@ -701,9 +615,32 @@ impl LearnerService {
         Ok(!self.finished())
     }
 
+    /// Trains as the rate limiter allows: every update at once in lockstep, then the weights;
+    /// otherwise one update, and the weights every `publish_every` updates.
+    fn train(&mut self) -> Result<u64, ServiceError> {
+        if self.config.lockstep {
+            let trained = self.trainer.train_allowed()?;
+            if trained > 0 {
+                self.publish_weights()?;
+            }
+            return Ok(trained);
+        }
+        if self.trainer.train_step()?.is_none() {
+            return Ok(0);
+        }
+        if self
+            .learner()
+            .updates
+            .is_multiple_of(self.config.publish_every)
+        {
+            self.publish_weights()?;
+        }
+        Ok(1)
+    }
+
     /// Whether the pool and the rate limiter allow another update now.
     fn may_train(&self) -> bool {
-        self.pool.ready() && self.limiter.may_sample(1, self.pool.inserted_episodes())
+        self.trainer.may_train()
     }
 
     /// Every update the episodes received so far allow is done: the weights are those of
@@ -720,16 +657,18 @@ impl LearnerService {
 
     fn publish_metrics(&mut self) -> Result<(), ServiceError> {
         let t = self.started.elapsed().as_secs_f64().max(1e-9);
+        let (loss, mean_q) = self.last_stats();
         let m = LearnerMetrics {
             schema: SCHEMA_VERSION,
             skill: self.config.skill,
-            updates: self.learner.updates,
-            loss: self.last_loss,
-            mean_q: self.last_q,
-            replay_steps: self.pool.steps() as u64,
-            replay_episodes: self.pool.episodes() as u64,
-            inserts_per_s: self.pool.inserted_steps() as f64 / t,
-            samples_per_s: self.limiter.total_sampled() * self.config.batch as f64 / t,
+            updates: self.learner().updates,
+            loss,
+            mean_q,
+            replay_steps: self.pool().steps() as u64,
+            replay_episodes: self.pool().episodes() as u64,
+            inserts_per_s: self.pool().inserted_steps() as f64 / t,
+            samples_per_s: self.trainer.limiter().total_sampled() * self.config.train.batch as f64
+                / t,
             weight_version: self.version,
             rejected: self.refusals.total(),
             actors: self.actors.len() as u32,

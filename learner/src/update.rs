@@ -4,7 +4,7 @@
 //! clipping by global norm and Adam (Kingma & Ba 2015).
 
 use candle_core::{Device, Tensor, Var};
-use protocol::wire::NetworkShape;
+use protocol::wire::{NetworkShape, OBSERVATION_DIM};
 
 use crate::qnet::{SharedBuffers, input_tensors, q_values};
 use crate::recurrent::{Layout, time_major};
@@ -210,6 +210,196 @@ impl std::fmt::Debug for Workspace {
     }
 }
 
+impl Workspace {
+    /// Zeroes the gradient and sizes the TD errors to the batch.
+    fn reset(&mut self, params: usize, batch: &[Sequence]) {
+        self.grad.clear();
+        self.grad.resize(params, 0.0);
+        self.td.resize_with(batch.len(), Vec::new);
+        for (d, s) in self.td.iter_mut().zip(batch) {
+            d.clear();
+            d.resize(s.actions.len(), 0.0);
+        }
+    }
+}
+
+impl UpdateStats {
+    const NOTHING: Self = Self {
+        loss: 0.0,
+        mean_q: 0.0,
+        grad_norm: 0.0,
+        trained_steps: 0,
+    };
+}
+
+/// The batch as the op's inputs: s_0 … s_{T−1} of each sequence, padded to the longest, and
+/// s_T (the last step's next state), so that Q at input t+1 is the bootstrap value of step t
+/// from the LSTM state the sequence itself built; and the stored initial states.
+fn batch_inputs(
+    layout: &Layout,
+    batch: &[Sequence],
+    t_len: usize,
+) -> Result<(Tensor, Tensor), UpdateError> {
+    let zero = [0.0; OBSERVATION_DIM];
+    let inputs: Vec<Vec<[f32; OBSERVATION_DIM]>> = batch
+        .iter()
+        .map(|s| {
+            let mut v = s.observations.clone();
+            v.resize(t_len, zero);
+            v.push(s.next_observations.last().copied().unwrap_or(zero));
+            v
+        })
+        .collect();
+    let states: Vec<&[f32]> = batch.iter().map(|s| &s.initial_state[..]).collect();
+    Ok(input_tensors(
+        layout,
+        time_major(&inputs, t_len + 1),
+        (t_len + 1, batch.len()),
+        &states,
+    )?)
+}
+
+/// The two networks' Q-values over a batch, time-major: [t][b][a] for the T + 1 inputs.
+struct BatchQ<'a> {
+    online: &'a [f32],
+    target: &'a [f32],
+    b_len: usize,
+    a_len: usize,
+}
+
+impl BatchQ<'_> {
+    fn at(&self, t: usize, b: usize) -> std::ops::Range<usize> {
+        let i = (t * self.b_len + b) * self.a_len;
+        i..i + self.a_len
+    }
+
+    /// Q(s_t, ·) of sequence b, online network.
+    fn online(&self, t: usize, b: usize) -> &[f32] {
+        &self.online[self.at(t, b)]
+    }
+
+    /// Q̂(s_t, ·) of sequence b, target network.
+    fn target(&self, t: usize, b: usize) -> &[f32] {
+        &self.target[self.at(t, b)]
+    }
+}
+
+/// The n-step return of step t: G = Σ_{k<n} γ^k r_{t+k} (eq. 4 summed over n steps, n = 1
+/// the paper's), stopped at the episode's end or the sequence's padding, where nothing is
+/// bootstrapped; otherwise also the step j = t + n (or the sequence's end) whose value
+/// completes it, and γ^(j − t).
+fn n_step_return(c: &UpdateConfig, s: &Sequence, t: usize) -> (f32, Option<(usize, f32)>) {
+    let len = s.actions.len();
+    let (mut g, mut discount, mut j) = (0.0f32, 1.0f32, t);
+    loop {
+        g += discount * s.rewards[j];
+        discount *= c.gamma;
+        if s.dones[j] != 0.0 || s.valid[j] == 0.0 {
+            return (g, None);
+        }
+        j += 1;
+        if j == t + c.n_step.max(1) || j == len {
+            return (g, Some((j, discount)));
+        }
+    }
+}
+
+/// The bootstrap value of s_j: max_a Q̂(s_j, a) with the target network (eq. 8, Mnih et al.
+/// 2015), or with double DQN Q̂(s_j, argmax_a Q(s_j, a)), the action the online network picks
+/// (van Hasselt et al. 2016).
+fn bootstrap_value(c: &UpdateConfig, q: &BatchQ, j: usize, b: usize) -> f32 {
+    let q_next = q.target(j, b);
+    let a_star = if c.double_dqn {
+        argmax(q.online(j, b))
+    } else {
+        argmax(q_next)
+    };
+    q_next[a_star]
+}
+
+/// The TD target of step t of sequence b (eqs. 8–10): y = G + γ^n·V(s_{t+n}) where the return
+/// bootstraps, G where the episode ended; with advantage learning (Baird 1999; Bellemare et
+/// al. 2016) less by α·(max_b Q̂(s_t, b) − Q̂(s_t, a_t)), for an action the target network
+/// ranks below its best.
+fn td_target(c: &UpdateConfig, s: &Sequence, t: usize, b: usize, q: &BatchQ) -> f32 {
+    let (g, next) = n_step_return(c, s, t);
+    let y = match next {
+        Some((j, discount)) => g + discount * bootstrap_value(c, q, j, b),
+        None => g,
+    };
+    if c.advantage_alpha > 0.0 {
+        let qt = q.target(t, b);
+        y - c.advantage_alpha * (qt[argmax(qt)] - qt[s.actions[t] as usize])
+    } else {
+        y
+    }
+}
+
+/// The steps that carry a loss: where Q(s_t, a_t) sits in the online Q-values, its target and
+/// its importance weight (1 when sampling is uniform), and the sum of their Q(s_t, a_t).
+struct Trained {
+    index: Vec<u32>,
+    targets: Vec<f32>,
+    weights: Vec<f32>,
+    sum_q: f64,
+}
+
+/// Every step with a loss, its TD error δ = Q(s_t, a_t) − y_t written into `td`.
+fn trained_steps(c: &UpdateConfig, batch: &[Sequence], q: &BatchQ, td: &mut [Vec<f32>]) -> Trained {
+    let mut out = Trained {
+        index: Vec::new(),
+        targets: Vec::new(),
+        weights: Vec::new(),
+        sum_q: 0.0,
+    };
+    for (b, s) in batch.iter().enumerate() {
+        for t in (0..s.actions.len()).filter(|&t| s.loss_mask[t] != 0.0) {
+            let y = td_target(c, s, t, b, q);
+            let i = q.at(t, b).start + s.actions[t] as usize;
+            td[b][t] = q.online[i] - y;
+            out.sum_q += q.online[i] as f64;
+            out.index.push(i as u32);
+            out.targets.push(y);
+            out.weights.push(s.weight);
+        }
+    }
+    out
+}
+
+/// L = Σ w·huber(Q(s_t, a_t) − y_t) / N and its gradient ∂L/∂θ (into `grad`) by candle's
+/// autograd. Huber: ½δ² for |δ| ≤ κ, κ(|δ| − ½κ) beyond, as ½q² + κ(|δ| − q) with
+/// q = min(|δ|, κ); its derivative is clamp(δ, −κ, κ).
+fn huber_backward(
+    q_online: &Tensor,
+    theta: &Var,
+    trained: Trained,
+    kappa: f64,
+    grad: &mut [f32],
+) -> Result<UpdateStats, UpdateError> {
+    let count = trained.index.len();
+    let n = count as f64;
+    let dev = Device::Cpu;
+    let index = Tensor::from_vec(trained.index, count, &dev)?;
+    let y = Tensor::from_vec(trained.targets, count, &dev)?;
+    let w = Tensor::from_vec(trained.weights, count, &dev)?;
+    let delta = (q_online.flatten_all()?.index_select(&index, 0)? - y)?;
+    let abs = delta.abs()?;
+    let quad = abs.minimum(kappa)?;
+    let huber = ((quad.sqr()? * 0.5)? + ((abs - &quad)? * kappa)?)?;
+    let loss = ((huber * w)?.sum_all()? / n)?;
+    let grads = loss.backward()?;
+    if let Some(g) = grads.get(theta.as_tensor()) {
+        grad.copy_from_slice(&g.to_vec1::<f32>()?);
+    }
+    let grad_norm = grad.iter().map(|g| (g * g) as f64).sum::<f64>().sqrt() as f32;
+    Ok(UpdateStats {
+        loss: loss.to_scalar::<f32>()?,
+        mean_q: (trained.sum_q / n) as f32,
+        grad_norm,
+        trained_steps: count,
+    })
+}
+
 impl QLearner {
     /// Starts from `params` (flat, `skills::network` order), the target a copy of them.
     pub fn new(shape: NetworkShape, params: Vec<f32>, config: UpdateConfig) -> Option<Self> {
@@ -301,143 +491,36 @@ impl QLearner {
     ///
     /// A candle graph: the network op gives Q for every step of every sequence; Q(s_t, a_t)
     /// is gathered and the loss L = Σ w·huber(Q(s_t, a_t) − y_t) / N over the N trained steps
-    /// differentiated by candle's autograd. The targets y are constants (no gradient flows
-    /// into the target network or through the bootstrap), computed from the two networks'
-    /// Q-values as eqs. (8)–(10) say.
+    /// differentiated by candle's autograd. The targets y ([`td_target`]) are constants (no
+    /// gradient flows into the target network or through the bootstrap).
     fn loss_and_gradient(&mut self, batch: &[Sequence]) -> Result<UpdateStats, UpdateError> {
-        let c = &self.config;
+        self.work.reset(self.layout.total, batch);
         let b_len = batch.len();
         let t_len = batch.iter().map(|s| s.actions.len()).max().unwrap_or(0);
-        let a_len = self.layout.actions;
-        let nothing = UpdateStats {
-            loss: 0.0,
-            mean_q: 0.0,
-            grad_norm: 0.0,
-            trained_steps: 0,
-        };
-        let work = &mut self.work;
-        work.grad.clear();
-        work.grad.resize(self.layout.total, 0.0);
-        work.td.resize_with(b_len, Vec::new);
-        for (d, s) in work.td.iter_mut().zip(batch) {
-            d.clear();
-            d.resize(s.actions.len(), 0.0);
-        }
         if b_len == 0 || t_len == 0 {
-            return Ok(nothing);
+            return Ok(UpdateStats::NOTHING);
         }
-        // Inputs s_0 … s_{T−1} and s_T (the last step's next state): Q at input t+1 is the
-        // bootstrap value of step t, from the LSTM state the sequence itself built.
-        let inputs: Vec<Vec<[f32; 7]>> = batch
-            .iter()
-            .map(|s| {
-                let mut v = s.observations.clone();
-                v.resize(t_len, [0.0; 7]);
-                v.push(s.next_observations.last().copied().unwrap_or([0.0; 7]));
-                v
-            })
-            .collect();
-        let states: Vec<&[f32]> = batch.iter().map(|s| &s.initial_state[..]).collect();
         let layout = &self.layout;
-        let (x, s0) = input_tensors(
-            layout,
-            time_major(&inputs, t_len + 1),
-            (t_len + 1, b_len),
-            &states,
-        )?;
+        let (x, s0) = batch_inputs(layout, batch, t_len)?;
         let dev = Device::Cpu;
         let theta = Var::from_slice(&self.params, layout.total, &dev)?;
-        let q_online = q_values(layout, &work.online, &x, theta.as_tensor(), &s0)?;
+        let q_online = q_values(layout, &self.work.online, &x, theta.as_tensor(), &s0)?;
         let target = Tensor::from_slice(&self.target, layout.total, &dev)?;
-        let q_target = q_values(layout, &work.target, &x, &target, &s0)?.detach();
+        let q_target = q_values(layout, &self.work.target, &x, &target, &s0)?.detach();
         let online = q_online.flatten_all()?.to_vec1::<f32>()?;
         let targets = q_target.flatten_all()?.to_vec1::<f32>()?;
-        let at = |q: &'_ [f32], t: usize, b: usize| -> std::ops::Range<usize> {
-            let i = (t * b_len + b) * a_len;
-            debug_assert!(i + a_len <= q.len());
-            i..i + a_len
+        let q = BatchQ {
+            online: &online,
+            target: &targets,
+            b_len,
+            a_len: layout.actions,
         };
-
-        let (mut index, mut ys, mut ws) = (Vec::new(), Vec::new(), Vec::new());
-        let mut sum_q = 0.0f64;
-        for (b, s) in batch.iter().enumerate() {
-            let len = s.actions.len();
-            for t in 0..len {
-                if s.loss_mask[t] == 0.0 {
-                    continue;
-                }
-                // n-step return G = Σ γ^k r_{t+k}, stopping at the episode's end, then the
-                // bootstrap γ^n Q_target(s_{t+n}, a*) (eqs. 8–10).
-                let (mut g, mut disc, mut j, mut bootstrap) = (0.0f32, 1.0f32, t, true);
-                loop {
-                    g += disc * s.rewards[j];
-                    disc *= c.gamma;
-                    if s.dones[j] != 0.0 || s.valid[j] == 0.0 {
-                        bootstrap = false;
-                        break;
-                    }
-                    j += 1;
-                    if j == t + c.n_step.max(1) || j == len {
-                        break;
-                    }
-                }
-                let y = if bootstrap {
-                    let q_next = &targets[at(&targets, j, b)];
-                    let a_star = if c.double_dqn {
-                        argmax(&online[at(&online, j, b)])
-                    } else {
-                        argmax(q_next)
-                    };
-                    g + disc * q_next[a_star]
-                } else {
-                    g
-                };
-                let a = s.actions[t] as usize;
-                // Advantage learning: less for an action the target network ranks below its
-                // best at s_t.
-                let y = if c.advantage_alpha > 0.0 {
-                    let qt = &targets[at(&targets, t, b)];
-                    y - c.advantage_alpha * (qt[argmax(qt)] - qt[a])
-                } else {
-                    y
-                };
-                let i = at(&online, t, b).start + a;
-                work.td[b][t] = online[i] - y;
-                sum_q += online[i] as f64;
-                index.push(i as u32);
-                ys.push(y);
-                // The importance weight of prioritised replay scales the step's loss (1 when
-                // sampling is uniform).
-                ws.push(s.weight);
-            }
+        let trained = trained_steps(&self.config, batch, &q, &mut self.work.td);
+        if trained.index.is_empty() {
+            return Ok(UpdateStats::NOTHING);
         }
-        let count = index.len();
-        if count == 0 {
-            return Ok(nothing);
-        }
-        let n = count as f64;
-        let index = Tensor::from_vec(index, count, &dev)?;
-        let y = Tensor::from_vec(ys, count, &dev)?;
-        let w = Tensor::from_vec(ws, count, &dev)?;
-        // Huber: ½δ² for |δ| ≤ κ, κ(|δ| − ½κ) beyond, as ½q² + κ(|δ| − q) with q = min(|δ|, κ);
-        // its derivative is clamp(δ, −κ, κ).
-        let k = c.huber_kappa as f64;
-        let delta = (q_online.flatten_all()?.index_select(&index, 0)? - y)?;
-        let abs = delta.abs()?;
-        let quad = abs.minimum(k)?;
-        let huber = ((quad.sqr()? * 0.5)? + ((abs - &quad)? * k)?)?;
-        let loss = ((huber * w)?.sum_all()? / n)?;
-        let grads = loss.backward()?;
-        if let Some(g) = grads.get(theta.as_tensor()) {
-            work.grad.copy_from_slice(&g.to_vec1::<f32>()?);
-        }
-        let grad_norm = work.grad.iter().map(|g| (g * g) as f64).sum::<f64>().sqrt() as f32;
-        Ok(UpdateStats {
-            loss: loss.to_scalar::<f32>()?,
-            mean_q: (sum_q / n) as f32,
-            grad_norm,
-            trained_steps: count,
-        })
+        let kappa = self.config.huber_kappa as f64;
+        huber_backward(&q_online, &theta, trained, kappa, &mut self.work.grad)
     }
 
     /// The TD errors δ = Q − y of the last update's batch, per sequence and step (0 where no

@@ -22,9 +22,9 @@ fn listener() -> (String, bus::Session) {
 
 fn service(session: &bus::Session, run: &str, max_episodes: Option<u64>) -> LearnerService {
     let mut cfg = ServiceConfig::paper(run, Skill::Search, "search-1mm");
-    cfg.replay.min_episodes = 2;
-    cfg.batch = 4;
-    cfg.updates_per_episode = 2.0;
+    cfg.train.replay.min_episodes = 2;
+    cfg.train.batch = 4;
+    cfg.train.updates_per_episode = 2.0;
     cfg.publish_every = 2;
     cfg.max_episodes = max_episodes;
     let init = QNetwork::random(NetworkShape::paper(Skill::Search), 3)
@@ -256,9 +256,9 @@ fn a_resumed_learner_continues_exactly() {
     let (ep, ls) = listener();
     let mut svc = {
         let mut cfg = ServiceConfig::paper("t5", Skill::Search, "search-1mm");
-        cfg.replay.min_episodes = 2;
-        cfg.batch = 4;
-        cfg.updates_per_episode = 2.0;
+        cfg.train.replay.min_episodes = 2;
+        cfg.train.batch = 4;
+        cfg.train.updates_per_episode = 2.0;
         cfg.lockstep = true;
         cfg.checkpoint = Some(path.clone());
         let init = QNetwork::random(NetworkShape::paper(Skill::Search), 3)
@@ -322,9 +322,9 @@ fn a_resumed_learner_continues_exactly() {
     assert_eq!(ck.learner.updates, updates);
     assert_eq!(ck.pool.steps(), steps);
     let mut cfg = ServiceConfig::paper("t5", Skill::Search, "search-1mm");
-    cfg.replay.min_episodes = 2;
-    cfg.batch = 4;
-    cfg.updates_per_episode = 2.0;
+    cfg.train.replay.min_episodes = 2;
+    cfg.train.batch = 4;
+    cfg.train.updates_per_episode = 2.0;
     cfg.lockstep = true;
     let mut b = LearnerService::resume(&ls, cfg, ck).expect("resume");
     assert_eq!(b.learner().updates, updates);

@@ -1,0 +1,198 @@
+//! `tenon train`: the paper's curriculum on simulated cells, a learner service and N actor
+//! nodes over loopback Zenoh in one process, each with its own session as separate processes
+//! would have (the same code `tenon learner` and `tenon actor` run).
+//!
+//! Stages: search at d0 = 1 mm (ε from 1.0); search at d0 = 3 mm from those weights (ε from
+//! 0.5); insertion. Every `eval_every` training episodes (counted over all actors), the
+//! weights of that moment are evaluated on `eval_episodes` greedy episodes that feed nothing
+//! back, on the evaluator's own cells; the first evaluation that succeeds ≥ 95% gives
+//! `episodes_to_95`. With one actor the learner and actor alternate (lockstep), so a run is
+//! reproducible from its seed, its periodic evaluations included (each evaluates the weights
+//! after every update its episodes allow).
+//!
+//! Insertion episodes start where the trained search, run greedily, leaves the peg; where it
+//! fails, from the simulator's placement just inside the mouth. Writes `metrics.jsonl`,
+//! TensorBoard scalars under `tb/`, the Fig. 9 plot per stage, `summary.json` and
+//! `results.md`.
+//!
+//! The files: this one (options, the run over its stages, the summary), `stage.rs` and
+//! `stage_loop.rs` (one stage's wiring and loop), `eval.rs` (the greedy evaluations), `log.rs` (metrics,
+//! TensorBoard, Fig. 9), `progress.rs` (the bar), `priority.rs` (who yields the cores),
+//! `results.rs` (the table against Table II).
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use actor::curriculum::{STAGE_NAMES, SkillParams, Stage, curriculum, per_configuration};
+use anyhow::{Context, Result, bail};
+use learner::config::LearnerFile;
+use learner::service::ServiceConfig;
+use protocol::Skill;
+use protocol::rng::SplitMix64;
+use serde::Serialize;
+use sim_robot::SimConfig;
+
+mod eval;
+mod log;
+mod priority;
+mod progress;
+mod results;
+mod stage;
+mod stage_loop;
+
+/// The run's name: its keys live under `tenon/train/`.
+const RUN: &str = "train";
+
+/// The options of one run.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    pub out: PathBuf,
+    pub seed: u64,
+    /// Simulated robots, each an actor node with its own Zenoh session.
+    pub actors: usize,
+    /// Training episodes per stage (the paper's M = 230), all actors together.
+    pub episodes: usize,
+    pub eval_every: usize,
+    pub eval_episodes: usize,
+    pub sim: SimConfig,
+    /// The learner's knobs (a preset file with the command line's flags over it), laid
+    /// over the paper's defaults for every stage.
+    pub learner: LearnerFile,
+    /// Only these stages, in curriculum order.
+    pub stages: Vec<String>,
+    /// Rotation step Rd of the insertion's rotating actions, degrees (left open by the paper).
+    pub rotation_step_deg: f64,
+    /// The search's success drop Δzs, mm (the paper's 0.5).
+    pub search_drop_mm: f64,
+    /// Run every periodic evaluation to the end, even once 95 % is out of reach.
+    pub full_evaluations: bool,
+    /// One skill per Table II configuration, as the paper trained them (seven stages),
+    /// instead of one search and one insertion skill drawing from all the cases.
+    pub per_configuration: bool,
+}
+
+impl TrainOptions {
+    /// Rd from the options; the state's moment about the peg tip of the training cell.
+    fn skill_params(&self) -> SkillParams {
+        SkillParams {
+            rotation_step_rad: self.rotation_step_deg.to_radians(),
+            moment_reference_m: self.sim.sensor_height_mm * 1e-3,
+            search_drop_m: self.search_drop_mm * 1e-3,
+        }
+    }
+
+    /// Refuses options no run can use, before anything starts.
+    fn check(&self) -> Result<()> {
+        if self.episodes == 0 || self.eval_every == 0 || self.eval_episodes == 0 {
+            bail!("--episodes, --eval-every and --eval-episodes must be at least 1");
+        }
+        if self.learner.lockstep.is_some() || self.learner.seed.is_some() {
+            bail!(
+                "the learner preset sets `lockstep` or `seed`: tenon train chooses lockstep from --actors (1: lockstep) and seeds from --seed"
+            );
+        }
+        // Checked once here (each stage applies it again).
+        self.learner
+            .apply(&mut ServiceConfig::paper(RUN, Skill::Search, "search-1mm"))
+            .map_err(|e| anyhow::anyhow!("learner preset: {e}"))?;
+        if self.actors == 0 || self.actors > 64 {
+            bail!("--actors {}: choose 1 to 64 simulated robots", self.actors);
+        }
+        self.sim.validate()?;
+        Ok(())
+    }
+
+    /// The stages to run, in curriculum order. A stage is chosen by its name, or per
+    /// configuration also by the stage's part of it (`insertion` picks every case's).
+    fn stages(&self) -> Result<Vec<Stage>> {
+        let all = if self.per_configuration {
+            per_configuration(&self.skill_params())
+        } else {
+            curriculum(&self.skill_params())
+        };
+        for s in &all {
+            s.spec.validate()?;
+        }
+        let chosen = |s: &Stage| {
+            self.stages.is_empty()
+                || self
+                    .stages
+                    .iter()
+                    .any(|n| n == s.name || s.name.split_once('_').is_some_and(|(_, st)| st == n))
+        };
+        let stages: Vec<Stage> = all.into_iter().filter(chosen).collect();
+        if stages.is_empty() {
+            bail!("no stage selected: choose from {STAGE_NAMES}");
+        }
+        Ok(stages)
+    }
+}
+
+#[derive(Serialize)]
+struct StageSummary {
+    stage: &'static str,
+    episodes: usize,
+    episodes_to_95: Option<usize>,
+    greedy_success: f64,
+    /// The skill the stage trains (`Skill::name`: "search" or "insertion").
+    skill: &'static str,
+    /// The final evaluation's success rate per Table II case it drew from (paper-1: 10 µm
+    /// at 0° from 1 mm; paper-A: from 3 mm; paper-B: 20 µm at 1.6°).
+    greedy_success_by_case: BTreeMap<&'static str, f64>,
+    /// Mean time of the successful greedy episodes of the final evaluation, s.
+    greedy_mean_time_s: Option<f64>,
+    /// The same per Table II case (cases with a success).
+    greedy_mean_time_s_by_case: BTreeMap<&'static str, f64>,
+    updates: u64,
+    wall_s: f64,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    wall_s: f64,
+    actors: usize,
+    stages: Vec<StageSummary>,
+}
+
+fn write_text(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Runs the curriculum; returns the summary's path.
+pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
+    opts.check()?;
+    let stages = opts.stages()?;
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating the output folder {}", opts.out.display()))?;
+    let start = Instant::now();
+    let mut run = stage::Run::open(opts, SplitMix64::new(opts.seed, 0x7a1))?;
+    let tty = std::io::stdout().is_terminal();
+    let mut summaries = Vec::new();
+    let mut search_weights: Option<Vec<f32>> = None;
+    let mut case = None;
+    for stage in &stages {
+        // One skill per configuration: a new case starts from fresh weights.
+        if stage.case != case {
+            search_weights = None;
+            case = stage.case;
+        }
+        let done = run.stage(stage, search_weights.as_deref(), tty)?;
+        if let Some(w) = done.search_weights {
+            search_weights = Some(w);
+        }
+        summaries.push(done.summary);
+    }
+    let summary = Summary {
+        wall_s: start.elapsed().as_secs_f64(),
+        actors: opts.actors,
+        stages: summaries,
+    };
+    let path = opts.out.join("summary.json");
+    write_text(&path, &serde_json::to_string_pretty(&summary)?)?;
+    let table = results::table_ii(&summary.stages);
+    write_text(&opts.out.join("results.md"), &table)?;
+    println!("\n{table}");
+    Ok(path)
+}

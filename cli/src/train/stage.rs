@@ -1,0 +1,208 @@
+//! One stage of `tenon train` wired up: its learner service on the run's listening session,
+//! its actor threads (each an actor node with its own connecting session and cell) and its
+//! evaluator; `stage_loop.rs` drives them.
+
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use actor::curriculum::{SearchInPlace, Stage, curriculum};
+use actor::node::{ActorReport, NodeConfig, run_actor};
+use anyhow::{Context, Result, anyhow};
+use bus::Endpoints;
+use learner::service::{LearnerService, ServiceConfig};
+use protocol::Skill;
+use protocol::rng::SplitMix64;
+use protocol::wire::{Keys, NetworkShape};
+use sim_robot::SimRobot;
+use skills::network::QNetwork;
+
+use super::eval::{EvalSetup, Evaluator};
+use super::log::Log;
+use super::progress::Progress;
+use super::stage_loop::{StageDone, StageLoop};
+use super::{RUN, TrainOptions};
+
+/// Room for episode metrics between two turns of the loop.
+const METRICS_FIFO: usize = 65_536;
+
+/// What the stages share: the options, the learner's listening session and one connecting
+/// session per actor, the episode metrics, the log and the run's seeded draws.
+pub struct Run<'a> {
+    opts: &'a TrainOptions,
+    session: bus::Session,
+    actor_sessions: Vec<bus::Session>,
+    episodes: bus::Inbox,
+    log: Log,
+    rng: SplitMix64,
+    eval_threads: usize,
+}
+
+impl<'a> Run<'a> {
+    /// The log, and the sessions on a free loopback port: the learner listens, each actor
+    /// connects with its own.
+    pub fn open(opts: &'a TrainOptions, rng: SplitMix64) -> Result<Self> {
+        let log = Log::create(&opts.out)?;
+        let endpoint = bus::free_loopback_endpoint()?;
+        let session = bus::open(&Endpoints::listen(&endpoint))
+            .with_context(|| format!("opening the learner's session on {endpoint}"))?;
+        let episodes = bus::subscribe(&session, Keys::new(RUN)?.metrics_episode(), METRICS_FIFO)
+            .context("subscribing to episode metrics")?;
+        let actor_sessions = (0..opts.actors)
+            .map(|_| bus::open(&Endpoints::connect(&endpoint)))
+            .collect::<Result<_, _>>()?;
+        let eval_threads = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+            .min(8);
+        Ok(Self {
+            opts,
+            session,
+            actor_sessions,
+            episodes,
+            log,
+            rng,
+            eval_threads,
+        })
+    }
+
+    /// Runs one stage: a search stage starts from `search_weights` when there are some.
+    pub fn stage(
+        &mut self,
+        stage: &Stage,
+        search_weights: Option<&[f32]>,
+        tty: bool,
+    ) -> Result<StageDone> {
+        let started = Instant::now();
+        let svc = self.start_learner(stage, search_weights)?;
+        let search = self.search_in_place(stage, search_weights)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let actors = self.spawn_actors(search.as_ref(), &stop);
+        let opts = self.opts;
+        let setup = EvalSetup {
+            sim: opts.sim.clone(),
+            stage: stage.clone(),
+            episodes: opts.eval_episodes,
+            seed: self.rng.next_u64(),
+            threads: self.eval_threads,
+            search,
+        };
+        let give_up = (!opts.full_evaluations)
+            .then(|| opts.eval_episodes - (opts.eval_episodes * 95).div_ceil(100));
+        if !tty {
+            println!(
+                "stage {}: {} episodes over {} actor(s), evaluation every {} with {} greedy episodes",
+                stage.name, opts.episodes, opts.actors, opts.eval_every, opts.eval_episodes
+            );
+        }
+        self.log.begin_stage();
+        let mut l = StageLoop::new(
+            opts,
+            stage,
+            svc,
+            Evaluator::start(setup.clone(), give_up),
+            Progress::new(stage.name, opts.episodes, stage.schedule.epsilon(0), tty),
+            (&mut self.log, &self.episodes),
+            started,
+        );
+        l.train(&actors)?;
+        let mut episodes_run = 0u64;
+        for h in actors {
+            let report = h
+                .join()
+                .map_err(|_| anyhow!("an actor thread panicked"))??;
+            episodes_run += report.episodes;
+        }
+        l.drain(episodes_run)?;
+        let final_seed = self.rng.next_u64();
+        l.finish(EvalSetup {
+            seed: final_seed,
+            ..setup
+        })
+    }
+
+    /// The stage's learner service: the stage's ε schedule and length, the preset's knobs,
+    /// lockstep with one actor; fresh weights, or the search's to go on from.
+    fn start_learner(
+        &mut self,
+        stage: &Stage,
+        search_weights: Option<&[f32]>,
+    ) -> Result<LearnerService> {
+        let opts = self.opts;
+        let shape = NetworkShape::paper(stage.spec.skill);
+        let init = match (stage.spec.skill, search_weights) {
+            (Skill::Search, Some(w)) => w.to_vec(),
+            _ => QNetwork::random(shape, self.rng.next_u64())?.to_flat(),
+        };
+        let mut cfg = ServiceConfig::paper(RUN, stage.spec.skill, stage.name);
+        cfg.shape = shape;
+        cfg.schedule = stage.schedule;
+        // The stage's length first: a decaying step size spans its planned updates.
+        cfg.max_episodes = Some(opts.episodes as u64);
+        opts.learner
+            .apply(&mut cfg)
+            .map_err(|e| anyhow!("learner preset: {e}"))?;
+        // Weights after every episode's worth of updates unless the preset says otherwise.
+        if opts.learner.publish_every.is_none() {
+            cfg.publish_every = (cfg.train.updates_per_episode.round() as u64).max(1);
+        }
+        cfg.lockstep = opts.actors == 1;
+        cfg.train.seed = self.rng.next_u64();
+        LearnerService::start(&self.session, cfg, init).context("starting the learner service")
+    }
+
+    /// Insertion starts where the trained search leaves the peg (the paper's "search skill
+    /// already in place"), when this run trained one.
+    fn search_in_place(
+        &self,
+        stage: &Stage,
+        search_weights: Option<&[f32]>,
+    ) -> Result<Option<SearchInPlace>> {
+        if stage.spec.skill != Skill::Insertion {
+            return Ok(None);
+        }
+        let Some(w) = search_weights else {
+            println!(
+                "insertion without a search stage in this run: episodes start from the simulator's placement just inside the mouth"
+            );
+            return Ok(None);
+        };
+        let search = curriculum(&self.opts.skill_params())
+            .into_iter()
+            .find(|s| s.spec.skill == Skill::Search)
+            .context("the curriculum has no search stage")?;
+        Ok(Some(SearchInPlace {
+            net: QNetwork::from_flat(NetworkShape::paper(Skill::Search), w)?,
+            spec: search.spec,
+        }))
+    }
+
+    /// One thread per actor, each on its own session and cell.
+    fn spawn_actors(
+        &mut self,
+        search: Option<&SearchInPlace>,
+        stop: &Arc<AtomicBool>,
+    ) -> Vec<JoinHandle<Result<ActorReport>>> {
+        let opts = self.opts;
+        let actor_seed = self.rng.next_u64();
+        let several = opts.actors > 1;
+        let spawn = |(i, s): (usize, &bus::Session)| {
+            let (s, sim, stop) = (s.clone(), opts.sim.clone(), stop.clone());
+            let mut cfg = NodeConfig::new(RUN, &format!("sim-{i}"), actor_seed ^ (i as u64 + 1));
+            cfg.skill_params = opts.skill_params();
+            cfg.lockstep = !several;
+            cfg.search_in_place = search.cloned();
+            std::thread::spawn(move || -> Result<ActorReport> {
+                // One actor in lockstep is on the critical path itself: it and the learner
+                // take turns.
+                if several {
+                    super::priority::yield_to_learner();
+                }
+                let mut robot = SimRobot::new(sim)?;
+                Ok(run_actor(&s, &mut robot, &cfg, &stop)?)
+            })
+        };
+        self.actor_sessions.iter().enumerate().map(spawn).collect()
+    }
+}
