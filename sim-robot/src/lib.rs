@@ -29,3 +29,5 @@ pub mod geometry;
 
 pub use cell::{SimRobot, TrueState};
 pub use config::{ConfigError, SimConfig};
+/// The vector type of `TrueState` (rapier's), metres.
+pub use rapier3d_f64::math::Vector;
