@@ -1,4 +1,4 @@
-//! The paper's curriculum (PAPER.md, "Learning"): search at d0 = 1 mm from ε = 1.0; search at
+//! The paper's curriculum (docs/PAPER.md, "Learning"): search at d0 = 1 mm from ε = 1.0; search at
 //! d0 = 3 mm from those weights with ε restarting at 0.5; insertion with the search skill in
 //! place. By default each episode draws its case from Table II's: 10 µm clearance at 0°, and
 //! 20 µm at 1.6° about a random horizontal axis (the 3 mm case for the 3 mm stage).

@@ -3,7 +3,7 @@
 //! (publish a protocol message reliably, fetch the newest value of a key from its queryable,
 //! wait until a publisher has a subscriber). Everything else of zenoh is re-exported as is.
 //!
-//! Peers need no router: the learner listens, actors connect (STACK.md). All calls here are
+//! Peers need no router: the learner listens, actors connect (docs/STACK.md). All calls here are
 //! synchronous (`zenoh::Wait`), so callers need no async runtime of their own.
 
 use std::time::{Duration, Instant};
@@ -254,7 +254,7 @@ pub fn on_sample(
 }
 
 /// Polls until the publisher has at least one matching subscriber (declarations propagate
-/// asynchronously; STACK.md: poll, don't sleep a fixed time).
+/// asynchronously; docs/STACK.md: poll, don't sleep a fixed time).
 pub fn wait_matching(
     publisher: &zenoh::pubsub::Publisher<'_>,
     timeout: Duration,

@@ -79,7 +79,7 @@ enum Command {
         rotation_step_deg: f64,
         /// The search's success drop Δzs, mm: the search succeeds once Pz has fallen this far
         /// (the paper's 0.5 mm). On the 1.6° plate a vertical peg straddling the mouth falls
-        /// R·tan θ = 0.49 mm without entering (docs/ARCHITECTURE.md, "Learning the search").
+        /// R·tan θ = 0.49 mm without entering (docs/RESULTS.md, "the 1.6° hand-over").
         #[arg(long, default_value_t = 0.5)]
         search_drop_mm: f64,
         /// Learner preset in TOML: any of the learner's knobs (the flags under "Learner" name
@@ -324,7 +324,7 @@ fn load_sim_config(path: Option<&PathBuf>) -> Result<SimConfig> {
 /// moment. At 1.25e-4 (m/s)/N (about 2 mm/s) a memoryless policy on the moment about the tip
 /// (`skills::baseline::FollowTipMoment`) finds the sharp hole in 48 of 48 episodes, in 22
 /// steps (0.89 s) from 1 mm and 55 steps (2.2 s) from 3 mm; the paper took 0.97 s and 2.26 s
-/// (`cargo run --release -p skills --example search_rates -- 8000 0.06 0 1.25e-4 1`).
+/// (`cargo run --release -p studies -- search-rates`; docs/RESULTS.md, "the cell's limits").
 fn training_cell() -> SimConfig {
     SimConfig {
         lateral_admittance_m_s_n: 1.25e-4,

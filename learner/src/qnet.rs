@@ -6,7 +6,7 @@
 //! Huber loss against the TD targets and differentiates it; the op's `bwd` turns candle's
 //! ∂L/∂Q into ∂L/∂θ by backpropagation through time in the fused kernels of [`recurrent`].
 //! candle's stock `candle_nn::lstm` computes the same function one op per gate and step,
-//! several times slower at this size (STACK.md; candle issues #2913, #1241, #2877): the tests
+//! several times slower at this size (docs/STACK.md; candle issues #2913, #1241, #2877): the tests
 //! check this op against it, Q-values and gradients both (`tests/candle_network.rs`).
 //!
 //! Inputs: x [T, B, inputs] (time-major), θ [P] (flat, `skills::network` order), the initial

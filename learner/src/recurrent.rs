@@ -4,7 +4,7 @@
 //!
 //! These are the kernels behind the candle op of [`qnet`](crate::qnet): at this size
 //! (7 → 20 → 15 → 5, batch 64 × 40 steps) every framework op is overhead (candle issues #2913,
-//! #1241, #2877; STACK.md measured candle's stock LSTM several times slower than PyTorch here),
+//! #1241, #2877; docs/STACK.md measured candle's stock LSTM several times slower than PyTorch here),
 //! so the whole two-layer network over a whole batch of sequences is one op, forward and
 //! backward, built from one register-tiled product kernel.
 //!

@@ -18,7 +18,7 @@ use skills::network::argmax;
 pub struct UpdateError(#[from] candle_core::Error);
 
 /// Every knob of the update, with its default. The paper leaves γ, the optimiser, the
-/// learning rate and the target network open (PAPER.md, "Left open").
+/// learning rate and the target network open (docs/PAPER.md, "Left open").
 #[derive(Clone, Debug, PartialEq)]
 pub struct UpdateConfig {
     /// Discount γ of eq. (4).
@@ -48,7 +48,7 @@ pub struct UpdateConfig {
     pub weight_averaging: f32,
     /// Adam's step size at update `lr_decay_updates`, reached by linear decay from
     /// `learning_rate` and kept after (a step-size schedule, meant to steady the greedy policy
-    /// late in a stage; on the search it did not lift the tilted case, docs/ARCHITECTURE.md).
+    /// late in a stage; on the search it did not lift the tilted case, docs/RESULTS.md).
     /// `None`: constant.
     pub learning_rate_final: Option<f32>,
     /// Updates over which the step size decays (see `learning_rate_final`).

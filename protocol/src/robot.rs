@@ -1,4 +1,4 @@
-//! The robot interface of the paper's controller (PAPER.md, "Sensing and timing"): the host
+//! The robot interface of the paper's controller (docs/PAPER.md, "Sensing and timing"): the host
 //! sends the action a = [Fdx, Fdy, Fdz, Rdx, Rdy] (eq. 2) to a hybrid position/force
 //! controller and, every 40 ms, polls the 20 sensor samples taken at 2 ms.
 //!

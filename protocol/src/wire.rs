@@ -1,5 +1,5 @@
-//! The messages between actors, the learner and anyone watching (ARCHITECTURE.md, "Zenoh
-//! topics"), their key expressions under `tenon/<run>/`, and the checks a receiver applies
+//! The messages between actors, the learner and anyone watching (docs/ARCHITECTURE.md,
+//! `bus`), their key expressions under `tenon/<run>/`, and the checks a receiver applies
 //! before trusting one. Every message carries [`SCHEMA_VERSION`].
 
 use serde::{Deserialize, Serialize};

@@ -1,6 +1,6 @@
 //! The simulated robot cell: plate on a goniometer, peg in a compliant gripper on a 6-axis
 //! F/T sensor on the flange of a position-servoed arm, run by a hybrid position/force
-//! controller at 500 Hz (PAPER.md, "Sensing and timing").
+//! controller at 500 Hz (docs/PAPER.md, "Sensing and timing").
 //!
 //! Bodies in rapier: the plate (fixed, tilted by the goniometer about a horizontal axis through
 //! the mouth's centre), the flange (kinematic: the servoed arm follows its setpoint exactly),

@@ -1,8 +1,8 @@
 //! Every physical, robot and numerical knob of the simulated cell, with its unit and default.
 //!
 //! Defaults are the paper's cell where the paper gives a number (Table I, "Sensing and
-//! timing") and documented choices where it does not (PAPER.md, "Left open"): values from
-//! public data sheets, in the ranges SIM-PHYSICS.md collects, checked by this crate's tests.
+//! timing") and documented choices where it does not (docs/PAPER.md, "Left open"): values from
+//! public data sheets, in the ranges docs/SIM-PHYSICS.md collects, checked by this crate's tests.
 
 use serde::{Deserialize, Serialize};
 
@@ -31,15 +31,15 @@ pub struct SimConfig {
 
     // --- the wrist: flange → F/T sensor → gripper → peg, as a 6-DoF spring-damper ---
     /// Translational stiffness, N/m. The grip on the peg is the softest link (~1e5 N/m,
-    /// SIM-PHYSICS.md) in series with the sensor (~1e7) and the arm (~1e6).
+    /// docs/SIM-PHYSICS.md) in series with the sensor (~1e7) and the arm (~1e6).
     pub wrist_stiffness_n_m: f64,
     /// Translational damping, N·s/m (about 0.7 of critical for the peg's mass).
     pub wrist_damping_n_s_m: f64,
     /// Rotational stiffness about every axis, N·m/rad: arm and grip at the tool, in the
-    /// 1e3–1e4 range of SIM-PHYSICS.md. It sets how flat the pressed peg stays, and so the
-    /// search's moment signal (`examples/figures.rs`: My ≈ 0.019 N·m at 1 mm offset under
-    /// 20 N, growing with Fz); much softer wrists let the signal vanish and let an S1 peg
-    /// self-align into a 1.6° bore it must not enter.
+    /// 1e3–1e4 range of docs/SIM-PHYSICS.md. It sets how flat the pressed peg stays, and so the
+    /// search's moment signal (My ≈ 0.019 N·m at 1 mm offset under 20 N, growing with Fz:
+    /// the example `figures` at commit ed1966f); much softer wrists let the signal vanish and
+    /// let an S1 peg self-align into a 1.6° bore it must not enter.
     pub wrist_rot_stiffness_nm_rad: f64,
     /// Rotational damping, N·m·s/rad.
     pub wrist_rot_damping_nm_s_rad: f64,
@@ -103,7 +103,7 @@ pub struct SimConfig {
     /// Largest plate tilt a scenario may ask, degrees (the goniometer's 5°).
     pub max_tilt_deg: f64,
 
-    // --- numerics (SIM-PHYSICS.md) ---
+    // --- numerics (docs/SIM-PHYSICS.md) ---
     /// Physics steps per 2 ms controller cycle.
     pub physics_steps_per_cycle: usize,
     /// rapier substeps per physics step (`num_solver_iterations`).

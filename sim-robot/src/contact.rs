@@ -2,7 +2,7 @@
 //! narrow phase through a custom query dispatcher.
 //!
 //! A faceted bore costs ~380 µs a physics step and carries a 1.3 µm sagitta error at 256
-//! staves (SIM-PHYSICS.md); this generator costs a few microseconds and has none. The
+//! staves (docs/SIM-PHYSICS.md); this generator costs a few microseconds and has none. The
 //! contact set of a rigid cylinder and a round bore (both solids of revolution) is closed-form:
 //! every contact lies on an *edge circle* of one part touching a *surface* of the other:
 //! - the peg's bottom edge (and chamfer edge) against the plate top, the bore chamfer or the

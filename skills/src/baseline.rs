@@ -3,7 +3,7 @@
 //!
 //! Pressed off-centre, the peg rests on the side of the plate away from the hole, so the moment
 //! the robot exerts about its sensor is offset × (−Fz ẑ) and z × M points at the hole
-//! (PAPER.md, Fig. 8; `sim-robot`'s moment tests). This policy moves along the larger component
+//! (docs/PAPER.md, Fig. 8; `sim-robot`'s moment tests). This policy moves along the larger component
 //! of z × M = (−My, Mx). It knows nothing else: no memory, no position.
 
 use crate::episode::Policy;

@@ -188,7 +188,7 @@ pub fn run_episode<R: Robot + ?Sized, P: Policy + ?Sized>(
 }
 
 /// An episode from where `before` left the robot, without a reset: the insertion that follows
-/// a successful search ("with the search skill already in place", PAPER.md). Its first state
+/// a successful search ("with the search skill already in place", docs/PAPER.md). Its first state
 /// and its start (Pz, for Δz) are the samples that ended `before`.
 pub fn continue_episode<R: Robot + ?Sized, P: Policy + ?Sized>(
     robot: &mut R,

@@ -1,4 +1,4 @@
-//! The two skills' parameters and action tables (PAPER.md, "State, actions, rewards").
+//! The two skills' parameters and action tables (docs/PAPER.md, "State, actions, rewards").
 
 use protocol::Command;
 pub use protocol::Skill;
@@ -27,7 +27,7 @@ pub struct SkillSpec {
     /// moment (`baseline::ComplyWithMoment`) inserts 12 of 12 tilted S2 pegs at 0.1° and 0.2°
     /// (161 and 109 steps), 10 of 12 at 0.05° (267 steps) and none at 0.02°; with only random
     /// actions 10 of 12 tilted and 12 of 12 flat insert at 0.1°, 10 and 10 at 0.2°, 0 and 12
-    /// at 0.05° (`cargo run --release -p skills --example insertion_probe -- 1 0.1 12`).
+    /// at 0.05° (docs/RESULTS.md, "the cell's limits").
     /// `tenon train --stages insertion` reached 96 % greedy at episode 180 at 0.1°.
     pub rotation_rad: f64,
     /// Most steps in an episode: kmax (100 for search, 300 for insertion).

@@ -113,7 +113,7 @@ fn checkpoints_round_trip_and_bad_ones_are_refused() {
     let net = QNetwork::random(shape, 9).unwrap();
     let bytes = net.to_safetensors().unwrap();
     assert_eq!(QNetwork::from_safetensors(shape, &bytes).unwrap(), net);
-    // The default network's checkpoint is about 21 kB (STACK.md).
+    // The default network's checkpoint is about 21 kB (docs/STACK.md).
     assert!(
         (15_000..30_000).contains(&bytes.len()),
         "{} bytes",

@@ -16,14 +16,14 @@ mod search_study;
 #[command(name = "studies", about = "tenon's studies behind docs/RESULTS.md")]
 struct Cli {
     #[command(subcommand)]
-    study: Study,
+    study: Which,
 }
 
 #[derive(Subcommand)]
-enum Study {
+enum Which {
     /// Learn the search in one process (the learner's Trainer, no Zenoh); greedy success per
     /// case every 23 episodes.
-    SearchStudy(search_study::Args),
+    SearchStudy(Box<search_study::Args>),
     /// A search network's tilted episodes by kind of start and of success (entry or straddle).
     SearchCases(search_cases::Args),
     /// Scripted insertions from a search network's hand-over, and from the placement.
@@ -36,11 +36,11 @@ enum Study {
 
 fn main() -> std::process::ExitCode {
     let r = match Cli::parse().study {
-        Study::SearchStudy(a) => search_study::run(a),
-        Study::SearchCases(a) => search_cases::run(a),
-        Study::Handover(a) => handover::run(a),
-        Study::SearchOracle(a) => search_oracle::run(a),
-        Study::SearchRates(a) => search_rates::run(a),
+        Which::SearchStudy(a) => search_study::run(*a),
+        Which::SearchCases(a) => search_cases::run(a),
+        Which::Handover(a) => handover::run(a),
+        Which::SearchOracle(a) => search_oracle::run(a),
+        Which::SearchRates(a) => search_rates::run(a),
     };
     match r {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,4 +1,4 @@
-//! The run's results against the paper's Table II (`../shared/design/PAPER.md`, "Results to
+//! The run's results against the paper's Table II (docs/PAPER.md, "Results to
 //! reach and beat"): per case, the greedy success and mean time of the search and of the
 //! insertion in the final evaluation of the stage that trained them, beside the paper's times.
 
