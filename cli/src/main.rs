@@ -37,63 +37,7 @@ enum Command {
     /// (search at 1 mm, search at 3 mm from those weights, insertion), with periodic greedy
     /// evaluations, writing DIR/metrics.jsonl, DIR/<stage>.safetensors, DIR/summary.json and
     /// DIR/results.md (the results against the paper's Table II, also printed at the end).
-    Train {
-        /// Simulated robots, each an actor node over loopback Zenoh (1: the paper's setting;
-        /// learner and actor then alternate, and the run is reproducible from its seed).
-        #[arg(long, default_value_t = 1)]
-        actors: usize,
-        /// Output folder.
-        #[arg(long, default_value = "runs/train")]
-        out: PathBuf,
-        /// Seed of every draw (scenarios, exploration, initial weights).
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Training episodes per stage (the paper's M).
-        #[arg(long, default_value_t = 230)]
-        episodes: usize,
-        /// Training episodes between greedy evaluations.
-        #[arg(long, default_value_t = 10)]
-        eval_every: usize,
-        /// Greedy episodes per evaluation.
-        #[arg(long, default_value_t = 100)]
-        eval_episodes: usize,
-        /// Run every periodic evaluation to its end. By default one stops as soon as 95 % is
-        /// out of reach (episodes_to_95 only asks whether it was reached); the final
-        /// evaluation of a stage always runs whole.
-        #[arg(long)]
-        full_evaluations: bool,
-        /// Train one skill per Table II configuration, as the paper did: per case (paper-1:
-        /// 10 µm at 0° from 1 mm; paper-A: from 3 mm, after 1 mm; paper-B: 20 µm at 1.6°) its
-        /// own searches and insertion, seven stages named <case>_<stage>. By default one
-        /// search and one insertion skill serve all three, each episode drawing its case.
-        #[arg(long)]
-        per_configuration: bool,
-        /// Only these stages (comma-separated: search-1mm, search-3mm, insertion; with
-        /// --per-configuration also a case's own, e.g. paper-B_insertion).
-        #[arg(long, value_delimiter = ',')]
-        stages: Vec<String>,
-        /// Rotation step Rd of the insertion's rotating actions, degrees (the paper leaves it
-        /// open; the 1.6° case needs the peg turned to the plate's tilt, and much smaller steps
-        /// cannot do it within kmax: see `skills::SkillSpec`).
-        #[arg(long, default_value_t = 0.1)]
-        rotation_step_deg: f64,
-        /// The search's success drop Δzs, mm: the search succeeds once Pz has fallen this far
-        /// (the paper's 0.5 mm). On the 1.6° plate a vertical peg straddling the mouth falls
-        /// R·tan θ = 0.49 mm without entering (docs/RESULTS.md, "the 1.6° hand-over").
-        #[arg(long, default_value_t = 0.5)]
-        search_drop_mm: f64,
-        /// Learner preset in TOML: any of the learner's knobs (the flags under "Learner" name
-        /// them, with '_' for '-'), over the embedded defaults (presets/train.toml, themselves
-        /// over the paper's); the flags override it.
-        #[arg(long)]
-        learner_config: Option<PathBuf>,
-        /// sim-robot configuration in TOML: any subset of `SimConfig`'s fields, over the
-        /// training cell (the default cell with a 1.25e-4 (m/s)/N lateral force gain).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        #[command(flatten, next_help_heading = "Learner (over presets/train.toml)")]
-        knobs: learner::config::LearnerFile,
-    },
+    Train(Box<TrainArgs>),
     /// Run the learner service (Algorithm 2): take experience from actors over Zenoh, train,
     /// publish weights (and serve the newest to late joiners), control and metrics.
     Learner(service::LearnerArgs),
@@ -145,6 +89,66 @@ enum Command {
         #[command(subcommand)]
         what: Bench,
     },
+}
+
+/// What `tenon train` was asked.
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Simulated robots, each an actor node over loopback Zenoh (1: the paper's setting;
+    /// learner and actor then alternate, and the run is reproducible from its seed).
+    #[arg(long, default_value_t = 1)]
+    actors: usize,
+    /// Output folder.
+    #[arg(long, default_value = "runs/train")]
+    out: PathBuf,
+    /// Seed of every draw (scenarios, exploration, initial weights).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Training episodes per stage (the paper's M).
+    #[arg(long, default_value_t = 230)]
+    episodes: usize,
+    /// Training episodes between greedy evaluations.
+    #[arg(long, default_value_t = 10)]
+    eval_every: usize,
+    /// Greedy episodes per evaluation.
+    #[arg(long, default_value_t = 100)]
+    eval_episodes: usize,
+    /// Run every periodic evaluation to its end. By default one stops as soon as 95 % is
+    /// out of reach (episodes_to_95 only asks whether it was reached); the final
+    /// evaluation of a stage always runs whole.
+    #[arg(long)]
+    full_evaluations: bool,
+    /// Train one skill per Table II configuration, as the paper did: per case (paper-1:
+    /// 10 µm at 0° from 1 mm; paper-A: from 3 mm, after 1 mm; paper-B: 20 µm at 1.6°) its
+    /// own searches and insertion, seven stages named <case>_<stage>. By default one
+    /// search and one insertion skill serve all three, each episode drawing its case.
+    #[arg(long)]
+    per_configuration: bool,
+    /// Only these stages (comma-separated: search-1mm, search-3mm, insertion; with
+    /// --per-configuration also a case's own, e.g. paper-B_insertion).
+    #[arg(long, value_delimiter = ',')]
+    stages: Vec<String>,
+    /// Rotation step Rd of the insertion's rotating actions, degrees (the paper leaves it
+    /// open; the 1.6° case needs the peg turned to the plate's tilt, and much smaller steps
+    /// cannot do it within kmax: see `skills::SkillSpec`).
+    #[arg(long, default_value_t = 0.1)]
+    rotation_step_deg: f64,
+    /// The search's success drop Δzs, mm: the search succeeds once Pz has fallen this far
+    /// (the paper's 0.5 mm). On the 1.6° plate a vertical peg straddling the mouth falls
+    /// R·tan θ = 0.49 mm without entering (docs/RESULTS.md, "the 1.6° hand-over").
+    #[arg(long, default_value_t = 0.5)]
+    search_drop_mm: f64,
+    /// Learner preset in TOML: any of the learner's knobs (the flags under "Learner" name
+    /// them, with '_' for '-'), over the embedded defaults (presets/train.toml, themselves
+    /// over the paper's); the flags override it.
+    #[arg(long)]
+    learner_config: Option<PathBuf>,
+    /// sim-robot configuration in TOML: any subset of `SimConfig`'s fields, over the
+    /// training cell (the default cell with a 1.25e-4 (m/s)/N lateral force gain).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[command(flatten, next_help_heading = "Learner (over presets/train.toml)")]
+    knobs: learner::config::LearnerFile,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -359,6 +363,104 @@ fn bench_policy(steps: u64) -> Result<serde_json::Value> {
     }))
 }
 
+/// `tenon train`: the embedded learner defaults, a preset file over them, the flags over
+/// both; the training cell with a sim-robot file over it.
+fn train_command(args: TrainArgs) -> Result<()> {
+    let TrainArgs {
+        actors,
+        out,
+        seed,
+        episodes,
+        eval_every,
+        eval_episodes,
+        full_evaluations,
+        per_configuration,
+        stages,
+        rotation_step_deg,
+        search_drop_mm,
+        learner_config,
+        knobs,
+        config,
+    } = args;
+    // The embedded defaults, a preset file over them, the flags over both.
+    let mut learner = train_preset()?;
+    learner.override_with(&load_learner_preset(learner_config.as_ref())?);
+    learner.override_with(&knobs);
+    let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+    let opts = train::TrainOptions {
+        out,
+        actors,
+        seed,
+        episodes,
+        eval_every,
+        eval_episodes,
+        sim,
+        learner,
+        stages,
+        rotation_step_deg,
+        search_drop_mm,
+        full_evaluations,
+        per_configuration,
+    };
+    let summary = train::run(&opts)?;
+    println!(
+        "summary: {}, results: {}",
+        summary.display(),
+        summary.with_file_name("results.md").display()
+    );
+    Ok(())
+}
+
+/// `tenon bench …`: one JSON line.
+fn bench(what: Bench) -> Result<()> {
+    match what {
+        Bench::Sim {
+            json: _,
+            episodes,
+            seed,
+            config,
+        } => {
+            if episodes == 0 {
+                bail!("--episodes must be at least 1");
+            }
+            let config = load_sim_config(config.as_ref())?;
+            let report = sim_robot::bench::run(config, episodes, seed)?;
+            println!("{}", serde_json::to_string(&report)?);
+        }
+        Bench::Learner {
+            json: _,
+            updates,
+            batch,
+            length,
+        } => {
+            if updates == 0 || batch == 0 || length == 0 || length > 512 {
+                bail!("--updates and --batch must be at least 1, --length 1 to 512");
+            }
+            let shape = protocol::wire::NetworkShape::paper(protocol::Skill::Insertion);
+            let init = skills::network::QNetwork::random(shape, 1)?.to_flat();
+            let report = learner::bench::run(shape, init, updates, batch, length)
+                .map_err(|e| anyhow!("learner benchmark: {e}"))?;
+            println!("{}", serde_json::to_string(&report)?);
+        }
+        Bench::Transport {
+            json: _,
+            actors,
+            episodes,
+            rounds,
+        } => {
+            let r = bench_transport::run(actors, episodes, rounds)?;
+            println!("{}", serde_json::to_string(&r)?);
+        }
+        Bench::Policy { json: _, steps } => {
+            if steps == 0 {
+                bail!("--steps must be at least 1");
+            }
+            println!("{}", serde_json::to_string(&bench_policy(steps)?)?);
+        }
+    }
+    Ok(())
+}
+
 fn main() -> std::process::ExitCode {
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -389,49 +491,7 @@ fn run() -> Result<()> {
         Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
     };
     match cli.command {
-        Command::Train {
-            actors,
-            out,
-            seed,
-            episodes,
-            eval_every,
-            eval_episodes,
-            full_evaluations,
-            per_configuration,
-            stages,
-            rotation_step_deg,
-            search_drop_mm,
-            learner_config,
-            knobs,
-            config,
-        } => {
-            // The embedded defaults, a preset file over them, the flags over both.
-            let mut learner = train_preset()?;
-            learner.override_with(&load_learner_preset(learner_config.as_ref())?);
-            learner.override_with(&knobs);
-            let sim = load_sim_config_over(training_cell(), config.as_ref())?;
-            let opts = train::TrainOptions {
-                out,
-                actors,
-                seed,
-                episodes,
-                eval_every,
-                eval_episodes,
-                sim,
-                learner,
-                stages,
-                rotation_step_deg,
-                search_drop_mm,
-                full_evaluations,
-                per_configuration,
-            };
-            let summary = train::run(&opts)?;
-            println!(
-                "summary: {}, results: {}",
-                summary.display(),
-                summary.with_file_name("results.md").display()
-            );
-        }
+        Command::Train(args) => train_command(*args)?,
         Command::Learner(args) => service::learner(args)?,
         Command::Actor {
             connect,
@@ -471,51 +531,7 @@ fn run() -> Result<()> {
             };
             service::monitor(&connect, &run, d)?
         }
-        Command::Bench { what } => match what {
-            Bench::Sim {
-                json: _,
-                episodes,
-                seed,
-                config,
-            } => {
-                if episodes == 0 {
-                    bail!("--episodes must be at least 1");
-                }
-                let config = load_sim_config(config.as_ref())?;
-                let report = sim_robot::bench::run(config, episodes, seed)?;
-                println!("{}", serde_json::to_string(&report)?);
-            }
-            Bench::Learner {
-                json: _,
-                updates,
-                batch,
-                length,
-            } => {
-                if updates == 0 || batch == 0 || length == 0 || length > 512 {
-                    bail!("--updates and --batch must be at least 1, --length 1 to 512");
-                }
-                let shape = protocol::wire::NetworkShape::paper(protocol::Skill::Insertion);
-                let init = skills::network::QNetwork::random(shape, 1)?.to_flat();
-                let report = learner::bench::run(shape, init, updates, batch, length)
-                    .map_err(|e| anyhow!("learner benchmark: {e}"))?;
-                println!("{}", serde_json::to_string(&report)?);
-            }
-            Bench::Transport {
-                json: _,
-                actors,
-                episodes,
-                rounds,
-            } => {
-                let r = bench_transport::run(actors, episodes, rounds)?;
-                println!("{}", serde_json::to_string(&r)?);
-            }
-            Bench::Policy { json: _, steps } => {
-                if steps == 0 {
-                    bail!("--steps must be at least 1");
-                }
-                println!("{}", serde_json::to_string(&bench_policy(steps)?)?);
-            }
-        },
+        Command::Bench { what } => bench(what)?,
     }
     Ok(())
 }

@@ -134,14 +134,9 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     cfg.max_episodes = args.episodes;
     cfg.metrics_period = Duration::from_millis(args.metrics_period_ms);
     cfg.train.seed = seed;
-    preset.apply(&mut cfg).map_err(|e| {
-        anyhow::anyhow!(
-            "learner preset {}: {e}",
-            args.config
-                .as_ref()
-                .map(|p| p.display().to_string())
-                .unwrap_or_default()
-        )
+    preset.apply(&mut cfg).map_err(|e| match &args.config {
+        Some(p) => anyhow::anyhow!("learner settings ({} and flags): {e}", p.display()),
+        None => anyhow::anyhow!("learner settings (flags): {e}"),
     })?;
     cfg.checkpoint = Some(checkpoint.clone());
     cfg.checkpoint_period = Duration::from_secs_f64(args.checkpoint_period_s);

@@ -225,6 +225,20 @@ pub struct LearnerService {
     last_checkpoint: Instant,
 }
 
+/// Encodes `msg`, keeps it as the newest for the key's queryable, and publishes it.
+fn publish_latest<T: serde::Serialize>(
+    publisher: &Publisher<'static>,
+    latest: &Mutex<Option<Vec<u8>>>,
+    msg: &T,
+) -> Result<(), ServiceError> {
+    let bytes = codec::encode(msg).map_err(BusError::from)?;
+    if let Ok(mut g) = latest.lock() {
+        *g = Some(bytes.clone());
+    }
+    bus::put_raw(publisher, bytes)?;
+    Ok(())
+}
+
 fn serve_latest(
     session: &Session,
     key: String,
@@ -470,15 +484,7 @@ impl LearnerService {
             self.config.shape,
             net.to_safetensors()?,
         );
-        let bytes = codec::encode(&msg).map_err(BusError::from)?;
-        if let Ok(mut g) = self.latest_weights.lock() {
-            *g = Some(bytes.clone());
-        }
-        self.weights_pub
-            .put(bytes)
-            .wait()
-            .map_err(zerr("publishing weights"))?;
-        Ok(())
+        publish_latest(&self.weights_pub, &self.latest_weights, &msg)
     }
 
     fn control(&self) -> Control {
@@ -515,14 +521,7 @@ impl LearnerService {
         if !force && self.last_control.as_ref() == Some(&c) {
             return Ok(());
         }
-        let bytes = codec::encode(&c).map_err(BusError::from)?;
-        if let Ok(mut g) = self.latest_control.lock() {
-            *g = Some(bytes.clone());
-        }
-        self.control_pub
-            .put(bytes)
-            .wait()
-            .map_err(zerr("publishing control"))?;
+        publish_latest(&self.control_pub, &self.latest_control, &c)?;
         self.last_control = Some(c);
         Ok(())
     }

@@ -96,7 +96,7 @@ impl TrainOptions {
         // Checked once here (each stage applies it again).
         self.learner
             .apply(&mut ServiceConfig::paper(RUN, Skill::Search, "search-1mm"))
-            .map_err(|e| anyhow::anyhow!("learner preset: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("learner settings (preset and flags): {e}"))?;
         if self.actors == 0 || self.actors > 64 {
             bail!("--actors {}: choose 1 to 64 simulated robots", self.actors);
         }

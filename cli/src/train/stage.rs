@@ -142,7 +142,7 @@ impl<'a> Run<'a> {
         cfg.max_episodes = Some(opts.episodes as u64);
         opts.learner
             .apply(&mut cfg)
-            .map_err(|e| anyhow!("learner preset: {e}"))?;
+            .map_err(|e| anyhow!("learner settings (preset and flags): {e}"))?;
         // Weights after every episode's worth of updates unless the preset says otherwise.
         if opts.learner.publish_every.is_none() {
             cfg.publish_every = (cfg.train.updates_per_episode.round() as u64).max(1);
