@@ -40,7 +40,7 @@ enum Command {
     Train(Box<TrainArgs>),
     /// Run the learner service (Algorithm 2): take experience from actors over Zenoh, train,
     /// publish weights (and serve the newest to late joiners), control and metrics.
-    Learner(service::LearnerArgs),
+    Learner(Box<service::LearnerArgs>),
     /// Run one simulated robot as an actor (Algorithm 1): follow the learner's weights and
     /// control, publish experience and episode metrics, until the learner says stop or Ctrl-C
     /// (the current episode is finished and published first).
@@ -492,7 +492,7 @@ fn run() -> Result<()> {
     };
     match cli.command {
         Command::Train(args) => train_command(*args)?,
-        Command::Learner(args) => service::learner(args)?,
+        Command::Learner(args) => service::learner(*args)?,
         Command::Actor {
             connect,
             robot,

@@ -11,7 +11,7 @@
 //! let init = QNetwork::random(shape, 1).unwrap().to_flat();
 //! let mut t = Trainer::new(Skill::Search, shape, TrainerConfig::default(), init).unwrap();
 //! assert!(!t.may_train()); // nothing in the pool yet (E_threshold = 10 episodes)
-//! assert!(t.train_allowed().unwrap() == 0);
+//! assert_eq!(t.train_allowed().unwrap(), 0);
 //! ```
 
 use protocol::Skill;
