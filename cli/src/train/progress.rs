@@ -4,7 +4,7 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 
 /// Training episodes the success rate is taken over.
 const WINDOW: usize = 20;
@@ -27,9 +27,12 @@ impl Progress {
     pub fn new(stage: &'static str, total: usize, epsilon: f64, tty: bool) -> Self {
         let bar = if tty {
             let style = ProgressStyle::with_template(
-                "{prefix:>10} [{bar:30}] {pos:>4}/{len} episodes  {per_sec:>9}  ETA {eta:>4}  {msg}",
+                "{prefix:>10} [{bar:30}] {pos:>4}/{len} episodes  {rate}  ETA {eta:>4}  {msg}",
             )
             .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .with_key("rate", |s: &ProgressState, w: &mut dyn std::fmt::Write| {
+                let _ = write!(w, "{:5.2} episodes/s", s.per_sec());
+            })
             .progress_chars("#>-");
             let bar =
                 ProgressBar::with_draw_target(Some(total as u64), ProgressDrawTarget::stdout())
