@@ -318,4 +318,39 @@ mod per_configuration_tests {
         let d = stage("search-1mm", &SkillParams::default()).unwrap();
         assert_eq!(d.spec.search_drop_m, 0.5e-3);
     }
+
+    #[test]
+    fn a_stage_runs_its_episode_one_way_wherever_it_runs() {
+        use protocol::wire::NetworkShape;
+        let p = SkillParams::default();
+        let insertion = stage("insertion", &p).unwrap();
+        let search = stage("search-1mm", &p).unwrap();
+        let net = |skill, seed| QNetwork::random(NetworkShape::paper(skill), seed).unwrap();
+        let in_place = SearchInPlace {
+            spec: search.spec.clone(),
+            net: net(Skill::Search, 1),
+        };
+        let mut robot = sim_robot::SimRobot::new(sim_robot::SimConfig::default()).unwrap();
+        let mut policy = GreedyPolicy::new(net(Skill::Insertion, 2));
+        let mut rng = SplitMix64::new(3, 1);
+        // The episode's case is its first draw.
+        let d = insertion.draw(&mut rng.clone());
+        let ep = insertion
+            .run(&mut robot, Some(&in_place), &mut policy, &mut rng)
+            .unwrap();
+        assert_eq!(ep.case, d.case);
+        assert!(ep.handed_over.is_some(), "an insertion after a search");
+        assert!(!ep.record.steps.is_empty());
+        let ep = insertion
+            .run(&mut robot, None, &mut policy, &mut rng)
+            .unwrap();
+        assert_eq!(ep.handed_over, None, "no search in place: the placement");
+        // A search stage runs its own scenario, whatever search is in place.
+        let mut greedy = GreedyPolicy::new(net(Skill::Search, 3));
+        let ep = search
+            .run(&mut robot, Some(&in_place), &mut greedy, &mut rng)
+            .unwrap();
+        assert_eq!(ep.handed_over, None);
+        assert!(ep.record.steps.len() <= search.spec.k_max);
+    }
 }

@@ -314,89 +314,31 @@ mod tests {
     #[test]
     fn values_no_learner_can_use_are_errors_that_name_the_key() {
         let cases = [
-            LearnerFile {
-                gamma: Some(1.5),
-                ..Default::default()
-            },
-            LearnerFile {
-                learning_rate: Some(f32::NAN),
-                ..Default::default()
-            },
-            LearnerFile {
-                batch: Some(0),
-                ..Default::default()
-            },
-            LearnerFile {
-                batch: Some(1 << 30),
-                ..Default::default()
-            },
-            LearnerFile {
-                publish_every: Some(0),
-                ..Default::default()
-            },
-            LearnerFile {
-                updates_per_episode: Some(-1.0),
-                ..Default::default()
-            },
-            LearnerFile {
-                replay_capacity_steps: Some(0),
-                ..Default::default()
-            },
-            LearnerFile {
-                sequence_length: Some(1 << 40),
-                ..Default::default()
-            },
-            LearnerFile {
-                advantage_alpha: Some(1.0),
-                ..Default::default()
-            },
-            LearnerFile {
-                symmetry_augmentation: Some(true),
-                start_state: Some(StartState::Stored),
-                sequence_length: Some(20),
-                ..Default::default()
-            },
-            LearnerFile {
-                priority_exponent: Some(-1.0),
-                ..Default::default()
-            },
-            LearnerFile {
-                weight_averaging: Some(1.0),
-                ..Default::default()
-            },
-            LearnerFile {
-                importance_exponent: Some(2.0),
-                ..Default::default()
-            },
+            ("gamma = 1.5", "gamma"),
+            ("learning_rate = nan", "learning_rate"),
+            ("batch = 0", "batch"),
+            ("batch = 1073741824", "batch"),
+            ("publish_every = 0", "publish_every"),
+            ("updates_per_episode = -1.0", "updates_per_episode"),
+            ("replay_capacity_steps = 0", "replay_capacity_steps"),
+            ("sequence_length = 1099511627776", "sequence_length"),
+            ("advantage_alpha = 1.0", "advantage_alpha"),
+            (
+                "symmetry_augmentation = true\nstart_state = \"stored\"\nsequence_length = 20",
+                "symmetry_augmentation",
+            ),
+            ("priority_exponent = -1.0", "priority_exponent"),
+            ("weight_averaging = 1.0", "weight_averaging"),
+            ("importance_exponent = 2.0", "importance_exponent"),
             // No decay horizon: neither lr_decay_updates nor a stage length.
-            LearnerFile {
-                learning_rate_final: Some(1e-4),
-                ..Default::default()
-            },
-            LearnerFile {
-                learning_rate_final: Some(-1e-4),
-                lr_decay_updates: Some(100),
-                ..Default::default()
-            },
+            ("learning_rate_final = 1e-4", "learning_rate_final"),
+            (
+                "learning_rate_final = -1e-4\nlr_decay_updates = 100",
+                "learning_rate_final",
+            ),
         ];
-        let names = [
-            "gamma",
-            "learning_rate",
-            "batch",
-            "batch",
-            "publish_every",
-            "updates_per_episode",
-            "replay_capacity_steps",
-            "sequence_length",
-            "advantage_alpha",
-            "symmetry_augmentation",
-            "priority_exponent",
-            "weight_averaging",
-            "importance_exponent",
-            "learning_rate_final",
-            "learning_rate_final",
-        ];
-        for (f, name) in cases.iter().zip(names) {
+        for (text, name) in cases {
+            let f: LearnerFile = toml::from_str(text).unwrap();
             let e = f.apply(&mut paper()).unwrap_err();
             assert!(e.contains(name), "{name}: {e}");
         }

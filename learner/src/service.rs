@@ -1,9 +1,10 @@
 //! The learner as a Zenoh service (Algorithm 2 over the network): experience in, weights,
-//! control and metrics out.
+//! control and metrics out. The training itself is the [`Trainer`]'s; this module is its
+//! transport, pacing and checkpoints.
 //!
 //! - `experience/*`: every payload is decoded with the protocol codec (size-limited, whole
-//!   input) and handed to the [`ReplayPool`], which validates it; what fails either is counted
-//!   by reason and logged, never a panic.
+//!   input) and handed to the trainer's [`ReplayPool`], which validates it; what fails either
+//!   is counted by reason and logged, never a panic.
 //! - `weights/<skill>`: published every `publish_every` updates, and the newest served on a
 //!   queryable so that a late-joining actor need not wait for the next publication.
 //! - `control`: the stage, ε from the paper's schedule counted over the episodes of all actors,

@@ -272,3 +272,103 @@ impl Trainer {
         Ok(n)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::wire::{OBSERVATION_DIM, SCHEMA_VERSION, WireStep};
+    use skills::network::QNetwork;
+
+    /// Episode `e` of 12 random steps as one chunk, its reward at the end.
+    fn episode(e: u64, shape: NetworkShape) -> ExperienceChunk {
+        let mut rng = SplitMix64::new(e, 3);
+        let len = 12;
+        ExperienceChunk {
+            schema: SCHEMA_VERSION,
+            actor: "t".into(),
+            episode: e,
+            chunk: 0,
+            weight_version: 0,
+            skill: Skill::Search,
+            final_observation: [0.0; OBSERVATION_DIM],
+            lstm_state: vec![0.0; shape.state_len()],
+            steps: (0..len)
+                .map(|t| WireStep {
+                    observation: std::array::from_fn(|_| rng.symmetric(1.0) as f32),
+                    action: rng.below(shape.actions as usize) as u8,
+                    reward: if t + 1 == len { 0.5 } else { 0.0 },
+                    done: t + 1 == len,
+                })
+                .collect(),
+        }
+    }
+
+    fn trainer(seed: u64) -> Trainer {
+        let shape = NetworkShape::paper(Skill::Search);
+        let mut config = TrainerConfig {
+            batch: 4,
+            updates_per_episode: 2.0,
+            symmetry_augmentation: true,
+            seed,
+            ..TrainerConfig::default()
+        };
+        config.replay.min_episodes = 3;
+        let init = QNetwork::random(shape, 1).unwrap().to_flat();
+        Trainer::new(Skill::Search, shape, config, init).unwrap()
+    }
+
+    #[test]
+    fn each_inserted_episode_allows_its_updates_once_the_pool_is_ready() {
+        let mut t = trainer(1);
+        let shape = t.learner().shape();
+        for e in 1..=2 {
+            t.insert(episode(e, shape)).unwrap();
+            assert_eq!(t.train_allowed().unwrap(), 0, "before E_threshold");
+        }
+        t.insert(episode(3, shape)).unwrap();
+        assert_eq!(t.train_allowed().unwrap(), 6, "3 episodes × 2");
+        assert_eq!(t.train_step().unwrap(), None, "caught up");
+        t.insert(episode(4, shape)).unwrap();
+        assert!(t.train_step().unwrap().is_some_and(|s| s.trained_steps > 0));
+        assert_eq!(t.train_allowed().unwrap(), 1);
+        assert_eq!(t.learner().updates, 8);
+        assert!(t.last_stats().is_some());
+        // A chunk of an episode the pool has finished is refused, and trains nothing.
+        assert_eq!(t.insert(episode(4, shape)), Err(Rejection::Stale));
+        assert_eq!(t.train_allowed().unwrap(), 0);
+    }
+
+    #[test]
+    fn the_same_seed_and_experience_train_the_same_weights() {
+        let run = |seed| {
+            let mut t = trainer(seed);
+            let shape = t.learner().shape();
+            for e in 1..=5 {
+                t.insert(episode(e, shape)).unwrap();
+                t.train_allowed().unwrap();
+            }
+            t.learner().params.clone()
+        };
+        assert_eq!(run(7), run(7));
+        assert_ne!(run(7), run(8), "the seed draws the minibatches and frames");
+    }
+
+    #[test]
+    fn a_configuration_no_step_can_use_is_refused_by_name() {
+        let shape = NetworkShape::paper(Skill::Search);
+        let init = QNetwork::random(shape, 1).unwrap().to_flat();
+        let bad = TrainerConfig {
+            batch: 0,
+            ..TrainerConfig::default()
+        };
+        let e = Trainer::new(Skill::Search, shape, bad, init.clone()).unwrap_err();
+        assert!(e.to_string().contains("batch"), "{e}");
+        let e = Trainer::new(
+            Skill::Search,
+            shape,
+            TrainerConfig::default(),
+            init[1..].to_vec(),
+        );
+        assert!(matches!(e, Err(TrainerError::Weights(_))));
+    }
+}
