@@ -73,16 +73,28 @@ impl Default for SkillParams {
     }
 }
 
-/// The three stages in order.
-pub fn curriculum(params: &SkillParams) -> Vec<Stage> {
-    let mut insertion = SkillSpec::insertion();
-    insertion.rotation_rad = params.rotation_step_rad;
-    insertion.moment_reference_m = params.moment_reference_m;
-    let search = |d0_m: f64| SkillSpec {
+/// The search from d0 with the run's parameters (the moment's reference point, Δzs).
+pub fn search_spec(params: &SkillParams, d0_m: f64) -> SkillSpec {
+    SkillSpec {
         moment_reference_m: params.moment_reference_m,
         search_drop_m: params.search_drop_m,
         ..SkillSpec::search(d0_m)
-    };
+    }
+}
+
+/// The insertion with the run's parameters (Rd, the moment's reference point).
+pub fn insertion_spec(params: &SkillParams) -> SkillSpec {
+    SkillSpec {
+        rotation_rad: params.rotation_step_rad,
+        moment_reference_m: params.moment_reference_m,
+        ..SkillSpec::insertion()
+    }
+}
+
+/// The three stages in order.
+pub fn curriculum(params: &SkillParams) -> Vec<Stage> {
+    let insertion = insertion_spec(params);
+    let search = |d0_m: f64| search_spec(params, d0_m);
     vec![
         Stage {
             name: "search-1mm",

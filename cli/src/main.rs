@@ -11,6 +11,8 @@ use clap::{Parser, Subcommand};
 use sim_robot::SimConfig;
 
 mod bench_transport;
+mod eval;
+mod paper;
 mod plot;
 mod service;
 mod tb;
@@ -38,6 +40,11 @@ enum Command {
     /// evaluations, writing DIR/metrics.jsonl, DIR/<stage>.safetensors, DIR/summary.json and
     /// DIR/results.md (the results against the paper's Table II, also printed at the end).
     Train(Box<TrainArgs>),
+    /// Measure trained skills as the paper did (Table II): per trial the greedy search from the
+    /// case's start, then the greedy insertion from wherever it left the peg; writes
+    /// DIR/eval-<case>.json (success with its 95 % interval, searches entered and straddled by
+    /// the simulator's ground truth, times, failures by cause) and DIR/eval-<case>.md.
+    Eval(Box<eval::EvalArgs>),
     /// Run the learner service (Algorithm 2): take experience from actors over Zenoh, train,
     /// publish weights (and serve the newest to late joiners), control and metrics.
     Learner(Box<service::LearnerArgs>),
@@ -492,6 +499,10 @@ fn run() -> Result<()> {
     };
     match cli.command {
         Command::Train(args) => train_command(*args)?,
+        Command::Eval(args) => {
+            let sim = load_sim_config_over(training_cell(), args.config.as_ref())?;
+            eval::run(&args, sim)?
+        }
         Command::Learner(args) => service::learner(*args)?,
         Command::Actor {
             connect,

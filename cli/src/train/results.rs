@@ -6,36 +6,7 @@ use super::StageSummary;
 use actor::curriculum::CASE_NAMES;
 use protocol::Skill;
 
-/// One Table II row of the paper: what the case is, and its mean search, insertion and total
-/// times, s (100 trials each after learning, 100 % success in every case).
-struct PaperCase {
-    what: &'static str,
-    search_s: f64,
-    insertion_s: f64,
-    total_s: f64,
-}
-
-/// Table II, in [`CASE_NAMES`] order (paper-1, paper-A, paper-B).
-const PAPER: [PaperCase; 3] = [
-    PaperCase {
-        what: "10 µm, 0°, from 1 mm",
-        search_s: 0.97,
-        insertion_s: 1.40,
-        total_s: 3.47,
-    },
-    PaperCase {
-        what: "10 µm, 0°, from 3 mm",
-        search_s: 2.26,
-        insertion_s: 1.33,
-        total_s: 4.68,
-    },
-    PaperCase {
-        what: "20 µm, 1.6°, from 1 mm",
-        search_s: 0.95,
-        insertion_s: 2.31,
-        total_s: 4.36,
-    },
-];
+use crate::paper::TABLE_II as PAPER;
 
 /// The last stage of `skill` whose final evaluation drew `case`: its success rate there and
 /// the mean time of its successful episodes (`None` without a success). Stages run in

@@ -1,0 +1,242 @@
+//! `tenon eval`: trained skills measured as the paper measured them (Table II: 100 trials per
+//! case after learning). A trial is the deployed sequence (`trial.rs`); trials run in parallel
+//! over `--jobs` cells, each seeded by its index, so the report is the same whatever `--jobs`
+//! is. Writes `DIR/eval-<case>.json` and `DIR/eval-<case>.md` (the Table II row beside the
+//! paper's), and prints the table.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use actor::curriculum::{SkillParams, insertion_spec, search_spec};
+use anyhow::{Context, Result, bail};
+use protocol::Skill;
+use protocol::wire::NetworkShape;
+use sim_robot::{SimConfig, SimRobot};
+use skills::network::QNetwork;
+
+mod report;
+mod stats;
+mod trial;
+
+use trial::{Case, Skills, Trial};
+
+/// The paper's Table II cases.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum PaperCaseArg {
+    /// 10 µm clearance (S1), flat plate, from 1 mm.
+    #[value(name = "paper-1")]
+    Paper1,
+    /// 10 µm clearance (S1), flat plate, from 3 mm.
+    #[value(name = "paper-A")]
+    PaperA,
+    /// 20 µm clearance (S2), plate tilted 1.6° about a random axis, from 1 mm.
+    #[value(name = "paper-B")]
+    PaperB,
+}
+
+/// What `tenon eval` was asked.
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    /// The trained search skill (a .safetensors file `tenon train` wrote).
+    #[arg(long)]
+    search: PathBuf,
+    /// The trained insertion skill.
+    #[arg(long)]
+    insertion: PathBuf,
+    /// A Table II case; the options below change it, or without it describe the case.
+    #[arg(long, value_enum)]
+    case: Option<PaperCaseArg>,
+    /// Diametral clearance between peg and bore, µm (the bore stays 35.000 mm) [default: the
+    /// case's, else 10].
+    #[arg(long)]
+    clearance_um: Option<f64>,
+    /// Plate tilt, degrees, 0 to 5 [default: the case's, else 0].
+    #[arg(long)]
+    tilt_deg: Option<f64>,
+    /// Axis of the tilt, degrees from +x [default: a random axis per trial].
+    #[arg(long)]
+    tilt_axis_deg: Option<f64>,
+    /// The search's start offset d0, mm [default: the case's, else 1].
+    #[arg(long)]
+    offset_mm: Option<f64>,
+    /// Coulomb friction coefficient of peg and plate [default: the cell's].
+    #[arg(long)]
+    friction: Option<f64>,
+    /// Trials.
+    #[arg(long, default_value_t = 100)]
+    trials: usize,
+    /// Seed of the trials' starts (direction, tilt axis, the cell's noise).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Cells run in parallel [default: the machine's cores].
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Output folder.
+    #[arg(long, default_value = "runs/eval")]
+    out: PathBuf,
+    /// The search's success drop Δzs, mm (the paper's 0.5), as the skill was trained.
+    #[arg(long, default_value_t = 0.5)]
+    search_drop_mm: f64,
+    /// Rotation step Rd of the insertion, degrees, as the skill was trained.
+    #[arg(long, default_value_t = 0.1)]
+    rotation_step_deg: f64,
+    /// sim-robot configuration in TOML (any `SimConfig` field, sensor noise and bias
+    /// included), over the training cell.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// The largest number of trials one command runs.
+const MAX_TRIALS: usize = 100_000;
+
+impl EvalArgs {
+    /// The case the options describe, checked.
+    fn case(&self, sim: &SimConfig) -> Result<Case> {
+        let (name, clearance_um, tilt_deg, offset_mm) = match self.case {
+            Some(PaperCaseArg::Paper1) => ("paper-1", 10.0, 0.0, 1.0),
+            Some(PaperCaseArg::PaperA) => ("paper-A", 10.0, 0.0, 3.0),
+            Some(PaperCaseArg::PaperB) => ("paper-B", 20.0, 1.6, 1.0),
+            None => ("custom", 10.0, 0.0, 1.0),
+        };
+        let clearance_um = self.clearance_um.unwrap_or(clearance_um);
+        let tilt_deg = self.tilt_deg.unwrap_or(tilt_deg);
+        let offset_mm = self.offset_mm.unwrap_or(offset_mm);
+        if !(clearance_um.is_finite() && clearance_um > 0.0 && clearance_um < 1000.0) {
+            bail!("--clearance-um {clearance_um}: must lie in (0, 1000)");
+        }
+        if !(tilt_deg.is_finite() && (0.0..=sim.max_tilt_deg).contains(&tilt_deg)) {
+            bail!(
+                "--tilt-deg {tilt_deg}: must lie in [0, {}]",
+                sim.max_tilt_deg
+            );
+        }
+        if self.tilt_axis_deg.is_some_and(|a| !a.is_finite()) {
+            bail!("--tilt-axis-deg must be a finite angle");
+        }
+        if !(offset_mm.is_finite() && offset_mm > 0.0 && offset_mm < sim.safe_boundary_mm) {
+            bail!(
+                "--offset-mm {offset_mm}: must lie in (0, {}) (the safe boundary D)",
+                sim.safe_boundary_mm
+            );
+        }
+        let named =
+            self.clearance_um.is_none() && self.tilt_deg.is_none() && self.offset_mm.is_none();
+        Ok(Case {
+            name: if named {
+                name.to_string()
+            } else {
+                format!("{name}-custom")
+            },
+            peg_diameter_mm: sim.bore_diameter_mm - clearance_um * 1e-3,
+            tilt_deg,
+            tilt_axis_deg: self.tilt_axis_deg,
+            offset_mm,
+        })
+    }
+}
+
+/// A network of `skill` from a .safetensors file: its shape must be the skill's.
+fn load(path: &Path, skill: Skill) -> Result<QNetwork> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let shape = NetworkShape::paper(skill);
+    QNetwork::from_safetensors(shape, &bytes).with_context(|| {
+        format!(
+            "loading the {skill} skill from {} (the {skill} network has {} actions)",
+            path.display(),
+            shape.actions
+        )
+    })
+}
+
+/// Runs the trials over `jobs` cells; results in trial order.
+fn run_trials(
+    sim: &SimConfig,
+    skills: &Skills,
+    case: &Case,
+    trials: usize,
+    seed: u64,
+    jobs: usize,
+) -> Result<Vec<Trial>> {
+    let jobs = jobs.clamp(1, trials);
+    let bore_m = sim.bore_diameter_mm * 1e-3;
+    let shares: Vec<Result<Vec<(usize, Trial)>>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..jobs)
+            .map(|t| {
+                scope.spawn(move || -> Result<Vec<(usize, Trial)>> {
+                    let mut robot = SimRobot::new(sim.clone())?;
+                    (t..trials)
+                        .step_by(jobs)
+                        .map(|j| {
+                            let sc = trial::scenario(case, seed, j);
+                            Ok((j, trial::run(&mut robot, skills, &sc, bore_m)?))
+                        })
+                        .collect()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(anyhow::anyhow!("a trial thread panicked")))
+            })
+            .collect()
+    });
+    let mut all = Vec::with_capacity(trials);
+    for share in shares {
+        all.extend(share?);
+    }
+    all.sort_by_key(|(j, _)| *j);
+    Ok(all.into_iter().map(|(_, t)| t).collect())
+}
+
+/// Runs `tenon eval`; `sim` is the cell the options and `--config` gave.
+pub fn run(args: &EvalArgs, mut sim: SimConfig) -> Result<()> {
+    if args.trials == 0 || args.trials > MAX_TRIALS {
+        bail!("--trials {}: choose 1 to {MAX_TRIALS}", args.trials);
+    }
+    if args.jobs == Some(0) {
+        bail!("--jobs must be at least 1");
+    }
+    if let Some(f) = args.friction {
+        sim.friction = f;
+    }
+    sim.validate()?;
+    let case = args.case(&sim)?;
+    let params = SkillParams {
+        rotation_step_rad: args.rotation_step_deg.to_radians(),
+        moment_reference_m: sim.sensor_height_mm * 1e-3,
+        search_drop_m: args.search_drop_mm * 1e-3,
+    };
+    let search_spec = search_spec(&params, case.offset_mm * 1e-3);
+    let insertion_spec = insertion_spec(&params);
+    search_spec.validate()?;
+    insertion_spec.validate()?;
+    let skills = Skills {
+        search_spec,
+        search: load(&args.search, Skill::Search)?,
+        insertion_spec,
+        insertion: load(&args.insertion, Skill::Insertion)?,
+    };
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let trials = run_trials(&sim, &skills, &case, args.trials, args.seed, jobs)?;
+    let name = case.name.clone();
+    let r = report::Report::of(
+        case,
+        sim,
+        &trials,
+        (args.seed, args.search_drop_mm, args.rotation_step_deg),
+    );
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating the output folder {}", args.out.display()))?;
+    let json = args.out.join(format!("eval-{name}.json"));
+    std::fs::write(&json, serde_json::to_string_pretty(&r)?)
+        .with_context(|| format!("writing {}", json.display()))?;
+    let md = r.table();
+    std::fs::write(args.out.join(format!("eval-{name}.md")), &md)?;
+    // A closed pipe (`tenon eval … | head`) is not an error of the measurement.
+    let _ = writeln!(std::io::stdout(), "{md}\nreport: {}", json.display());
+    Ok(())
+}

@@ -1,0 +1,136 @@
+//! `tenon eval`'s report: end-to-end success with its Wilson interval, the searches by kind of
+//! hand-over, the times of the successful trials, the failures by cause, and the Table II row.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use sim_robot::SimConfig;
+
+use super::stats::{Spread, wilson95};
+use super::trial::{Case, Failure, Handover, Trial};
+
+#[derive(Serialize)]
+struct Proportion {
+    count: usize,
+    rate: f64,
+    wilson95: [f64; 2],
+}
+
+/// Search, insertion and total time of the successful trials.
+#[derive(Serialize)]
+struct Times {
+    search: Option<Spread>,
+    insertion: Option<Spread>,
+    total: Option<Spread>,
+}
+
+#[derive(Serialize)]
+pub struct Report {
+    case: Case,
+    trials: usize,
+    seed: u64,
+    search_drop_mm: f64,
+    rotation_step_deg: f64,
+    /// End to end: the peg at the goal depth.
+    success: Proportion,
+    /// Searches that met the search's rule, and of those, by the simulator's ground truth,
+    /// the ones that had entered the bore and the ones straddling the mouth.
+    search_found: usize,
+    search_entered: usize,
+    search_straddled: usize,
+    time_s: Times,
+    failures: BTreeMap<String, usize>,
+    cell: SimConfig,
+}
+
+impl Report {
+    /// The report of `trials` of `case` on `sim`, run with (seed, Δzs in mm, Rd in degrees).
+    pub fn of(
+        case: Case,
+        sim: SimConfig,
+        trials: &[Trial],
+        (seed, search_drop_mm, rotation_step_deg): (u64, f64, f64),
+    ) -> Self {
+        let ok: Vec<&Trial> = trials.iter().filter(|t| t.success).collect();
+        let count = |h: Handover| trials.iter().filter(|t| t.handover == h).count();
+        let spread =
+            |f: &dyn Fn(&Trial) -> f64| Spread::of(&ok.iter().map(|t| f(t)).collect::<Vec<_>>());
+        let mut failures: BTreeMap<String, usize> = [
+            Failure::SearchTimeout,
+            Failure::LeftSafeBoundary,
+            Failure::HandoverNotInBore,
+            Failure::InsertionStuck,
+            Failure::InsertionTimeout,
+        ]
+        .iter()
+        .map(|f| (failure_name(*f), 0))
+        .collect();
+        for f in trials.iter().filter_map(|t| t.failure) {
+            *failures.entry(failure_name(f)).or_default() += 1;
+        }
+        Report {
+            case,
+            trials: trials.len(),
+            seed,
+            search_drop_mm,
+            rotation_step_deg,
+            success: Proportion {
+                count: ok.len(),
+                rate: ok.len() as f64 / trials.len().max(1) as f64,
+                wilson95: wilson95(ok.len(), trials.len()),
+            },
+            search_found: count(Handover::Entered) + count(Handover::Straddled),
+            search_entered: count(Handover::Entered),
+            search_straddled: count(Handover::Straddled),
+            time_s: Times {
+                search: spread(&|t| t.search_s),
+                insertion: spread(&|t| t.insertion_s.unwrap_or(0.0)),
+                total: spread(&|t| t.search_s + t.insertion_s.unwrap_or(0.0)),
+            },
+            failures,
+            cell: sim,
+        }
+    }
+
+    /// The Table II row: success with its interval, mean times, the paper's beside.
+    pub fn table(&self) -> String {
+        let paper = match self.case.name.as_str() {
+            "paper-1" => Some(&crate::paper::TABLE_II[0]),
+            "paper-A" => Some(&crate::paper::TABLE_II[1]),
+            "paper-B" => Some(&crate::paper::TABLE_II[2]),
+            _ => None,
+        };
+        let mean = |s: &Option<Spread>, p: Option<f64>| {
+            let ours = s.map_or("–".to_string(), |s| format!("{:.2} s", s.mean));
+            p.map_or(ours.clone(), |p| format!("{ours} (paper {p:.2} s)"))
+        };
+        let (c, r) = (&self.case, self);
+        format!(
+            "| case | trials | success (95 % interval) | search found / entered / straddled | search | insertion | total |\n\
+             |---|---|---|---|---|---|---|\n\
+             | {}: {:.0} µm, {}°, from {} mm | {} | {:.0} % ({:.0}–{:.0} %) | {} / {} / {} | {} | {} | {} |\n",
+            c.name,
+            (r.cell.bore_diameter_mm - c.peg_diameter_mm) * 1e3,
+            c.tilt_deg,
+            c.offset_mm,
+            r.trials,
+            100.0 * r.success.rate,
+            100.0 * r.success.wilson95[0],
+            100.0 * r.success.wilson95[1],
+            r.search_found,
+            r.search_entered,
+            r.search_straddled,
+            mean(&r.time_s.search, paper.map(|p| p.search_s)),
+            mean(&r.time_s.insertion, paper.map(|p| p.insertion_s)),
+            mean(&r.time_s.total, paper.map(|p| p.total_s)),
+        )
+    }
+}
+
+/// A failure's name as the report spells it (snake case).
+fn failure_name(f: Failure) -> String {
+    serde_json::to_value(f)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_else(|| format!("{f:?}"))
+}

@@ -1,0 +1,310 @@
+//! One trial as a deployed cell runs it: the greedy search from the case's start, then the
+//! greedy insertion from wherever the search left the peg (never the simulator's placement),
+//! with the paper's kmax and success rules. The simulator's ground truth says, for the report
+//! only, whether the search left the peg in the bore or straddling the mouth; no rule reads it.
+
+use anyhow::Result;
+use protocol::rng::SplitMix64;
+use protocol::{Robot, Scenario, ScenarioKind};
+use serde::Serialize;
+use sim_robot::{SimRobot, TrueState};
+use skills::network::{GreedyPolicy, QNetwork};
+use skills::{EpisodeOutcome, Policy, SkillSpec, continue_episode, run_episode};
+
+/// Where a search left the peg, by the simulator's ground truth.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Handover {
+    /// The search failed: nothing handed over.
+    None,
+    /// The tip is below the mouth and within the wall: the bore holds the peg.
+    Entered,
+    /// The search's rule was met (Pz fell Δzs) with the peg not in the bore: on the 1.6° plate
+    /// a peg straddling the mouth falls R·tan θ ≈ 0.49 mm without entering.
+    Straddled,
+}
+
+/// Why a trial failed (the first thing that went wrong).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Failure {
+    SearchTimeout,
+    LeftSafeBoundary,
+    /// The search "found" the hole without the peg in the bore, and the insertion failed.
+    HandoverNotInBore,
+    /// The insertion ended at kmax without going down (eq. 7's r = −1).
+    InsertionStuck,
+    InsertionTimeout,
+}
+
+/// What one trial did; times are simulated seconds (40 ms a step).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Trial {
+    pub success: bool,
+    pub handover: Handover,
+    pub failure: Option<Failure>,
+    pub search_s: f64,
+    /// `None` when the search failed and no insertion ran.
+    pub insertion_s: Option<f64>,
+}
+
+/// The case a trial runs: the peg, the plate's tilt, the search's start offset.
+#[derive(Clone, Debug, Serialize)]
+pub struct Case {
+    pub name: String,
+    pub peg_diameter_mm: f64,
+    pub tilt_deg: f64,
+    /// The tilt's axis, degrees from +x; `None`: a random axis per trial.
+    pub tilt_axis_deg: Option<f64>,
+    pub offset_mm: f64,
+}
+
+/// The skills a trial runs.
+pub struct Skills {
+    pub search_spec: SkillSpec,
+    pub search: QNetwork,
+    pub insertion_spec: SkillSpec,
+    pub insertion: QNetwork,
+}
+
+/// Trial `j`'s start: its own stream gives the offset's direction (one of 16), the tilt axis
+/// where the case leaves it open, and the cell's seed, so a trial is the same whatever runs it.
+pub fn scenario(case: &Case, seed: u64, j: usize) -> Scenario {
+    let mut rng = SplitMix64::new(seed, 0xe7a1_5000 + j as u64);
+    let direction = rng.below(16) as u8;
+    let axis = case
+        .tilt_axis_deg
+        .map_or_else(|| rng.uniform() * std::f64::consts::TAU, f64::to_radians);
+    Scenario {
+        kind: ScenarioKind::Search {
+            offset_m: case.offset_mm * 1e-3,
+            direction,
+        },
+        peg_diameter_m: case.peg_diameter_mm * 1e-3,
+        plate_tilt_rad: case.tilt_deg.to_radians(),
+        tilt_axis_rad: axis,
+        seed: rng.next_u64(),
+    }
+}
+
+/// Whether the peg is in the bore: its tip below the mouth and off the bore's axis by no more
+/// than the radial clearance plus `slack_m` (the wrist's and the contacts' give).
+pub fn in_bore(t: &TrueState, radial_clearance_m: f64, slack_m: f64) -> bool {
+    let off = t.tip_in_plate.x.hypot(t.tip_in_plate.y);
+    t.tip_in_plate.z < 0.0 && off <= radial_clearance_m + slack_m
+}
+
+/// Give allowed beyond the radial clearance for a peg in the bore: a straddling peg sits half
+/// its face over the mouth, hundreds of micrometres off the axis.
+pub const IN_BORE_SLACK_M: f64 = 50e-6;
+
+/// A robot whose ground truth can be read: the simulated cell, for reports only.
+pub trait GroundTruth: Robot {
+    fn truth(&self) -> TrueState;
+}
+
+impl GroundTruth for SimRobot {
+    fn truth(&self) -> TrueState {
+        self.true_state()
+    }
+}
+
+/// Runs one trial on `robot`, both skills greedy.
+pub fn run<R: GroundTruth>(
+    robot: &mut R,
+    skills: &Skills,
+    sc: &Scenario,
+    bore_m: f64,
+) -> Result<Trial> {
+    let policies = (
+        &mut GreedyPolicy::new(skills.search.clone()) as &mut dyn Policy,
+        &mut GreedyPolicy::new(skills.insertion.clone()) as &mut dyn Policy,
+    );
+    run_with(
+        robot,
+        (&skills.search_spec, &skills.insertion_spec),
+        policies,
+        sc,
+        bore_m,
+    )
+}
+
+/// One trial with any search and insertion policies: the search from `sc`, then the insertion
+/// from wherever it left the peg (no reset between).
+pub fn run_with<R: GroundTruth>(
+    robot: &mut R,
+    (search_spec, insertion_spec): (&SkillSpec, &SkillSpec),
+    (search, insertion): (&mut dyn Policy, &mut dyn Policy),
+    sc: &Scenario,
+    bore_m: f64,
+) -> Result<Trial> {
+    let found = run_episode(robot, search_spec, search, sc)?;
+    let search_s = found.duration_s;
+    let failure = match found.outcome {
+        EpisodeOutcome::Success => None,
+        EpisodeOutcome::Timeout => Some(Failure::SearchTimeout),
+        EpisodeOutcome::OutOfBounds => Some(Failure::LeftSafeBoundary),
+    };
+    if failure.is_some() {
+        return Ok(Trial {
+            success: false,
+            handover: Handover::None,
+            failure,
+            search_s,
+            insertion_s: None,
+        });
+    }
+    let clearance = (bore_m - sc.peg_diameter_m) / 2.0;
+    let handover = if in_bore(&robot.truth(), clearance, IN_BORE_SLACK_M) {
+        Handover::Entered
+    } else {
+        Handover::Straddled
+    };
+    let ins = continue_episode(robot, insertion_spec, insertion, &found)?;
+    let success = ins.outcome == EpisodeOutcome::Success;
+    let failure = match (success, handover) {
+        (true, _) => None,
+        (false, Handover::Straddled) => Some(Failure::HandoverNotInBore),
+        (false, _) if ins.reward <= -1.0 => Some(Failure::InsertionStuck),
+        (false, _) => Some(Failure::InsertionTimeout),
+    };
+    Ok(Trial {
+        success,
+        handover,
+        failure,
+        search_s,
+        insertion_s: Some(ins.duration_s),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::{Command, PegPreset, Robot};
+    use sim_robot::SimConfig;
+
+    /// The S2 peg on the 1.6° plate, pressed with 20 N for 1 s from `kind`'s start.
+    fn pressed(kind: Option<ScenarioKind>) -> TrueState {
+        let mut r = SimRobot::new(SimConfig::default()).unwrap();
+        let mut sc = Scenario::insertion(PegPreset::S2, 1.6f64.to_radians(), 0.0, 1);
+        if let Some(k) = kind {
+            sc.kind = k;
+        }
+        r.reset(&sc).unwrap();
+        let press = Command::new([0.0, 0.0, -20.0], [0.0, 0.0]);
+        for _ in 0..25 {
+            r.send(&press).unwrap();
+            r.poll().unwrap();
+        }
+        r.true_state()
+    }
+
+    #[test]
+    fn a_peg_straddling_the_mouth_is_not_in_the_bore_and_one_inside_is() {
+        let clearance = (35.0e-3 - PegPreset::S2.diameter_m()) / 2.0;
+        // Placed by hand 1 mm off the axis, along the tilt's axis, vertical, just above the
+        // mouth: pressed, it rests half over the mouth.
+        let straddling = pressed(Some(ScenarioKind::Explicit {
+            tip_position_m: [1.0e-3, 0.0, 0.8e-3],
+            peg_tilt_rad: [0.0, 0.0],
+        }));
+        assert!(
+            !in_bore(&straddling, clearance, IN_BORE_SLACK_M),
+            "{:?}",
+            straddling.tip_in_plate
+        );
+        // The simulator's placement just inside the mouth, aligned with the bore: an entry.
+        let inside = pressed(None);
+        assert!(
+            in_bore(&inside, clearance, IN_BORE_SLACK_M),
+            "{:?}",
+            inside.tip_in_plate
+        );
+    }
+
+    /// The cell, watched: its resets, and the peg's tip at the last poll before the first
+    /// command without a lateral force (the insertion's first) and at that command.
+    struct Watched {
+        cell: SimRobot,
+        resets: usize,
+        last_poll_tip: Option<sim_robot::Vector>,
+        handover: Option<(sim_robot::Vector, sim_robot::Vector)>,
+    }
+
+    impl Robot for Watched {
+        fn reset(&mut self, sc: &Scenario) -> Result<(), protocol::RobotError> {
+            self.resets += 1;
+            self.cell.reset(sc)
+        }
+        fn send(&mut self, c: &Command) -> Result<(), protocol::RobotError> {
+            let lateral = c.force_n[0] != 0.0 || c.force_n[1] != 0.0;
+            if !lateral && self.handover.is_none() {
+                let before = self.last_poll_tip.expect("a poll before any command");
+                self.handover = Some((before, self.cell.true_state().tip));
+            }
+            self.cell.send(c)
+        }
+        fn poll(
+            &mut self,
+        ) -> Result<[protocol::SensorSample; protocol::SAMPLES_PER_STEP], protocol::RobotError>
+        {
+            let s = self.cell.poll()?;
+            self.last_poll_tip = Some(self.cell.true_state().tip);
+            Ok(s)
+        }
+    }
+
+    impl GroundTruth for Watched {
+        fn truth(&self) -> TrueState {
+            self.cell.true_state()
+        }
+    }
+
+    #[test]
+    fn the_insertion_starts_exactly_where_the_search_left_the_peg() {
+        let sim = SimConfig {
+            lateral_admittance_m_s_n: 1.25e-4,
+            ..SimConfig::default()
+        };
+        let params = actor::curriculum::SkillParams {
+            moment_reference_m: sim.sensor_height_mm * 1e-3,
+            ..Default::default()
+        };
+        let mut robot = Watched {
+            cell: SimRobot::new(sim.clone()).unwrap(),
+            resets: 0,
+            last_poll_tip: None,
+            handover: None,
+        };
+        let case = Case {
+            name: "paper-1".into(),
+            peg_diameter_mm: 34.990,
+            tilt_deg: 0.0,
+            tilt_axis_deg: None,
+            offset_mm: 1.0,
+        };
+        let search_spec = actor::curriculum::search_spec(&params, 1e-3);
+        let insertion_spec = actor::curriculum::insertion_spec(&params);
+        // The moment about the tip finds the sharp flat hole (docs/RESULTS.md); push to depth.
+        let mut follow = skills::baseline::FollowTipMoment {
+            sensor_height_m: 0.0,
+        };
+        let mut push = skills::baseline::ComplyWithMoment { threshold: 0.2 };
+        let t = run_with(
+            &mut robot,
+            (&search_spec, &insertion_spec),
+            (&mut follow, &mut push),
+            &scenario(&case, 1, 0),
+            35e-3,
+        )
+        .unwrap();
+        assert_eq!(t.handover, Handover::Entered, "{t:?}");
+        assert!(t.insertion_s.is_some());
+        assert_eq!(robot.resets, 1, "no reset between search and insertion");
+        let (search_end, insertion_start) = robot.handover.expect("an insertion command");
+        assert_eq!(
+            search_end, insertion_start,
+            "the peg did not move in between"
+        );
+    }
+}

@@ -1,0 +1,129 @@
+//! `tenon eval`: the same seed gives the same report whatever `--jobs` is, and bad input is a
+//! one-line error with exit status 2, never a panic.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use protocol::Skill;
+use protocol::wire::NetworkShape;
+use skills::network::QNetwork;
+
+/// A folder with random search and insertion networks, and a corrupt file.
+fn skills_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tenon-eval-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    for (name, skill) in [("search", Skill::Search), ("insertion", Skill::Insertion)] {
+        let net = QNetwork::random(NetworkShape::paper(skill), 3).expect("network");
+        let bytes = net.to_safetensors().expect("safetensors");
+        std::fs::write(dir.join(format!("{name}.safetensors")), bytes).expect("write");
+    }
+    std::fs::write(dir.join("corrupt.safetensors"), b"not a checkpoint").expect("write");
+    dir
+}
+
+fn eval(dir: &Path, extra: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .arg("eval")
+        .arg("--search")
+        .arg(dir.join("search.safetensors"))
+        .arg("--insertion")
+        .arg(dir.join("insertion.safetensors"))
+        .args(extra)
+        .output()
+        .expect("run tenon")
+}
+
+#[test]
+fn the_report_is_the_same_whatever_the_jobs() {
+    let dir = skills_dir("jobs");
+    let mut reports = Vec::new();
+    for jobs in ["1", "2"] {
+        let out = dir.join(format!("out-{jobs}"));
+        let out_s = out.to_str().expect("path");
+        let o = eval(
+            &dir,
+            &[
+                "--case", "paper-B", "--trials", "6", "--seed", "4", "--jobs", jobs, "--out", out_s,
+            ],
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        reports.push(std::fs::read(out.join("eval-paper-B.json")).expect("the report"));
+        assert!(out.join("eval-paper-B.md").exists());
+    }
+    assert_eq!(reports[0], reports[1], "--jobs 1 and --jobs 2 differ");
+    let r: serde_json::Value = serde_json::from_slice(&reports[0]).expect("json");
+    assert_eq!(r["trials"], 6);
+    let failures: u64 = r["failures"]
+        .as_object()
+        .expect("failures")
+        .values()
+        .map(|v| v.as_u64().expect("a count"))
+        .sum();
+    let successes = r["success"]["count"].as_u64().expect("count");
+    assert_eq!(
+        failures + successes,
+        6,
+        "every trial succeeds or fails by one cause"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_input_is_a_one_line_error_with_status_2() {
+    let dir = skills_dir("bad");
+    let out = dir.join("out");
+    let (search, insertion) = (
+        dir.join("search.safetensors"),
+        dir.join("insertion.safetensors"),
+    );
+    let (corrupt, missing) = (
+        dir.join("corrupt.safetensors"),
+        dir.join("missing.safetensors"),
+    );
+    let cases: [(&Path, &Path, &[&str], &str); 8] = [
+        (&search, &insertion, &["--trials", "0"], "--trials 0"),
+        (&search, &insertion, &["--tilt-deg", "6"], "--tilt-deg 6"),
+        (
+            &search,
+            &insertion,
+            &["--offset-mm", "NaN"],
+            "--offset-mm NaN",
+        ),
+        (
+            &search,
+            &insertion,
+            &["--clearance-um=-5"],
+            "--clearance-um -5",
+        ),
+        (&search, &insertion, &["--jobs", "0"], "--jobs"),
+        // A search checkpoint given as the insertion: 4 actions against 5.
+        (&search, &search, &[], "insertion skill"),
+        (&corrupt, &insertion, &[], "corrupt.safetensors"),
+        (&missing, &insertion, &[], "missing.safetensors"),
+    ];
+    for (s, i, extra, says) in cases {
+        let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .arg("eval")
+            .arg("--search")
+            .arg(s)
+            .arg("--insertion")
+            .arg(i)
+            .args(if extra.contains(&"--trials") {
+                &[][..]
+            } else {
+                &["--trials", "1"][..]
+            })
+            .args(extra)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("run tenon");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(err.contains(says), "{extra:?}: {err}");
+        assert!(!err.contains("panicked"), "{extra:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{extra:?}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
