@@ -45,6 +45,11 @@ enum Command {
     /// DIR/eval-<case>.json (success with its 95 % interval, searches entered and straddled by
     /// the simulator's ground truth, times, failures by cause) and DIR/eval-<case>.md.
     Eval(Box<eval::EvalArgs>),
+    /// Measure the hand-written programs learning has to beat, as `eval` measures the learned
+    /// skills: a search program (`spiral`, a vendor's fixed pattern, or `moment`, following
+    /// the moment about the tip), then force-guided insertion with tilt compensation; writes
+    /// DIR/baseline-<program>-<case>.json and .md.
+    Baseline(Box<eval::BaselineArgs>),
     /// Run the learner service (Algorithm 2): take experience from actors over Zenoh, train,
     /// publish weights (and serve the newest to late joiners), control and metrics.
     Learner(Box<service::LearnerArgs>),
@@ -500,8 +505,12 @@ fn run() -> Result<()> {
     match cli.command {
         Command::Train(args) => train_command(*args)?,
         Command::Eval(args) => {
-            let sim = load_sim_config_over(training_cell(), args.config.as_ref())?;
-            eval::run(&args, sim)?
+            let sim = load_sim_config_over(training_cell(), args.run.config.as_ref())?;
+            eval::eval(&args, sim)?
+        }
+        Command::Baseline(args) => {
+            let sim = load_sim_config_over(training_cell(), args.run.config.as_ref())?;
+            eval::baseline(&args, sim)?
         }
         Command::Learner(args) => service::learner(*args)?,
         Command::Actor {

@@ -127,3 +127,37 @@ fn bad_input_is_a_one_line_error_with_status_2() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `tenon baseline`: the moment-following search and force-guided insertion, on the training
+/// cell's flat 10 µm case, written out with the program's parameters.
+#[test]
+fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
+    let dir = skills_dir("baseline");
+    let out = dir.join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "baseline", "--search", "moment", "--case", "paper-1", "--trials", "2",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(out.join("baseline-moment-paper-1.json")).expect("the report"),
+    )
+    .expect("json");
+    assert_eq!(r["success"]["count"], 2, "{r}");
+    assert_eq!(r["search_entered"], 2);
+    assert_eq!(
+        r["program"]["insertion"]["comply_with_moment"]["threshold"],
+        0.2
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["baseline", "--search", "spiral", "--spiral-leg-steps", "0"])
+        .output()
+        .expect("run tenon");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--spiral-leg-steps 0"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -73,6 +73,54 @@ impl Policy for ComplyWithMoment {
     }
 }
 
+/// The fixed search pattern of a vendor's force-controlled insertion function (the paper's
+/// column (1), Yaskawa MotoFit; ABB's and FANUC's search functions offer the same): a square
+/// spiral outward from the start at constant downward force, legs of 1, 1, 2, 2, 3, 3, …
+/// times `leg_steps` steps along +x, +y, −x, −y, until the peg drops (the search's own Δzs
+/// rule ends the episode). Open loop: it reads nothing but its own step count.
+#[derive(Clone, Copy, Debug)]
+pub struct SquareSpiral {
+    /// Steps per unit of leg length (each step moves the peg about admittance × Fd × 40 ms).
+    pub leg_steps: usize,
+    step: usize,
+}
+
+impl SquareSpiral {
+    pub fn new(leg_steps: usize) -> Self {
+        Self {
+            leg_steps: leg_steps.max(1),
+            step: 0,
+        }
+    }
+
+    /// The action of step `k`: leg n (from 0) is ⌊n/2⌋ + 1 units long, its direction the
+    /// n-th of +x, +y, −x, −y (the search's actions 0, 2, 1, 3).
+    fn action_at(&self, k: usize) -> usize {
+        let unit = self.leg_steps;
+        let (mut leg, mut start) = (0usize, 0usize);
+        loop {
+            let len = (leg / 2 + 1) * unit;
+            if k < start + len {
+                return [0, 2, 1, 3][leg % 4];
+            }
+            start += len;
+            leg += 1;
+        }
+    }
+}
+
+impl Policy for SquareSpiral {
+    fn begin_episode(&mut self) {
+        self.step = 0;
+    }
+
+    fn act(&mut self, _: &Observation) -> usize {
+        let a = self.action_at(self.step);
+        self.step += 1;
+        a
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -94,5 +142,20 @@ mod tests {
         assert_eq!(p.act(&[0.0, 0.0, -1.0, -3.0, 1.0, 0.0, 0.0]), 1);
         assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.5, 2.0, 0.0, 0.0]), 4);
         assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.5, -2.0, 0.0, 0.0]), 3);
+    }
+
+    #[test]
+    fn the_spiral_walks_legs_of_growing_length_in_turn() {
+        let mut p = SquareSpiral::new(1);
+        p.begin_episode();
+        let o = [0.0; 7];
+        let path: Vec<usize> = (0..12).map(|_| p.act(&o)).collect();
+        // +x, +y, −x −x, −y −y, +x +x +x, +y +y +y
+        assert_eq!(path, [0, 2, 1, 1, 3, 3, 0, 0, 0, 2, 2, 2]);
+        let mut p = SquareSpiral::new(2);
+        let path: Vec<usize> = (0..6).map(|_| p.act(&o)).collect();
+        assert_eq!(path, [0, 0, 2, 2, 1, 1]);
+        p.begin_episode();
+        assert_eq!(p.act(&o), 0, "each episode starts the pattern again");
     }
 }

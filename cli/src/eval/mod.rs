@@ -1,8 +1,9 @@
 //! `tenon eval`: trained skills measured as the paper measured them (Table II: 100 trials per
-//! case after learning). A trial is the deployed sequence (`trial.rs`); trials run in parallel
+//! case after learning); `tenon baseline`: the same measurement of the hand-written programs
+//! learning has to beat. A trial is the deployed sequence (`trial.rs`); trials run in parallel
 //! over `--jobs` cells, each seeded by its index, so the report is the same whatever `--jobs`
-//! is. Writes `DIR/eval-<case>.json` and `DIR/eval-<case>.md` (the Table II row beside the
-//! paper's), and prints the table.
+//! is. Writes `DIR/eval-<case>.json` (or `baseline-<program>-<case>.json`) and the `.md` with
+//! the Table II row beside the paper's, and prints the table.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -18,7 +19,10 @@ mod report;
 mod stats;
 mod trial;
 
-use trial::{Case, Skills, Trial};
+use skills::baseline::{ComplyWithMoment, FollowTipMoment, SquareSpiral};
+use skills::network::GreedyPolicy;
+use skills::{Policy, SkillSpec};
+use trial::{Case, Trial};
 
 /// The paper's Table II cases.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -43,6 +47,42 @@ pub struct EvalArgs {
     /// The trained insertion skill.
     #[arg(long)]
     insertion: PathBuf,
+    #[command(flatten)]
+    pub run: CaseArgs,
+}
+
+/// The hand-written search programs `tenon baseline` runs.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum Program {
+    /// A vendor's fixed pattern: a square spiral outward at constant downward force, stopping
+    /// on the Pz drop (`skills::baseline::SquareSpiral`).
+    Spiral,
+    /// Follow the moment about the tip toward the hole (`skills::baseline::FollowTipMoment`).
+    Moment,
+}
+
+/// What `tenon baseline` was asked.
+#[derive(clap::Args)]
+pub struct BaselineArgs {
+    /// The search program; either is followed by force-guided insertion with tilt
+    /// compensation from the moments (`skills::baseline::ComplyWithMoment`).
+    #[arg(long, value_enum, default_value_t = Program::Moment)]
+    search: Program,
+    /// The spiral's steps per unit of leg length (a step moves the peg about 0.1 mm in the
+    /// training cell).
+    #[arg(long, default_value_t = 1)]
+    spiral_leg_steps: usize,
+    /// The insertion's moment threshold, in state units (0.2 N·m per unit): below it, push;
+    /// above it, rotate to unload the larger moment component.
+    #[arg(long, default_value_t = 0.2)]
+    comply_threshold: f32,
+    #[command(flatten)]
+    pub run: CaseArgs,
+}
+
+/// The case and how to run it: what `tenon eval` and `tenon baseline` share.
+#[derive(clap::Args)]
+pub struct CaseArgs {
     /// A Table II case; the options below change it, or without it describe the case.
     #[arg(long, value_enum)]
     case: Option<PaperCaseArg>,
@@ -89,7 +129,7 @@ pub struct EvalArgs {
 /// The largest number of trials one command runs.
 const MAX_TRIALS: usize = 100_000;
 
-impl EvalArgs {
+impl CaseArgs {
     /// The case the options describe, checked.
     fn case(&self, sim: &SimConfig) -> Result<Case> {
         let (name, clearance_um, tilt_deg, offset_mm) = match self.case {
@@ -148,15 +188,17 @@ fn load(path: &Path, skill: Skill) -> Result<QNetwork> {
     })
 }
 
-/// Runs the trials over `jobs` cells; results in trial order.
-fn run_trials(
-    sim: &SimConfig,
-    skills: &Skills,
-    case: &Case,
-    trials: usize,
-    seed: u64,
-    jobs: usize,
-) -> Result<Vec<Trial>> {
+/// A new search and insertion policy for a cell.
+type Policies<'a> = &'a (dyn Fn() -> (Box<dyn Policy>, Box<dyn Policy>) + Sync);
+
+/// Runs the trials over `jobs` cells, each cell with its own policies; results in trial order.
+fn run_trials(setup: &Setup, policies: Policies, trials: usize, seed: u64) -> Result<Vec<Trial>> {
+    let (sim, case, specs, jobs) = (
+        &setup.sim,
+        &setup.case,
+        (&setup.specs.0, &setup.specs.1),
+        setup.jobs,
+    );
     let jobs = jobs.clamp(1, trials);
     let bore_m = sim.bore_diameter_mm * 1e-3;
     let shares: Vec<Result<Vec<(usize, Trial)>>> = std::thread::scope(|scope| {
@@ -164,13 +206,14 @@ fn run_trials(
             .map(|t| {
                 scope.spawn(move || -> Result<Vec<(usize, Trial)>> {
                     let mut robot = SimRobot::new(sim.clone())?;
-                    (t..trials)
-                        .step_by(jobs)
-                        .map(|j| {
-                            let sc = trial::scenario(case, seed, j);
-                            Ok((j, trial::run(&mut robot, skills, &sc, bore_m)?))
-                        })
-                        .collect()
+                    let (mut search, mut insertion) = policies();
+                    let mut done = Vec::new();
+                    for j in (t..trials).step_by(jobs) {
+                        let sc = trial::scenario(case, seed, j);
+                        let p: (&mut dyn Policy, &mut dyn Policy) = (&mut *search, &mut *insertion);
+                        done.push((j, trial::run(&mut robot, specs, p, &sc, bore_m)?));
+                    }
+                    Ok(done)
                 })
             })
             .collect();
@@ -190,53 +233,133 @@ fn run_trials(
     Ok(all.into_iter().map(|(_, t)| t).collect())
 }
 
-/// Runs `tenon eval`; `sim` is the cell the options and `--config` gave.
-pub fn run(args: &EvalArgs, mut sim: SimConfig) -> Result<()> {
-    if args.trials == 0 || args.trials > MAX_TRIALS {
-        bail!("--trials {}: choose 1 to {MAX_TRIALS}", args.trials);
+/// A checked case on its cell, with the skills' specifications and the cells to run.
+struct Setup {
+    sim: SimConfig,
+    case: Case,
+    specs: (SkillSpec, SkillSpec),
+    jobs: usize,
+}
+
+impl CaseArgs {
+    fn setup(&self, mut sim: SimConfig) -> Result<Setup> {
+        if self.trials == 0 || self.trials > MAX_TRIALS {
+            bail!("--trials {}: choose 1 to {MAX_TRIALS}", self.trials);
+        }
+        if self.jobs == Some(0) {
+            bail!("--jobs must be at least 1");
+        }
+        if let Some(f) = self.friction {
+            sim.friction = f;
+        }
+        sim.validate()?;
+        let case = self.case(&sim)?;
+        let params = SkillParams {
+            rotation_step_rad: self.rotation_step_deg.to_radians(),
+            moment_reference_m: sim.sensor_height_mm * 1e-3,
+            search_drop_m: self.search_drop_mm * 1e-3,
+        };
+        let specs = (
+            search_spec(&params, case.offset_mm * 1e-3),
+            insertion_spec(&params),
+        );
+        specs.0.validate()?;
+        specs.1.validate()?;
+        let jobs = self
+            .jobs
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        Ok(Setup {
+            sim,
+            case,
+            specs,
+            jobs,
+        })
     }
-    if args.jobs == Some(0) {
-        bail!("--jobs must be at least 1");
+
+    /// Runs the trials and writes `DIR/<prefix>-<case>.json` and `.md`; prints the table.
+    fn measure(
+        &self,
+        setup: Setup,
+        policies: Policies,
+        prefix: &str,
+        program: serde_json::Value,
+    ) -> Result<()> {
+        let trials = run_trials(&setup, policies, self.trials, self.seed)?;
+        let name = format!("{prefix}-{}", setup.case.name);
+        let settings = (self.seed, self.search_drop_mm, self.rotation_step_deg);
+        let r = report::Report::of(setup.case, setup.sim, &trials, settings, program);
+        std::fs::create_dir_all(&self.out)
+            .with_context(|| format!("creating the output folder {}", self.out.display()))?;
+        let json = self.out.join(format!("{name}.json"));
+        std::fs::write(&json, serde_json::to_string_pretty(&r)?)
+            .with_context(|| format!("writing {}", json.display()))?;
+        let md = r.table();
+        std::fs::write(self.out.join(format!("{name}.md")), &md)?;
+        // A closed pipe (`tenon eval … | head`) is not an error of the measurement.
+        let _ = writeln!(std::io::stdout(), "{md}\nreport: {}", json.display());
+        Ok(())
     }
-    if let Some(f) = args.friction {
-        sim.friction = f;
-    }
-    sim.validate()?;
-    let case = args.case(&sim)?;
-    let params = SkillParams {
-        rotation_step_rad: args.rotation_step_deg.to_radians(),
-        moment_reference_m: sim.sensor_height_mm * 1e-3,
-        search_drop_m: args.search_drop_mm * 1e-3,
-    };
-    let search_spec = search_spec(&params, case.offset_mm * 1e-3);
-    let insertion_spec = insertion_spec(&params);
-    search_spec.validate()?;
-    insertion_spec.validate()?;
-    let skills = Skills {
-        search_spec,
-        search: load(&args.search, Skill::Search)?,
-        insertion_spec,
-        insertion: load(&args.insertion, Skill::Insertion)?,
-    };
-    let jobs = args
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let trials = run_trials(&sim, &skills, &case, args.trials, args.seed, jobs)?;
-    let name = case.name.clone();
-    let r = report::Report::of(
-        case,
-        sim,
-        &trials,
-        (args.seed, args.search_drop_mm, args.rotation_step_deg),
+}
+
+/// Runs `tenon eval`: the trained skills, greedily; `sim` is the cell `--config` gave.
+pub fn eval(args: &EvalArgs, sim: SimConfig) -> Result<()> {
+    let setup = args.run.setup(sim)?;
+    let (search, insertion) = (
+        load(&args.search, Skill::Search)?,
+        load(&args.insertion, Skill::Insertion)?,
     );
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating the output folder {}", args.out.display()))?;
-    let json = args.out.join(format!("eval-{name}.json"));
-    std::fs::write(&json, serde_json::to_string_pretty(&r)?)
-        .with_context(|| format!("writing {}", json.display()))?;
-    let md = r.table();
-    std::fs::write(args.out.join(format!("eval-{name}.md")), &md)?;
-    // A closed pipe (`tenon eval … | head`) is not an error of the measurement.
-    let _ = writeln!(std::io::stdout(), "{md}\nreport: {}", json.display());
-    Ok(())
+    let policies = || -> (Box<dyn Policy>, Box<dyn Policy>) {
+        (
+            Box::new(GreedyPolicy::new(search.clone())),
+            Box::new(GreedyPolicy::new(insertion.clone())),
+        )
+    };
+    let program = serde_json::json!({
+        "search": args.search.display().to_string(),
+        "insertion": args.insertion.display().to_string(),
+    });
+    args.run.measure(setup, &policies, "eval", program)
+}
+
+/// Runs `tenon baseline`: a hand-written search program, then force-guided insertion.
+pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
+    if args.spiral_leg_steps == 0 || args.spiral_leg_steps > 100 {
+        bail!(
+            "--spiral-leg-steps {}: choose 1 to 100",
+            args.spiral_leg_steps
+        );
+    }
+    if !(args.comply_threshold.is_finite() && args.comply_threshold > 0.0) {
+        bail!(
+            "--comply-threshold {}: must be a positive number",
+            args.comply_threshold
+        );
+    }
+    let setup = args.run.setup(sim)?;
+    let (program, leg_steps, threshold) =
+        (args.search, args.spiral_leg_steps, args.comply_threshold);
+    let policies = move || -> (Box<dyn Policy>, Box<dyn Policy>) {
+        let search: Box<dyn Policy> = match program {
+            Program::Spiral => Box::new(SquareSpiral::new(leg_steps)),
+            // The state's moment is already about the tip (`SkillSpec::moment_reference_m`).
+            Program::Moment => Box::new(FollowTipMoment {
+                sensor_height_m: 0.0,
+            }),
+        };
+        (search, Box::new(ComplyWithMoment { threshold }))
+    };
+    let (name, described) = match program {
+        Program::Spiral => (
+            "spiral",
+            serde_json::json!({"search": "square spiral", "leg_steps": leg_steps}),
+        ),
+        Program::Moment => (
+            "moment",
+            serde_json::json!({"search": "follow the moment about the tip"}),
+        ),
+    };
+    let mut described = described;
+    described["insertion"] = serde_json::json!({"comply_with_moment": {"threshold": threshold.to_string().parse::<f64>().unwrap_or(f64::NAN)}});
+    args.run
+        .measure(setup, &policies, &format!("baseline-{name}"), described)
 }

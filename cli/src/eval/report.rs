@@ -40,6 +40,8 @@ pub struct Report {
     search_straddled: usize,
     time_s: Times,
     failures: BTreeMap<String, usize>,
+    /// What ran: the trained skills' files, or the program and its parameters.
+    program: serde_json::Value,
     cell: SimConfig,
 }
 
@@ -50,6 +52,7 @@ impl Report {
         sim: SimConfig,
         trials: &[Trial],
         (seed, search_drop_mm, rotation_step_deg): (u64, f64, f64),
+        program: serde_json::Value,
     ) -> Self {
         let ok: Vec<&Trial> = trials.iter().filter(|t| t.success).collect();
         let count = |h: Handover| trials.iter().filter(|t| t.handover == h).count();
@@ -88,6 +91,7 @@ impl Report {
                 total: spread(&|t| t.search_s + t.insertion_s.unwrap_or(0.0)),
             },
             failures,
+            program,
             cell: sim,
         }
     }

@@ -8,7 +8,6 @@ use protocol::rng::SplitMix64;
 use protocol::{Robot, Scenario, ScenarioKind};
 use serde::Serialize;
 use sim_robot::{SimRobot, TrueState};
-use skills::network::{GreedyPolicy, QNetwork};
 use skills::{EpisodeOutcome, Policy, SkillSpec, continue_episode, run_episode};
 
 /// Where a search left the peg, by the simulator's ground truth.
@@ -59,14 +58,6 @@ pub struct Case {
     pub offset_mm: f64,
 }
 
-/// The skills a trial runs.
-pub struct Skills {
-    pub search_spec: SkillSpec,
-    pub search: QNetwork,
-    pub insertion_spec: SkillSpec,
-    pub insertion: QNetwork,
-}
-
 /// Trial `j`'s start: its own stream gives the offset's direction (one of 16), the tilt axis
 /// where the case leaves it open, and the cell's seed, so a trial is the same whatever runs it.
 pub fn scenario(case: &Case, seed: u64, j: usize) -> Scenario {
@@ -109,29 +100,9 @@ impl GroundTruth for SimRobot {
     }
 }
 
-/// Runs one trial on `robot`, both skills greedy.
-pub fn run<R: GroundTruth>(
-    robot: &mut R,
-    skills: &Skills,
-    sc: &Scenario,
-    bore_m: f64,
-) -> Result<Trial> {
-    let policies = (
-        &mut GreedyPolicy::new(skills.search.clone()) as &mut dyn Policy,
-        &mut GreedyPolicy::new(skills.insertion.clone()) as &mut dyn Policy,
-    );
-    run_with(
-        robot,
-        (&skills.search_spec, &skills.insertion_spec),
-        policies,
-        sc,
-        bore_m,
-    )
-}
-
 /// One trial with any search and insertion policies: the search from `sc`, then the insertion
 /// from wherever it left the peg (no reset between).
-pub fn run_with<R: GroundTruth>(
+pub fn run<R: GroundTruth>(
     robot: &mut R,
     (search_spec, insertion_spec): (&SkillSpec, &SkillSpec),
     (search, insertion): (&mut dyn Policy, &mut dyn Policy),
@@ -290,7 +261,7 @@ mod tests {
             sensor_height_m: 0.0,
         };
         let mut push = skills::baseline::ComplyWithMoment { threshold: 0.2 };
-        let t = run_with(
+        let t = run(
             &mut robot,
             (&search_spec, &insertion_spec),
             (&mut follow, &mut push),
