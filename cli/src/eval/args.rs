@@ -1,0 +1,159 @@
+//! The command lines of `tenon eval` and `tenon baseline`: the case and how to run it.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use sim_robot::SimConfig;
+
+use super::trial::Case;
+
+/// The paper's Table II cases.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum PaperCaseArg {
+    /// 10 µm clearance (S1), flat plate, from 1 mm.
+    #[value(name = "paper-1")]
+    Paper1,
+    /// 10 µm clearance (S1), flat plate, from 3 mm.
+    #[value(name = "paper-A")]
+    PaperA,
+    /// 20 µm clearance (S2), plate tilted 1.6° about a random axis, from 1 mm.
+    #[value(name = "paper-B")]
+    PaperB,
+}
+
+/// What `tenon eval` was asked.
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    /// The trained search skill (a .safetensors file `tenon train` wrote).
+    #[arg(long)]
+    pub search: PathBuf,
+    /// The trained insertion skill.
+    #[arg(long)]
+    pub insertion: PathBuf,
+    #[command(flatten)]
+    pub run: CaseArgs,
+}
+
+/// The hand-written search programs `tenon baseline` runs.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum Program {
+    /// A vendor's fixed pattern: a square spiral outward at constant downward force, stopping
+    /// on the Pz drop (`skills::baseline::SquareSpiral`).
+    Spiral,
+    /// Follow the moment about the tip toward the hole (`skills::baseline::FollowTipMoment`).
+    Moment,
+}
+
+/// What `tenon baseline` was asked.
+#[derive(clap::Args)]
+pub struct BaselineArgs {
+    /// The search program; either is followed by force-guided insertion with tilt
+    /// compensation from the moments (`skills::baseline::ComplyWithMoment`).
+    #[arg(long, value_enum, default_value_t = Program::Moment)]
+    pub search: Program,
+    /// The spiral's steps per unit of leg length (a step moves the peg about 0.1 mm in the
+    /// training cell).
+    #[arg(long, default_value_t = 1)]
+    pub spiral_leg_steps: usize,
+    /// The insertion's moment threshold, in state units (0.2 N·m per unit): below it, push;
+    /// above it, rotate to unload the larger moment component.
+    #[arg(long, default_value_t = 0.2)]
+    pub comply_threshold: f32,
+    #[command(flatten)]
+    pub run: CaseArgs,
+}
+
+/// The case and how to run it: what `tenon eval` and `tenon baseline` share.
+#[derive(clap::Args)]
+pub struct CaseArgs {
+    /// A Table II case; the options below change it, or without it describe the case.
+    #[arg(long, value_enum)]
+    pub case: Option<PaperCaseArg>,
+    /// Diametral clearance between peg and bore, µm (the bore stays 35.000 mm) [default: the
+    /// case's, else 10].
+    #[arg(long)]
+    pub clearance_um: Option<f64>,
+    /// Plate tilt, degrees, 0 to 5 [default: the case's, else 0].
+    #[arg(long)]
+    pub tilt_deg: Option<f64>,
+    /// Axis of the tilt, degrees from +x [default: a random axis per trial].
+    #[arg(long)]
+    pub tilt_axis_deg: Option<f64>,
+    /// The search's start offset d0, mm [default: the case's, else 1].
+    #[arg(long)]
+    pub offset_mm: Option<f64>,
+    /// Coulomb friction coefficient of peg and plate [default: the cell's].
+    #[arg(long)]
+    pub friction: Option<f64>,
+    /// Trials.
+    #[arg(long, default_value_t = 100)]
+    pub trials: usize,
+    /// Seed of the trials' starts (direction, tilt axis, the cell's noise).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Cells run in parallel [default: the machine's cores].
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Output folder.
+    #[arg(long, default_value = "runs/eval")]
+    pub out: PathBuf,
+    /// The search's success drop Δzs, mm (the paper's 0.5), as the skill was trained.
+    #[arg(long, default_value_t = 0.5)]
+    pub search_drop_mm: f64,
+    /// Rotation step Rd of the insertion, degrees, as the skill was trained.
+    #[arg(long, default_value_t = 0.1)]
+    pub rotation_step_deg: f64,
+    /// sim-robot configuration in TOML (any `SimConfig` field, sensor noise and bias
+    /// included), over the training cell.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// The largest number of trials one command runs.
+pub const MAX_TRIALS: usize = 100_000;
+
+impl CaseArgs {
+    /// The case the options describe, checked.
+    pub fn case(&self, sim: &SimConfig) -> Result<Case> {
+        let (name, clearance_um, tilt_deg, offset_mm) = match self.case {
+            Some(PaperCaseArg::Paper1) => ("paper-1", 10.0, 0.0, 1.0),
+            Some(PaperCaseArg::PaperA) => ("paper-A", 10.0, 0.0, 3.0),
+            Some(PaperCaseArg::PaperB) => ("paper-B", 20.0, 1.6, 1.0),
+            None => ("custom", 10.0, 0.0, 1.0),
+        };
+        let clearance_um = self.clearance_um.unwrap_or(clearance_um);
+        let tilt_deg = self.tilt_deg.unwrap_or(tilt_deg);
+        let offset_mm = self.offset_mm.unwrap_or(offset_mm);
+        if !(clearance_um.is_finite() && clearance_um > 0.0 && clearance_um < 1000.0) {
+            bail!("--clearance-um {clearance_um}: must lie in (0, 1000)");
+        }
+        if !(tilt_deg.is_finite() && (0.0..=sim.max_tilt_deg).contains(&tilt_deg)) {
+            bail!(
+                "--tilt-deg {tilt_deg}: must lie in [0, {}]",
+                sim.max_tilt_deg
+            );
+        }
+        if self.tilt_axis_deg.is_some_and(|a| !a.is_finite()) {
+            bail!("--tilt-axis-deg must be a finite angle");
+        }
+        if !(offset_mm.is_finite() && offset_mm > 0.0 && offset_mm < sim.safe_boundary_mm) {
+            bail!(
+                "--offset-mm {offset_mm}: must lie in (0, {}) (the safe boundary D)",
+                sim.safe_boundary_mm
+            );
+        }
+        let named =
+            self.clearance_um.is_none() && self.tilt_deg.is_none() && self.offset_mm.is_none();
+        Ok(Case {
+            name: if named {
+                name.to_string()
+            } else {
+                format!("{name}-custom")
+            },
+            peg_diameter_mm: sim.bore_diameter_mm - clearance_um * 1e-3,
+            tilt_deg,
+            tilt_axis_deg: self.tilt_axis_deg,
+            offset_mm,
+        })
+    }
+}
