@@ -329,3 +329,49 @@ fn the_embedded_train_preset_is_usable() {
         file.apply(&mut c).expect("usable values");
     }
 }
+
+/// The run ends by measuring its skills end to end per Table II case, the moment baseline
+/// beside them, in `report.md` and one JSON per case and program.
+#[test]
+fn the_run_ends_with_table_ii_measured_end_to_end() {
+    let out = std::env::temp_dir().join(format!("tenon-train-report-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "train",
+            "--stages",
+            "search-1mm,insertion",
+            "--episodes",
+            "11",
+        ])
+        .args(["--eval-every", "11", "--eval-episodes", "2"])
+        .args(["--updates-per-episode", "1", "--batch", "2", "--seed", "2"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    for case in ["paper-1", "paper-B"] {
+        for what in ["learned", "moment baseline"] {
+            let row = format!("| {case}: ");
+            assert!(
+                report
+                    .lines()
+                    .any(|l| l.starts_with(&row) && l.contains(&format!(", {what} | 2 |"))),
+                "{case} {what}: {report}"
+            );
+        }
+        for prefix in ["eval", "baseline-moment"] {
+            let path = out.join(format!("{prefix}-{case}.json"));
+            let r: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&path).expect("json")).expect("json");
+            assert_eq!(r["trials"], 2, "{}", path.display());
+        }
+    }
+    // No search from 3 mm in this run: paper-A is not measured.
+    assert!(report.contains("| paper-A: not trained"), "{report}");
+    assert!(!out.join("eval-paper-A.json").exists());
+    assert!(report.contains("![insertion](learning-insertion.png)"));
+    let _ = std::fs::remove_dir_all(&out);
+}

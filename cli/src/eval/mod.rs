@@ -6,7 +6,7 @@
 //! the Table II row beside the paper's, and prints the table.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use actor::curriculum::{SkillParams, insertion_spec, search_spec};
 use anyhow::{Context, Result, bail};
@@ -17,6 +17,7 @@ use skills::network::QNetwork;
 
 mod args;
 mod report;
+pub use report::TABLE_HEADER;
 mod stats;
 mod trial;
 
@@ -25,7 +26,7 @@ use skills::network::GreedyPolicy;
 use skills::{Policy, SkillSpec};
 use trial::{Case, Trial};
 
-pub use args::{BaselineArgs, CaseArgs, EvalArgs};
+pub use args::{BaselineArgs, CaseArgs, EvalArgs, PaperCaseArg};
 use args::{MAX_TRIALS, Program};
 
 /// A network of `skill` from a .safetensors file: its shape must be the skill's.
@@ -41,8 +42,11 @@ fn load(path: &Path, skill: Skill) -> Result<QNetwork> {
     })
 }
 
+/// A search and an insertion policy.
+type Pair = (Box<dyn Policy>, Box<dyn Policy>);
+
 /// A new search and insertion policy for a cell.
-type Policies<'a> = &'a (dyn Fn() -> (Box<dyn Policy>, Box<dyn Policy>) + Sync);
+type Policies<'a> = &'a (dyn Fn() -> Pair + Sync);
 
 /// Runs the trials over `jobs` cells, each cell with its own policies; results in trial order.
 fn run_trials(setup: &Setup, policies: Policies, trials: usize, seed: u64) -> Result<Vec<Trial>> {
@@ -129,14 +133,15 @@ impl CaseArgs {
         })
     }
 
-    /// Runs the trials and writes `DIR/<prefix>-<case>.json` and `.md`; prints the table.
-    fn measure(
+    /// Runs the trials and writes `DIR/<prefix>-<case>.json` and `.md`; returns the report and
+    /// the JSON's path.
+    fn measured(
         &self,
         setup: Setup,
         policies: Policies,
         prefix: &str,
         program: serde_json::Value,
-    ) -> Result<()> {
+    ) -> Result<(report::Report, PathBuf)> {
         let trials = run_trials(&setup, policies, self.trials, self.seed)?;
         let name = format!("{prefix}-{}", setup.case.name);
         let settings = (self.seed, self.search_drop_mm, self.rotation_step_deg);
@@ -146,32 +151,134 @@ impl CaseArgs {
         let json = self.out.join(format!("{name}.json"));
         std::fs::write(&json, serde_json::to_string_pretty(&r)?)
             .with_context(|| format!("writing {}", json.display()))?;
-        let md = r.table();
-        std::fs::write(self.out.join(format!("{name}.md")), &md)?;
+        std::fs::write(self.out.join(format!("{name}.md")), r.table())?;
+        Ok((r, json))
+    }
+
+    /// [`measured`](Self::measured), and the table printed.
+    fn measure(
+        &self,
+        setup: Setup,
+        policies: Policies,
+        prefix: &str,
+        program: serde_json::Value,
+    ) -> Result<()> {
+        let (r, json) = self.measured(setup, policies, prefix, program)?;
         // A closed pipe (`tenon eval … | head`) is not an error of the measurement.
-        let _ = writeln!(std::io::stdout(), "{md}\nreport: {}", json.display());
+        let _ = writeln!(
+            std::io::stdout(),
+            "{}\nreport: {}",
+            r.table(),
+            json.display()
+        );
         Ok(())
     }
+}
+
+/// Both skills acting greedily, a new pair per cell.
+fn greedy(search: QNetwork, insertion: QNetwork) -> impl Fn() -> Pair + Sync {
+    move || -> Pair {
+        (
+            Box::new(GreedyPolicy::new(search.clone())),
+            Box::new(GreedyPolicy::new(insertion.clone())),
+        )
+    }
+}
+
+/// A search program and the force-guided insertion, a new pair per cell; and what they are.
+fn programs(
+    program: Program,
+    leg_steps: usize,
+    threshold: f32,
+) -> (impl Fn() -> Pair + Sync, &'static str, serde_json::Value) {
+    let policies = move || -> Pair {
+        let search: Box<dyn Policy> = match program {
+            Program::Spiral => Box::new(SquareSpiral::new(leg_steps)),
+            // The state's moment is already about the tip (`SkillSpec::moment_reference_m`).
+            Program::Moment => Box::new(FollowTipMoment {
+                sensor_height_m: 0.0,
+            }),
+        };
+        (search, Box::new(ComplyWithMoment { threshold }))
+    };
+    let (name, mut described) = match program {
+        Program::Spiral => (
+            "spiral",
+            serde_json::json!({"search": "square spiral", "leg_steps": leg_steps}),
+        ),
+        Program::Moment => (
+            "moment",
+            serde_json::json!({"search": "follow the moment about the tip"}),
+        ),
+    };
+    let threshold = threshold.to_string().parse::<f64>().unwrap_or(f64::NAN);
+    described["insertion"] = serde_json::json!({"comply_with_moment": {"threshold": threshold}});
+    (policies, name, described)
+}
+
+/// The moment baseline's insertion threshold `tenon train` compares with (docs/RESULTS.md: the
+/// best of 0.2, 0.5 and 1.0 on the flat case).
+pub const BASELINE_THRESHOLD: f32 = 0.5;
+
+/// `tenon train`'s last measurement: its skills, and the moment baseline beside them, on a
+/// Table II case, `trials` trials from `seed` (streams no stage drew from); writes
+/// `out/eval-<case>.json` and `out/baseline-moment-<case>.json`; returns the two table rows.
+pub fn after_training(
+    out: &Path,
+    sim: &SimConfig,
+    case: PaperCaseArg,
+    (search, insertion): (QNetwork, QNetwork),
+    (trials, seed): (usize, u64),
+    (search_drop_mm, rotation_step_deg): (f64, f64),
+) -> Result<[String; 2]> {
+    let args = CaseArgs {
+        case: Some(case),
+        clearance_um: None,
+        tilt_deg: None,
+        tilt_axis_deg: None,
+        offset_mm: None,
+        friction: None,
+        trials,
+        seed,
+        jobs: None,
+        out: out.to_path_buf(),
+        search_drop_mm,
+        rotation_step_deg,
+        config: None,
+    };
+    let program = serde_json::json!({"search": "the run's search skill", "insertion": "the run's insertion skill"});
+    let (learned, _) = args.measured(
+        args.setup(sim.clone())?,
+        &greedy(search, insertion),
+        "eval",
+        program,
+    )?;
+    let (policies, name, described) = programs(Program::Moment, 1, BASELINE_THRESHOLD);
+    let (baseline, _) = args.measured(
+        args.setup(sim.clone())?,
+        &policies,
+        &format!("baseline-{name}"),
+        described,
+    )?;
+    Ok([
+        learned.row(Some("learned")),
+        baseline.row(Some("moment baseline")),
+    ])
 }
 
 /// Runs `tenon eval`: the trained skills, greedily; `sim` is the cell `--config` gave.
 pub fn eval(args: &EvalArgs, sim: SimConfig) -> Result<()> {
     let setup = args.run.setup(sim)?;
-    let (search, insertion) = (
+    let nets = (
         load(&args.search, Skill::Search)?,
         load(&args.insertion, Skill::Insertion)?,
     );
-    let policies = || -> (Box<dyn Policy>, Box<dyn Policy>) {
-        (
-            Box::new(GreedyPolicy::new(search.clone())),
-            Box::new(GreedyPolicy::new(insertion.clone())),
-        )
-    };
     let program = serde_json::json!({
         "search": args.search.display().to_string(),
         "insertion": args.insertion.display().to_string(),
     });
-    args.run.measure(setup, &policies, "eval", program)
+    args.run
+        .measure(setup, &greedy(nets.0, nets.1), "eval", program)
 }
 
 /// Runs `tenon baseline`: a hand-written search program, then force-guided insertion.
@@ -189,30 +296,8 @@ pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
         );
     }
     let setup = args.run.setup(sim)?;
-    let (program, leg_steps, threshold) =
-        (args.search, args.spiral_leg_steps, args.comply_threshold);
-    let policies = move || -> (Box<dyn Policy>, Box<dyn Policy>) {
-        let search: Box<dyn Policy> = match program {
-            Program::Spiral => Box::new(SquareSpiral::new(leg_steps)),
-            // The state's moment is already about the tip (`SkillSpec::moment_reference_m`).
-            Program::Moment => Box::new(FollowTipMoment {
-                sensor_height_m: 0.0,
-            }),
-        };
-        (search, Box::new(ComplyWithMoment { threshold }))
-    };
-    let (name, described) = match program {
-        Program::Spiral => (
-            "spiral",
-            serde_json::json!({"search": "square spiral", "leg_steps": leg_steps}),
-        ),
-        Program::Moment => (
-            "moment",
-            serde_json::json!({"search": "follow the moment about the tip"}),
-        ),
-    };
-    let mut described = described;
-    described["insertion"] = serde_json::json!({"comply_with_moment": {"threshold": threshold.to_string().parse::<f64>().unwrap_or(f64::NAN)}});
+    let (policies, name, described) =
+        programs(args.search, args.spiral_leg_steps, args.comply_threshold);
     args.run
         .measure(setup, &policies, &format!("baseline-{name}"), described)
 }

@@ -98,6 +98,11 @@ impl Report {
 
     /// The Table II row: success with its interval, mean times, the paper's beside.
     pub fn table(&self) -> String {
+        format!("{TABLE_HEADER}{}", self.row(None))
+    }
+
+    /// One row under [`TABLE_HEADER`], its case labelled with `what` ran when given.
+    pub fn row(&self, what: Option<&str>) -> String {
         let paper = match self.case.name.as_str() {
             "paper-1" => Some(&crate::paper::TABLE_II[0]),
             "paper-A" => Some(&crate::paper::TABLE_II[1]),
@@ -109,10 +114,9 @@ impl Report {
             p.map_or(ours.clone(), |p| format!("{ours} (paper {p:.2} s)"))
         };
         let (c, r) = (&self.case, self);
+        let what = what.map_or(String::new(), |w| format!(", {w}"));
         format!(
-            "| case | trials | success (95 % interval) | search found / entered / straddled | search | insertion | total |\n\
-             |---|---|---|---|---|---|---|\n\
-             | {}: {:.0} µm, {}°, from {} mm | {} | {:.0} % ({:.0}–{:.0} %) | {} / {} / {} | {} | {} | {} |\n",
+            "| {}: {:.0} µm, {}°, from {} mm{what} | {} | {:.0} % ({:.0}–{:.0} %) | {} / {} / {} | {} | {} | {} |\n",
             c.name,
             (r.cell.bore_diameter_mm - c.peg_diameter_mm) * 1e3,
             c.tilt_deg,
@@ -130,6 +134,9 @@ impl Report {
         )
     }
 }
+
+/// The head of a Table II table of [`Report::row`]s.
+pub const TABLE_HEADER: &str = "| case | trials | success (95 % interval) | search found / entered / straddled | search | insertion | total |\n|---|---|---|---|---|---|---|\n";
 
 /// A failure's name as the report spells it (snake case).
 fn failure_name(f: Failure) -> String {

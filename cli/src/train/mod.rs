@@ -12,13 +12,14 @@
 //!
 //! Insertion episodes start where the trained search, run greedily, leaves the peg; where it
 //! fails, from the simulator's placement just inside the mouth. Writes `metrics.jsonl`,
-//! TensorBoard scalars under `tb/`, the Fig. 9 plot per stage, `summary.json` and
-//! `results.md`.
+//! TensorBoard scalars under `tb/`, the Fig. 9 plot per stage, `summary.json`, `results.md`
+//! and, measured end to end after the last stage, `report.md`.
 //!
 //! The files: this one (options, the run over its stages, the summary), `stage.rs` and
 //! `stage_loop.rs` (one stage's wiring and loop), `eval.rs` (the greedy evaluations), `log.rs` (metrics,
 //! TensorBoard, Fig. 9), `progress.rs` (the bar), `priority.rs` (who yields the cores),
-//! `results.rs` (the table against Table II).
+//! `results.rs` (the table against Table II), `report.rs` (the
+//! end-to-end measurement).
 
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
@@ -38,6 +39,7 @@ mod eval;
 mod log;
 mod priority;
 mod progress;
+mod report;
 mod results;
 mod stage;
 mod stage_loop;
@@ -170,6 +172,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     let mut run = stage::Run::open(opts, SplitMix64::new(opts.seed, 0x7a1))?;
     let tty = std::io::stdout().is_terminal();
     let mut summaries = Vec::new();
+    let mut trained = Vec::new();
     let mut search_weights: Option<Vec<f32>> = None;
     let mut case = None;
     for stage in &stages {
@@ -183,6 +186,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             search_weights = Some(w);
         }
         summaries.push(done.summary);
+        trained.push((stage.clone(), done.net));
     }
     let summary = Summary {
         wall_s: start.elapsed().as_secs_f64(),
@@ -194,5 +198,6 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     let table = results::table_ii(&summary.stages);
     write_text(&opts.out.join("results.md"), &table)?;
     println!("\n{table}");
+    println!("\n{}", report::write(opts, &trained)?);
     Ok(path)
 }

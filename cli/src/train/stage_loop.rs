@@ -23,6 +23,8 @@ const DRAIN_DEADLINE: Duration = Duration::from_secs(120);
 pub struct StageDone {
     pub summary: StageSummary,
     pub search_weights: Option<Vec<f32>>,
+    /// The stage's trained network (its acting weights).
+    pub net: skills::network::QNetwork,
 }
 
 /// A stage while it runs.
@@ -218,6 +220,7 @@ impl<'r> StageLoop<'r> {
         Ok(StageDone {
             summary,
             search_weights,
+            net,
         })
     }
 }
