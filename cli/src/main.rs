@@ -37,8 +37,10 @@ struct Cli {
 enum Command {
     /// Learn the search and insertion skills on the simulated cell: the paper's curriculum
     /// (search at 1 mm, search at 3 mm from those weights, insertion), with periodic greedy
-    /// evaluations, writing DIR/metrics.jsonl, DIR/<stage>.safetensors, DIR/summary.json and
-    /// DIR/results.md (the results against the paper's Table II, also printed at the end).
+    /// evaluations, writing DIR/metrics.jsonl, DIR/<stage>.safetensors, DIR/summary.json,
+    /// DIR/results.md (the final evaluations against the paper's Table II) and DIR/report.md
+    /// (the skills measured end to end per case as `eval` does, the moment baseline beside
+    /// them), both printed at the end.
     Train(Box<TrainArgs>),
     /// Measure trained skills as the paper did (Table II): per trial the greedy search from the
     /// case's start, then the greedy insertion from wherever it left the peg; writes
