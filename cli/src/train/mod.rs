@@ -182,8 +182,8 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
             case = stage.case;
         }
         let done = run.stage(stage, search_weights.as_deref(), tty)?;
-        if let Some(w) = done.search_weights {
-            search_weights = Some(w);
+        if stage.spec.skill == Skill::Search {
+            search_weights = Some(done.net.to_flat());
         }
         summaries.push(done.summary);
         trained.push((stage.clone(), done.net));

@@ -8,7 +8,6 @@ use actor::curriculum::Stage;
 use actor::node::ActorReport;
 use anyhow::{Context, Result};
 use learner::service::LearnerService;
-use protocol::Skill;
 use protocol::wire::EpisodeMetrics;
 
 use super::eval::{EvalResult, EvalSetup, Evaluator, evaluate};
@@ -19,11 +18,10 @@ use super::{StageSummary, TrainOptions};
 /// How long the end of a stage may wait for its last chunks and metrics.
 const DRAIN_DEADLINE: Duration = Duration::from_secs(120);
 
-/// A finished stage: its summary, and the search weights the next stages start from.
+/// A finished stage: its summary and its trained network (its acting weights; a search
+/// stage's are what the next stages start from).
 pub struct StageDone {
     pub summary: StageSummary,
-    pub search_weights: Option<Vec<f32>>,
-    /// The stage's trained network (its acting weights).
     pub net: skills::network::QNetwork,
 }
 
@@ -203,8 +201,6 @@ impl<'r> StageLoop<'r> {
         if self.svc.refusals().total() > 0 {
             tracing::warn!(refusals = ?self.svc.refusals(), "experience refused during the stage");
         }
-        let search_weights = (self.stage.spec.skill == Skill::Search)
-            .then(|| self.svc.learner().acting_params().to_vec());
         let summary = StageSummary {
             stage: name,
             episodes: self.svc.episodes() as usize,
@@ -217,10 +213,6 @@ impl<'r> StageLoop<'r> {
             updates: self.svc.learner().updates,
             wall_s,
         };
-        Ok(StageDone {
-            summary,
-            search_weights,
-            net,
-        })
+        Ok(StageDone { summary, net })
     }
 }
