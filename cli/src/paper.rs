@@ -31,3 +31,12 @@ pub const TABLE_II: [PaperCase; 3] = [
         total_s: 4.36,
     },
 ];
+
+/// The Table II row of a case by its name (`paper-1`, `paper-A`, `paper-B`); `None` for any
+/// other cell.
+pub fn of_case(name: &str) -> Option<&'static PaperCase> {
+    let i = actor::curriculum::CASE_NAMES
+        .iter()
+        .position(|c| *c == name)?;
+    TABLE_II.get(i)
+}

@@ -1,125 +1,48 @@
-//! The paper's Fig. 9 as a PNG, with no plotting library: reward and steps per training
-//! episode, the mean over a moving window of 20 episodes and its 90% confidence bounds
-//! (mean ± 1.645·σ/√n, the normal approximation), rasterised here and written as an
-//! uncompressed PNG (zlib stored blocks; PNG spec, RFC 1950/1951).
+//! The paper's figures as PNGs, drawn with `plotters` in DejaVu Sans embedded in the binary
+//! (`cli/assets/`, its licence beside it), so no system font is needed at run time.
+//!
+//! - Fig. 9, the learning curves of one stage: reward and steps per training episode, the mean
+//!   over a moving window of 20 episodes and its 90% confidence bounds (mean ± 1.645·σ/√n, the
+//!   normal approximation to the sampling distribution of the mean).
+//! - Fig. 10, the times of one case's successful trials: histograms of the search, insertion and
+//!   total time, each with its mean and the paper's mean (Table II) marked.
 
 use std::path::Path;
+use std::sync::OnceLock;
 
-const W: usize = 900;
-const H: usize = 640;
-type Rgb = [u8; 3];
-const WHITE: Rgb = [255, 255, 255];
-const BLACK: Rgb = [0, 0, 0];
-const GREY: Rgb = [200, 200, 200];
-/// Mean line and band colours of the two panels.
-const LINES: [Rgb; 2] = [[31, 119, 180], [214, 39, 40]];
-const BANDS: [Rgb; 2] = [[174, 199, 232], [255, 187, 187]];
+use anyhow::{Result, anyhow};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::register_font;
 
-/// A 5×7 font for what the figure writes; other characters draw as blanks.
-fn glyph(c: char) -> [u8; 7] {
-    match c {
-        '0' => [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E],
-        '1' => [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E],
-        '2' => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F],
-        '3' => [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E],
-        '4' => [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02],
-        '5' => [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E],
-        '6' => [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E],
-        '7' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08],
-        '8' => [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E],
-        '9' => [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C],
-        '-' => [0, 0, 0, 0x1F, 0, 0, 0],
-        '.' => [0, 0, 0, 0, 0, 0x0C, 0x0C],
-        '%' => [0x18, 0x19, 0x02, 0x04, 0x08, 0x13, 0x03],
-        '/' => [0, 0x01, 0x02, 0x04, 0x08, 0x10, 0],
-        ':' => [0, 0x0C, 0x0C, 0, 0x0C, 0x0C, 0],
-        '=' => [0, 0, 0x1F, 0, 0x1F, 0, 0],
-        '(' => [0x02, 0x04, 0x08, 0x08, 0x08, 0x04, 0x02],
-        ')' => [0x08, 0x04, 0x02, 0x02, 0x02, 0x04, 0x08],
-        'a' => [0, 0, 0x0E, 0x01, 0x0F, 0x11, 0x0F],
-        'b' => [0x10, 0x10, 0x16, 0x19, 0x11, 0x11, 0x1E],
-        'c' => [0, 0, 0x0E, 0x10, 0x10, 0x11, 0x0E],
-        'd' => [0x01, 0x01, 0x0D, 0x13, 0x11, 0x11, 0x0F],
-        'e' => [0, 0, 0x0E, 0x11, 0x1F, 0x10, 0x0E],
-        'f' => [0x06, 0x09, 0x08, 0x1C, 0x08, 0x08, 0x08],
-        'g' => [0, 0, 0x0F, 0x11, 0x0F, 0x01, 0x0E],
-        'h' => [0x10, 0x10, 0x16, 0x19, 0x11, 0x11, 0x11],
-        'i' => [0x04, 0, 0x0C, 0x04, 0x04, 0x04, 0x0E],
-        'k' => [0x10, 0x10, 0x12, 0x14, 0x18, 0x14, 0x12],
-        'l' => [0x0C, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E],
-        'm' => [0, 0, 0x1A, 0x15, 0x15, 0x11, 0x11],
-        'n' => [0, 0, 0x16, 0x19, 0x11, 0x11, 0x11],
-        'o' => [0, 0, 0x0E, 0x11, 0x11, 0x11, 0x0E],
-        'p' => [0, 0, 0x1E, 0x11, 0x1E, 0x10, 0x10],
-        'r' => [0, 0, 0x16, 0x19, 0x10, 0x10, 0x10],
-        's' => [0, 0, 0x0E, 0x10, 0x0E, 0x01, 0x1E],
-        't' => [0x08, 0x08, 0x1C, 0x08, 0x08, 0x09, 0x06],
-        'u' => [0, 0, 0x11, 0x11, 0x11, 0x13, 0x0D],
-        'v' => [0, 0, 0x11, 0x11, 0x11, 0x0A, 0x04],
-        'w' => [0, 0, 0x11, 0x11, 0x15, 0x15, 0x0A],
-        'x' => [0, 0, 0x11, 0x0A, 0x04, 0x0A, 0x11],
-        'y' => [0, 0, 0x11, 0x11, 0x0F, 0x01, 0x0E],
-        _ => [0; 7],
+/// DejaVu Sans 2.37, unmodified (Bitstream Vera licence: `cli/assets/DejaVuSans-LICENSE.txt`).
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+/// The family every text style below names; the embedded font is registered under it.
+const FAMILY: &str = "sans-serif";
+
+const FIG9_SIZE: (u32, u32) = (960, 720);
+const FIG10_SIZE: (u32, u32) = (1440, 480);
+/// The moving window of Fig. 9, in episodes.
+pub const WINDOW: usize = 20;
+/// Mean line colours of Fig. 9's two panels (reward, steps), and of Fig. 10's bars.
+const REWARD: RGBColor = RGBColor(31, 119, 180);
+const STEPS: RGBColor = RGBColor(214, 39, 40);
+const BARS: RGBColor = RGBColor(31, 119, 180);
+const PAPER: RGBColor = RGBColor(255, 127, 14);
+
+/// Registers the embedded font once per process; plotters' `ab_glyph` text needs it.
+fn font() -> Result<()> {
+    static DONE: OnceLock<bool> = OnceLock::new();
+    let ok = *DONE.get_or_init(|| register_font(FAMILY, FontStyle::Normal, FONT).is_ok());
+    if ok {
+        Ok(())
+    } else {
+        Err(anyhow!("the embedded font does not parse as TrueType"))
     }
 }
 
-struct Canvas {
-    px: Vec<Rgb>,
-}
-
-impl Canvas {
-    fn set(&mut self, x: i64, y: i64, c: Rgb) {
-        if (0..W as i64).contains(&x) && (0..H as i64).contains(&y) {
-            self.px[y as usize * W + x as usize] = c;
-        }
-    }
-
-    fn line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), c: Rgb) {
-        // Bresenham, two pixels thick.
-        let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
-        let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
-        let (mut x, mut y, mut err) = (x0, y0, dx + dy);
-        loop {
-            self.set(x, y, c);
-            self.set(x, y + 1, c);
-            if x == x1 && y == y1 {
-                break;
-            }
-            let e2 = 2 * err;
-            if e2 >= dy {
-                err += dy;
-                x += sx;
-            }
-            if e2 <= dx {
-                err += dx;
-                y += sy;
-            }
-        }
-    }
-
-    fn text(&mut self, x: i64, y: i64, s: &str, scale: i64) {
-        for (i, ch) in s.chars().enumerate() {
-            let g = glyph(ch);
-            for (row, bits) in g.iter().enumerate() {
-                for col in 0..5 {
-                    if bits & (0x10 >> col) != 0 {
-                        for a in 0..scale {
-                            for b in 0..scale {
-                                self.set(
-                                    x + (i as i64 * 6 + col) * scale + a,
-                                    y + row as i64 * scale + b,
-                                    BLACK,
-                                );
-                            }
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// Moving-window mean and 90% confidence bounds of the mean.
+/// Moving-window mean and 90% confidence bounds of the mean: (mean, lower, upper) per value,
+/// over the last `window` values up to it.
 pub fn window_stats(values: &[f64], window: usize) -> Vec<(f64, f64, f64)> {
     (0..values.len())
         .map(|i| {
@@ -137,139 +60,265 @@ pub fn window_stats(values: &[f64], window: usize) -> Vec<(f64, f64, f64)> {
         .collect()
 }
 
-fn label(v: f64) -> String {
-    if v.abs() >= 10.0 || v == v.round() {
-        format!("{v:.0}")
+/// `[lo, hi]` widened by 5% each side, and to a unit interval where it is empty or not finite.
+fn padded(lo: f64, hi: f64) -> (f64, f64) {
+    if !lo.is_finite() || !hi.is_finite() {
+        return (0.0, 1.0);
+    }
+    if hi - lo < 1e-9 {
+        return (lo - 0.5, hi + 0.5);
+    }
+    let pad = 0.05 * (hi - lo);
+    (lo - pad, hi + pad)
+}
+
+/// A tick label on an axis spanning `span`: as many decimals as ticks about a fifth of it
+/// apart need, and no "-0".
+fn tick(v: f64, span: f64) -> String {
+    let decimals = if span > 0.0 && span.is_finite() {
+        (1.0 - span.log10().floor()).clamp(0.0, 6.0) as usize
     } else {
-        format!("{v:.1}")
+        1
+    };
+    let text = format!("{v:.decimals$}");
+    if text
+        .trim_start_matches('-')
+        .chars()
+        .all(|c| c == '0' || c == '.')
+    {
+        text.trim_start_matches('-').to_string()
+    } else {
+        text
     }
 }
 
-fn panel(c: &mut Canvas, top: i64, height: i64, name: &str, values: &[f64], k: usize) {
-    let (left, right) = (90i64, W as i64 - 30);
-    let stats = window_stats(values, 20);
-    let (mut lo, mut hi) = stats
+type Drawn<DB> = std::result::Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
+
+/// One panel of Fig. 9: the moving mean of `values` per episode (numbered from 1) and its band.
+fn learning_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    name: &str,
+    values: &[f64],
+    colour: RGBColor,
+) -> Drawn<DB> {
+    let stats = window_stats(values, WINDOW);
+    let (lo, hi) = stats
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), s| {
             (a.min(s.1), b.max(s.2))
         });
-    if !lo.is_finite() || !hi.is_finite() {
-        (lo, hi) = (0.0, 1.0);
-    }
-    if hi - lo < 1e-9 {
-        (lo, hi) = (lo - 0.5, hi + 0.5);
-    }
-    let n = values.len().max(2);
-    let x_of = |i: usize| left + ((right - left) as f64 * i as f64 / (n - 1) as f64) as i64;
-    let y_of = |v: f64| top + height - ((height as f64) * (v - lo) / (hi - lo)) as i64;
-    for (i, s) in stats.iter().enumerate() {
-        let x = x_of(i);
-        let next = if i + 1 < stats.len() {
-            x_of(i + 1)
-        } else {
-            x + 1
-        };
-        for xx in x..next.max(x + 1) {
-            for y in y_of(s.2)..=y_of(s.1) {
-                c.set(xx, y, BANDS[k]);
-            }
-        }
-    }
-    for i in 1..stats.len() {
-        c.line(
-            (x_of(i - 1), y_of(stats[i - 1].0)),
-            (x_of(i), y_of(stats[i].0)),
-            LINES[k],
-        );
-    }
-    // Frame, ticks and labels.
-    c.line((left, top), (right, top), BLACK);
-    c.line((left, top + height), (right, top + height), BLACK);
-    c.line((left, top), (left, top + height), BLACK);
-    c.line((right, top), (right, top + height), BLACK);
-    for t in 0..=4 {
-        let v = lo + (hi - lo) * t as f64 / 4.0;
-        let y = y_of(v);
-        c.line((left - 6, y), (left, y), BLACK);
-        for x in (left + 1..right).step_by(6) {
-            c.set(x, y, GREY);
-        }
-        c.text(left - 12 - 12 * label(v).len() as i64, y - 7, &label(v), 2);
-        let e = ((values.len().max(1) - 1) as f64 * t as f64 / 4.0).round() as usize;
-        let x = x_of(e);
-        c.line((x, top + height), (x, top + height + 6), BLACK);
-        c.text(
-            x - 6 * label(e as f64 + 1.0).len() as i64,
-            top + height + 10,
-            &label(e as f64 + 1.0),
-            2,
-        );
-    }
-    c.text(left + 10, top + 8, name, 2);
+    let (lo, hi) = padded(lo, hi);
+    let episodes = values.len().max(2) as f64;
+    let mut chart = ChartBuilder::on(area)
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(72)
+        .build_cartesian_2d(1.0..episodes, lo..hi)?;
+    chart
+        .configure_mesh()
+        .x_desc("training episode")
+        .y_desc(name)
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| tick(*v, hi - lo))
+        .label_style((FAMILY, 15))
+        .axis_desc_style((FAMILY, 17))
+        .light_line_style(WHITE)
+        .draw()?;
+    let at = |i: usize| i as f64 + 1.0;
+    let band: Vec<(f64, f64)> = (stats.iter().enumerate().map(|(i, s)| (at(i), s.2)))
+        .chain(stats.iter().enumerate().rev().map(|(i, s)| (at(i), s.1)))
+        .collect();
+    chart
+        .draw_series(std::iter::once(Polygon::new(
+            band,
+            colour.mix(0.25).filled(),
+        )))?
+        .label("90% bounds of the mean")
+        .legend(move |(x, y)| {
+            Rectangle::new([(x, y - 6), (x + 24, y + 6)], colour.mix(0.25).filled())
+        });
+    chart
+        .draw_series(LineSeries::new(
+            stats.iter().enumerate().map(|(i, s)| (at(i), s.0)),
+            colour.stroke_width(2),
+        ))?
+        .label(format!("mean of the last {WINDOW} episodes"))
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+}
+
+fn draw_fig9<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    stage: &str,
+    rewards: &[f64],
+    steps: &[f64],
+) -> Drawn<DB> {
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        &format!("{stage}: learning (Fig. 9), {} episodes", rewards.len()),
+        (FAMILY, 22),
+    )?;
+    let panels = root.split_evenly((2, 1));
+    learning_panel(&panels[0], "reward per episode", rewards, REWARD)?;
+    learning_panel(&panels[1], "steps per episode", steps, STEPS)
 }
 
 /// Writes Fig. 9 for one stage: reward (top) and steps (bottom) per training episode.
-pub fn fig9(path: &Path, stage: &str, rewards: &[f64], steps: &[f64]) -> std::io::Result<()> {
-    let mut c = Canvas {
-        px: vec![WHITE; W * H],
-    };
-    c.text(
-        90,
-        12,
-        &format!("{stage}: mean and 90% bounds over 20 episodes"),
-        2,
-    );
-    panel(&mut c, 50, 230, "reward", rewards, 0);
-    panel(&mut c, 340, 230, "steps", steps, 1);
-    c.text(W as i64 / 2 - 40, H as i64 - 24, "episode", 2);
-    std::fs::write(path, encode_png(&c.px, W, H))
+pub fn fig9(path: &Path, stage: &str, rewards: &[f64], steps: &[f64]) -> Result<()> {
+    font()?;
+    let root = BitMapBackend::new(path, FIG9_SIZE).into_drawing_area();
+    draw_fig9(&root, stage, rewards, steps)?;
+    root.present()?;
+    Ok(())
 }
 
-/// The IEEE CRC-32 of PNG chunks (reflected polynomial 0xEDB88320).
-fn crc32(bytes: &[u8]) -> u32 {
-    crate::tb::crc32_reflected(0xEDB8_8320, bytes)
-}
-
-fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
-    out.extend_from_slice(&(data.len() as u32).to_be_bytes());
-    let mut body = kind.to_vec();
-    body.extend_from_slice(data);
-    out.extend_from_slice(&body);
-    out.extend_from_slice(&crc32(&body).to_be_bytes());
-}
-
-/// An 8-bit RGB PNG with stored (uncompressed) deflate blocks.
-pub fn encode_png(px: &[Rgb], w: usize, h: usize) -> Vec<u8> {
-    let mut raw = Vec::with_capacity(h * (1 + 3 * w));
-    for row in px.chunks(w) {
-        raw.push(0); // filter: none
-        for p in row {
-            raw.extend_from_slice(p);
+/// A histogram of non-negative times that are whole steps of `step_s`: the bin width (a whole
+/// number of steps, 1, 2 or 5 × 10^k of them, so no bin holds more possible times than its
+/// neighbour) nearest to 2√n bins (8 to 40) over [0, max], and the count per bin; the last bin
+/// holds the maximum.
+pub fn bins(values: &[f64], step_s: f64) -> (f64, Vec<usize>) {
+    let max = values.iter().copied().fold(0.0_f64, f64::max);
+    if values.is_empty() || max <= 0.0 || !max.is_finite() || step_s <= 0.0 {
+        return (step_s.max(f64::MIN_POSITIVE), vec![values.len()]);
+    }
+    let want = (2.0 * (values.len() as f64).sqrt()).clamp(8.0, 40.0);
+    let raw = max / want;
+    // The width of the series nearest `raw` by ratio (at least one step).
+    let widths = (0..).flat_map(|k| [1.0, 2.0, 5.0].map(|m| m * 10f64.powi(k) * step_s));
+    let mut width = step_s;
+    for w in widths.take(60) {
+        if (w / raw).ln().abs() < (width / raw).ln().abs() {
+            width = w;
+        }
+        if w >= raw {
+            break;
         }
     }
-    let mut z = vec![0x78, 0x01];
-    let blocks: Vec<&[u8]> = raw.chunks(65_535).collect();
-    for (i, b) in blocks.iter().enumerate() {
-        z.push((i + 1 == blocks.len()) as u8);
-        z.extend_from_slice(&(b.len() as u16).to_le_bytes());
-        z.extend_from_slice(&(!(b.len() as u16)).to_le_bytes());
-        z.extend_from_slice(b);
+    // A time is a whole number of steps: the tolerance keeps k·step in bin k·step / width.
+    let index = |v: f64| ((v.max(0.0) / width + 1e-9).floor()) as usize;
+    let n = index(max) + 1;
+    let mut counts = vec![0; n];
+    for v in values {
+        counts[index(*v).min(n - 1)] += 1;
     }
-    let (mut a, mut b) = (1u32, 0u32);
-    for &x in &raw {
-        a = (a + x as u32) % 65_521;
-        b = (b + a) % 65_521;
+    (width, counts)
+}
+
+/// One panel of Fig. 10.
+pub struct TimePanel<'a> {
+    /// "search", "insertion" or "total".
+    pub name: &'a str,
+    /// Seconds, of the successful trials.
+    pub seconds: &'a [f64],
+    /// The paper's mean for this case and phase (Table II), where it has one.
+    pub paper_s: Option<f64>,
+}
+
+fn histogram_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    t: &TimePanel,
+    step_s: f64,
+) -> Drawn<DB> {
+    let (width, counts) = bins(t.seconds, step_s);
+    let highest = counts.iter().copied().max().unwrap_or(0).max(1) as u32;
+    let top = highest + highest.div_ceil(6);
+    let right = (counts.len() as f64 * width).max(t.paper_s.unwrap_or(0.0) * 1.1);
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            format!("{} time ({} trials)", t.name, t.seconds.len()),
+            (FAMILY, 18),
+        )
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0.0..right, 0..top)?;
+    chart
+        .configure_mesh()
+        .x_desc(format!(
+            "seconds (simulated, {:.0} ms a step)",
+            step_s * 1e3
+        ))
+        .y_desc("trials")
+        .x_label_formatter(&|v| tick(*v, right))
+        .label_style((FAMILY, 15))
+        .axis_desc_style((FAMILY, 16))
+        .light_line_style(WHITE)
+        .draw()?;
+    chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
+        let x0 = i as f64 * width;
+        Rectangle::new([(x0, 0), (x0 + width, c as u32)], BARS.mix(0.6).filled())
+    }))?;
+    chart.draw_series(
+        counts
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| **c > 0)
+            .map(|(i, &c)| {
+                let x0 = i as f64 * width;
+                Rectangle::new([(x0, 0), (x0 + width, c as u32)], BARS.stroke_width(1))
+            }),
+    )?;
+    if !t.seconds.is_empty() {
+        let mean = t.seconds.iter().sum::<f64>() / t.seconds.len() as f64;
+        chart
+            .draw_series(LineSeries::new(
+                [(mean, 0), (mean, top)],
+                BLACK.stroke_width(2),
+            ))?
+            .label(format!("mean {mean:.2} s"))
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(2)));
     }
-    z.extend_from_slice(&((b << 16) | a).to_be_bytes());
-    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
-    let mut ihdr = Vec::new();
-    ihdr.extend_from_slice(&(w as u32).to_be_bytes());
-    ihdr.extend_from_slice(&(h as u32).to_be_bytes());
-    ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
-    chunk(&mut out, b"IHDR", &ihdr);
-    chunk(&mut out, b"IDAT", &z);
-    chunk(&mut out, b"IEND", &[]);
-    out
+    if let Some(p) = t.paper_s {
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(p, 0), (p, top)],
+                8,
+                5,
+                PAPER.stroke_width(2),
+            ))?
+            .label(format!("paper {p:.2} s"))
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], PAPER.stroke_width(2)));
+    }
+    if t.seconds.is_empty() && t.paper_s.is_none() {
+        return Ok(());
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+}
+
+fn draw_fig10<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    step_s: f64,
+    panels: &[TimePanel; 3],
+) -> Drawn<DB> {
+    root.fill(&WHITE)?;
+    let root = root.titled(title, (FAMILY, 22))?;
+    for (area, t) in root.split_evenly((1, 3)).iter().zip(panels) {
+        histogram_panel(area, t, step_s)?;
+    }
+    Ok(())
+}
+
+/// Writes Fig. 10 for one case: histograms of search, insertion and total time, times whole
+/// steps of `step_s` seconds.
+pub fn fig10(path: &Path, title: &str, step_s: f64, panels: &[TimePanel; 3]) -> Result<()> {
+    font()?;
+    let root = BitMapBackend::new(path, FIG10_SIZE).into_drawing_area();
+    draw_fig10(&root, title, step_s, panels)?;
+    root.present()?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -289,55 +338,158 @@ mod tests {
     }
 
     #[test]
-    fn png_is_well_formed_and_holds_the_pixels() {
-        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
-        let dir = std::env::temp_dir().join(format!("tenon-plot-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
-        let path = dir.join("fig.png");
+    fn tick_labels_carry_the_decimals_their_spacing_needs() {
+        assert_eq!(tick(0.15, 0.3), "0.15");
+        assert_eq!(tick(-0.0, 0.3), "0.00");
+        assert_eq!(tick(-1e-17, 0.3), "0.00");
+        assert_eq!(tick(-0.05, 0.3), "-0.05");
+        assert_eq!(tick(95.0, 22.0), "95");
+        assert_eq!(tick(1.5, 4.8), "1.5");
+        assert_eq!(tick(2.0, f64::NAN), "2.0");
+    }
+
+    #[test]
+    fn every_time_falls_in_its_bin_and_is_counted_once() {
+        let step = 0.04;
+        let v: Vec<f64> = (0..100).map(|i| (10 + i % 37) as f64 * step).collect();
+        let (w, counts) = bins(&v, step);
+        // 100 trials up to 1.84 s: 20 bins wanted (0.092 s): 2 steps each (23 bins), nearer
+        // than 5.
+        assert!((w - 2.0 * step).abs() < 1e-12, "{w}");
+        assert_eq!(counts.iter().sum::<usize>(), 100);
+        assert!((8..=41).contains(&counts.len()), "{}", counts.len());
+        for k in 10..47 {
+            // Every time k·step lands in bin ⌊k·step / w⌋ = ⌊k / 2⌋, however it rounds.
+            let n = v
+                .iter()
+                .filter(|x| ((*x / step).round() as usize) / 2 == k / 2)
+                .count();
+            assert_eq!(counts[k / 2], n, "bin {}", k / 2);
+        }
+        assert_eq!(bins(&[], step).1, vec![0]);
+        assert_eq!(bins(&[0.0, 0.0], step).1, vec![2]);
+        let (w, _) = bins(&[60.0], step);
+        // One trial: 8 bins wanted over 60 s (7.5 s): 200 steps (8 s), nearer than 100.
+        assert!((w - 200.0 * step).abs() < 1e-9, "{w}");
+    }
+
+    /// Pixels of `colour` (exactly) in an RGB buffer.
+    fn count(buf: &[u8], colour: RGBColor) -> usize {
+        buf.chunks(3)
+            .filter(|p| p == &[colour.0, colour.1, colour.2])
+            .count()
+    }
+
+    #[test]
+    fn the_embedded_font_draws_text_without_a_system_font() {
+        font().expect("the embedded font registers");
+        let (w, h) = (120u32, 40u32);
+        let mut buf = vec![255u8; (w * h * 3) as usize];
+        {
+            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+            root.draw_text("0.97 s", &(FAMILY, 24).into_font().color(&BLACK), (4, 4))
+                .expect("text");
+            root.present().expect("present");
+        }
+        let inked = buf.chunks(3).filter(|p| p[0] < 128).count();
+        assert!(inked > 100, "{inked} dark pixels");
+    }
+
+    #[test]
+    fn fig9_draws_both_curves_and_fig10_its_bars_and_means() {
+        font().expect("font");
         let rewards: Vec<f64> = (0..120).map(|i| (i as f64 / 120.0).min(0.8)).collect();
         let steps: Vec<f64> = (0..120).map(|i| 100.0 - i as f64 * 0.5).collect();
-        fig9(&path, "search-1mm", &rewards, &steps).expect("write");
+        let (w, h) = FIG9_SIZE;
+        let mut buf = vec![0u8; (w * h * 3) as usize];
+        {
+            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+            draw_fig9(&root, "search-1mm", &rewards, &steps).expect("fig9");
+            root.present().expect("present");
+        }
+        assert!(count(&buf, REWARD) > 500, "reward line");
+        assert!(count(&buf, STEPS) > 500, "steps line");
+
+        let search: Vec<f64> = (0..80).map(|i| 0.5 + 0.01 * i as f64).collect();
+        let none: Vec<f64> = Vec::new();
+        let (w, h) = FIG10_SIZE;
+        let mut buf = vec![0u8; (w * h * 3) as usize];
+        {
+            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+            let panels = [
+                TimePanel {
+                    name: "search",
+                    seconds: &search,
+                    paper_s: Some(0.97),
+                },
+                TimePanel {
+                    name: "insertion",
+                    seconds: &none,
+                    paper_s: Some(1.40),
+                },
+                TimePanel {
+                    name: "total",
+                    seconds: &none,
+                    paper_s: None,
+                },
+            ];
+            draw_fig10(&root, "paper-1", 0.04, &panels).expect("fig10");
+            root.present().expect("present");
+        }
+        assert!(count(&buf, PAPER) > 200, "the paper's means are marked");
+        let bar = BARS.mix(0.6).to_rgba();
+        let blended = |c: u8| (f64::from(c) * 0.6 + 255.0 * 0.4) as u8;
+        let close = buf
+            .chunks(3)
+            .filter(|p| {
+                p.iter()
+                    .zip([bar.0, bar.1, bar.2])
+                    .all(|(a, b)| a.abs_diff(blended(b)) <= 2)
+            })
+            .count();
+        assert!(close > 2000, "{close} bar pixels");
+    }
+
+    #[test]
+    fn figures_are_written_as_png_files() {
+        let dir = std::env::temp_dir().join(format!("tenon-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("fig9.png");
+        fig9(&path, "insertion", &[0.1, 0.5, 0.3], &[30.0, 20.0, 25.0]).expect("fig9");
         let b = std::fs::read(&path).expect("read");
         assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n");
         assert_eq!(&b[12..16], b"IHDR");
         assert_eq!(
-            u32::from_be_bytes(b[16..20].try_into().expect("4")),
-            W as u32
+            u32::from_be_bytes([b[16], b[17], b[18], b[19]]),
+            FIG9_SIZE.0
         );
         assert_eq!(
-            u32::from_be_bytes(b[20..24].try_into().expect("4")),
-            H as u32
+            u32::from_be_bytes([b[20], b[21], b[22], b[23]]),
+            FIG9_SIZE.1
         );
-        // Walk the chunks, checking every CRC; unpack the stored blocks.
-        let mut at = 8;
-        let mut idat = Vec::new();
-        while at < b.len() {
-            let len = u32::from_be_bytes(b[at..at + 4].try_into().expect("4")) as usize;
-            let body = &b[at + 4..at + 8 + len];
-            let crc = u32::from_be_bytes(b[at + 8 + len..at + 12 + len].try_into().expect("4"));
-            assert_eq!(crc, crc32(body));
-            if &body[..4] == b"IDAT" {
-                idat.extend_from_slice(&body[4..]);
-            }
-            at += 12 + len;
-        }
-        let mut raw = Vec::new();
-        let mut p = 2;
-        loop {
-            let last = idat[p] & 1 == 1;
-            let n = u16::from_le_bytes([idat[p + 1], idat[p + 2]]) as usize;
-            raw.extend_from_slice(&idat[p + 5..p + 5 + n]);
-            p += 5 + n;
-            if last {
-                break;
-            }
-        }
-        assert_eq!(raw.len(), H * (1 + 3 * W));
-        let has = |c: Rgb| {
-            raw.chunks(1 + 3 * W)
-                .any(|row| row[1..].chunks(3).any(|px| px == c))
-        };
-        assert!(has(LINES[0]) && has(LINES[1]), "mean lines missing");
+        let path = dir.join("hist.png");
+        let t = [
+            TimePanel {
+                name: "search",
+                seconds: &[1.0, 1.2],
+                paper_s: None,
+            },
+            TimePanel {
+                name: "insertion",
+                seconds: &[2.0],
+                paper_s: None,
+            },
+            TimePanel {
+                name: "total",
+                seconds: &[3.0],
+                paper_s: None,
+            },
+        ];
+        fig10(&path, "a case", 0.04, &t).expect("fig10");
+        assert_eq!(
+            &std::fs::read(&path).expect("read")[..8],
+            b"\x89PNG\r\n\x1a\n"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

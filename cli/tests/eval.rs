@@ -37,7 +37,7 @@ fn eval(dir: &Path, extra: &[&str]) -> Output {
 #[test]
 fn the_report_is_the_same_whatever_the_jobs() {
     let dir = skills_dir("jobs");
-    let mut reports = Vec::new();
+    let (mut reports, mut figures) = (Vec::new(), Vec::new());
     for jobs in ["1", "2"] {
         let out = dir.join(format!("out-{jobs}"));
         let out_s = out.to_str().expect("path");
@@ -50,8 +50,14 @@ fn the_report_is_the_same_whatever_the_jobs() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         reports.push(std::fs::read(out.join("eval-paper-B.json")).expect("the report"));
         assert!(out.join("eval-paper-B.md").exists());
+        figures.push(std::fs::read(out.join("hist-paper-B.png")).expect("Fig. 10"));
     }
     assert_eq!(reports[0], reports[1], "--jobs 1 and --jobs 2 differ");
+    assert_eq!(&figures[0][..8], b"\x89PNG\r\n\x1a\n");
+    assert!(
+        figures[0] == figures[1],
+        "the histograms of --jobs 1 and 2 differ"
+    );
     let r: serde_json::Value = serde_json::from_slice(&reports[0]).expect("json");
     assert_eq!(r["trials"], 6);
     let failures: u64 = r["failures"]
@@ -149,6 +155,7 @@ fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
     .expect("json");
     assert_eq!(r["success"]["count"], 2, "{r}");
     assert_eq!(r["search_entered"], 2);
+    assert!(out.join("hist-baseline-moment-paper-1.png").exists());
     assert_eq!(
         r["program"]["insertion"]["comply_with_moment"]["threshold"],
         0.2

@@ -368,10 +368,20 @@ fn the_run_ends_with_table_ii_measured_end_to_end() {
                 serde_json::from_str(&std::fs::read_to_string(&path).expect("json")).expect("json");
             assert_eq!(r["trials"], 2, "{}", path.display());
         }
+        // Fig. 10 of each, linked from the report.
+        for hist in [
+            format!("hist-{case}.png"),
+            format!("hist-baseline-moment-{case}.png"),
+        ] {
+            let png = std::fs::read(out.join(&hist)).expect("the histogram");
+            assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{hist}");
+            assert!(report.contains(&format!("![{hist}]({hist})")), "{report}");
+        }
     }
     // No search from 3 mm in this run: paper-A is not measured.
     assert!(report.contains("| paper-A: not trained"), "{report}");
     assert!(!out.join("eval-paper-A.json").exists());
+    assert!(!out.join("hist-paper-A.png").exists());
     assert!(report.contains("![insertion](learning-insertion.png)"));
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -2,8 +2,9 @@
 //! case after learning); `tenon baseline`: the same measurement of the hand-written programs
 //! learning has to beat. A trial is the deployed sequence (`trial.rs`); trials run in parallel
 //! over `--jobs` cells, each seeded by its index, so the report is the same whatever `--jobs`
-//! is. Writes `DIR/eval-<case>.json` (or `baseline-<program>-<case>.json`) and the `.md` with
-//! the Table II row beside the paper's, and prints the table.
+//! is. Writes `DIR/eval-<case>.json` (or `baseline-<program>-<case>.json`), the `.md` with
+//! the Table II row beside the paper's and the histograms of the times (Fig. 10,
+//! `hist-<case>.png` or `hist-baseline-<program>-<case>.png`), and prints the table.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -17,7 +18,7 @@ use skills::network::QNetwork;
 
 mod args;
 mod report;
-pub use report::TABLE_HEADER;
+pub use report::{TABLE_HEADER, histogram_name};
 mod stats;
 mod trial;
 
@@ -145,9 +146,18 @@ impl CaseArgs {
         let trials = run_trials(&setup, policies, self.trials, self.seed)?;
         let name = format!("{prefix}-{}", setup.case.name);
         let settings = (self.seed, self.search_drop_mm, self.rotation_step_deg);
-        let r = report::Report::of(setup.case, setup.sim, &trials, settings, program);
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating the output folder {}", self.out.display()))?;
+        let hist = self
+            .out
+            .join(report::histogram_name(prefix, &setup.case.name));
+        let what = match prefix {
+            "eval" => "learned skills".to_string(),
+            p => p.replace('-', " "),
+        };
+        report::histogram(&hist, &setup.case, &what, &trials)
+            .with_context(|| format!("writing {}", hist.display()))?;
+        let r = report::Report::of(setup.case, setup.sim, &trials, settings, program);
         let json = self.out.join(format!("{name}.json"));
         std::fs::write(&json, serde_json::to_string_pretty(&r)?)
             .with_context(|| format!("writing {}", json.display()))?;

@@ -2,12 +2,14 @@
 //! hand-over, the times of the successful trials, the failures by cause, and the Table II row.
 
 use std::collections::BTreeMap;
+use std::path::Path;
 
 use serde::Serialize;
 use sim_robot::SimConfig;
 
 use super::stats::{Spread, wilson95};
 use super::trial::{Case, Failure, Handover, Trial};
+use crate::plot::TimePanel;
 
 #[derive(Serialize)]
 struct Proportion {
@@ -103,12 +105,7 @@ impl Report {
 
     /// One row under [`TABLE_HEADER`], its case labelled with `what` ran when given.
     pub fn row(&self, what: Option<&str>) -> String {
-        let paper = match self.case.name.as_str() {
-            "paper-1" => Some(&crate::paper::TABLE_II[0]),
-            "paper-A" => Some(&crate::paper::TABLE_II[1]),
-            "paper-B" => Some(&crate::paper::TABLE_II[2]),
-            _ => None,
-        };
+        let paper = crate::paper::of_case(&self.case.name);
         let mean = |s: &Option<Spread>, p: Option<f64>| {
             let ours = s.map_or("–".to_string(), |s| format!("{:.2} s", s.mean));
             p.map_or(ours.clone(), |p| format!("{ours} (paper {p:.2} s)"))
@@ -133,6 +130,53 @@ impl Report {
             mean(&r.time_s.total, paper.map(|p| p.total_s)),
         )
     }
+}
+
+/// The file of a run's Fig. 10: `hist-<case>.png` for the learned skills (`prefix` "eval"),
+/// `hist-<prefix>-<case>.png` for a baseline, so both fit in one folder.
+pub fn histogram_name(prefix: &str, case: &str) -> String {
+    if prefix == "eval" {
+        format!("hist-{case}.png")
+    } else {
+        format!("hist-{prefix}-{case}.png")
+    }
+}
+
+/// Writes the paper's Fig. 10 for `trials` of `case`: the search, insertion and total times of
+/// the successful ones, with their means and the paper's (Table II) marked; `what` ran.
+pub fn histogram(path: &Path, case: &Case, what: &str, trials: &[Trial]) -> anyhow::Result<()> {
+    let ok: Vec<&Trial> = trials.iter().filter(|t| t.success).collect();
+    let search: Vec<f64> = ok.iter().map(|t| t.search_s).collect();
+    let insertion: Vec<f64> = ok.iter().filter_map(|t| t.insertion_s).collect();
+    let total: Vec<f64> = ok
+        .iter()
+        .map(|t| t.search_s + t.insertion_s.unwrap_or(0.0))
+        .collect();
+    let paper = crate::paper::of_case(&case.name);
+    let title = format!(
+        "{}, {what}: times of the {} successful trials of {} (Fig. 10)",
+        case.name,
+        ok.len(),
+        trials.len()
+    );
+    let panels = [
+        TimePanel {
+            name: "search",
+            seconds: &search,
+            paper_s: paper.map(|p| p.search_s),
+        },
+        TimePanel {
+            name: "insertion",
+            seconds: &insertion,
+            paper_s: paper.map(|p| p.insertion_s),
+        },
+        TimePanel {
+            name: "total",
+            seconds: &total,
+            paper_s: paper.map(|p| p.total_s),
+        },
+    ];
+    crate::plot::fig10(path, &title, protocol::STEP_PERIOD_S, &panels)
 }
 
 /// The head of a Table II table of [`Report::row`]s.

@@ -1,7 +1,8 @@
 //! `DIR/report.md`, the run's last word: per Table II case, its skills measured end to end as
 //! `tenon eval` measures them (the greedy search from the case's start, the greedy insertion
 //! from wherever it left the peg) on trials no stage trained or evaluated on, the moment
-//! baseline beside them, and the learning curves (Fig. 9).
+//! baseline beside them, the histograms of their times (Fig. 10) and the learning curves
+//! (Fig. 9).
 
 use actor::curriculum::{CASE_NAMES, Stage};
 use anyhow::{Context, Result};
@@ -10,7 +11,7 @@ use protocol::rng::SplitMix64;
 use skills::network::QNetwork;
 
 use super::TrainOptions;
-use crate::eval::{PaperCaseArg, TABLE_HEADER, after_training};
+use crate::eval::{PaperCaseArg, TABLE_HEADER, after_training, histogram_name};
 
 /// The Table II cases in `CASE_NAMES` order.
 const CASES: [PaperCaseArg; 3] = [
@@ -35,6 +36,7 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
     let seed = SplitMix64::new(opts.seed, 0x4e1d).next_u64();
     let trials = opts.eval_episodes;
     let mut rows = String::new();
+    let mut histograms = Vec::new();
     for (i, name) in CASE_NAMES.iter().enumerate() {
         let nets = (
             last_of(trained, Skill::Search, i),
@@ -57,6 +59,10 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
         )
         .with_context(|| format!("measuring {name} end to end"))?;
         rows.push_str(&measured.concat());
+        for prefix in ["eval", "baseline-moment"] {
+            let file = histogram_name(prefix, name);
+            histograms.push(format!("![{file}]({file})"));
+        }
     }
     let curves: Vec<String> = trained
         .iter()
@@ -72,7 +78,12 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
          its mouth. Times: means of the successful trials, the paper's beside. Details per case \
          in `eval-<case>.json` and `baseline-moment-<case>.json`.\n\n\
          {TABLE_HEADER}{rows}\n\
+         ## Times (Fig. 10)\n\n\
+         Per case, the learned skills and then the moment baseline: histograms of the search, \
+         insertion and total times of the successful trials, their means and the paper's \
+         marked.\n\n{}\n\n\
          ## Learning (Fig. 9)\n\n{}\n",
+        histograms.join("\n"),
         curves.join("\n")
     );
     let path = opts.out.join("report.md");
