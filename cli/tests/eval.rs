@@ -157,8 +157,8 @@ fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
     assert_eq!(r["search_entered"], 2);
     assert!(out.join("hist-baseline-moment-paper-1.png").exists());
     assert_eq!(
-        r["program"]["insertion"]["comply_with_moment"]["threshold"],
-        0.2
+        r["program"]["insertion"]["comply_with_moment"]["threshold"], 0.5,
+        "the tuned threshold is the default"
     );
     let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
         .args(["baseline", "--search", "spiral", "--spiral-leg-steps", "0"])

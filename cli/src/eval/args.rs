@@ -56,8 +56,9 @@ pub struct BaselineArgs {
     #[arg(long, default_value_t = 1)]
     pub spiral_leg_steps: usize,
     /// The insertion's moment threshold, in state units (0.2 N·m per unit): below it, push;
-    /// above it, rotate to unload the larger moment component.
-    #[arg(long, default_value_t = 0.2)]
+    /// above it, rotate to unload the larger moment component. The default is the one tuned on
+    /// paper-1 (0.2, 0.5 and 1.0 tried: 0.5 inserted fastest).
+    #[arg(long, default_value_t = super::BASELINE_THRESHOLD)]
     pub comply_threshold: f32,
     #[command(flatten)]
     pub run: CaseArgs,

@@ -226,8 +226,8 @@ fn programs(
     (policies, name, described)
 }
 
-/// The moment baseline's insertion threshold `tenon train` compares with (docs/RESULTS.md: the
-/// best of 0.2, 0.5 and 1.0 on the flat case).
+/// The moment baseline's insertion threshold, `tenon baseline`'s default and what `tenon train`
+/// compares with (docs/RESULTS.md: the best of 0.2, 0.5 and 1.0 on the flat case).
 pub const BASELINE_THRESHOLD: f32 = 0.5;
 
 /// `tenon train`'s last measurement: its skills, and the moment baseline beside them, on a
