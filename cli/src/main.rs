@@ -138,6 +138,13 @@ struct TrainArgs {
     /// search and one insertion skill serve all three, each episode drawing its case.
     #[arg(long)]
     per_configuration: bool,
+    /// Which weights a stage ends with (saves, hands on to the next stages and reports):
+    /// best, those of its best evaluation run whole (≥ 95 %, or any with
+    /// --full-evaluations: the most successes, then the quickest, then the later), or the last
+    /// where none qualifies; judged afterwards on scenarios no periodic evaluation ran. last:
+    /// the paper's.
+    #[arg(long, value_enum, default_value_t = train::Keep::Best)]
+    keep: train::Keep,
     /// Only these stages (comma-separated: search-1mm, search-3mm, insertion; with
     /// --per-configuration also a case's own, e.g. paper-B_insertion).
     #[arg(long, value_delimiter = ',')]
@@ -389,6 +396,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         eval_episodes,
         full_evaluations,
         per_configuration,
+        keep,
         stages,
         rotation_step_deg,
         search_drop_mm,
@@ -415,6 +423,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         search_drop_mm,
         full_evaluations,
         per_configuration,
+        keep,
     };
     let summary = train::run(&opts)?;
     println!(

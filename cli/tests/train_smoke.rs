@@ -49,6 +49,8 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
             "12",
             "--eval-every",
             "6",
+            // Every evaluation whole, so each has a rate to log.
+            "--full-evaluations",
         ])
         .args([
             "--eval-episodes",
@@ -94,16 +96,38 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
         .collect();
     assert_eq!(lines.iter().filter(|l| l["kind"] == "train").count(), 12);
     let evals: Vec<_> = lines.iter().filter(|l| l["kind"] == "eval").collect();
-    assert_eq!(evals.len(), 2);
+    assert_eq!(evals.len(), 3);
     // Each periodic evaluation takes the weights after every update its episodes allow
-    // (lockstep): none before E_threshold, all 24 at the last episode.
+    // (lockstep): the starting weights, none before E_threshold, all 24 at the last episode.
     assert_eq!(
         evals
             .iter()
             .map(|l| (l["episode"].as_u64(), l["updates"].as_u64()))
             .collect::<Vec<_>>(),
-        [(Some(6), Some(0)), (Some(12), Some(24))]
+        [(Some(0), Some(0)), (Some(6), Some(0)), (Some(12), Some(24))]
     );
+    // The stage keeps the weights of its best evaluation run whole (the most successes, then
+    // the quickest, then the later), or its last where none ran whole with a success.
+    let successes = |l: &serde_json::Value| {
+        l["episodes_run"].as_u64().unwrap() - l["failures"].as_u64().unwrap()
+    };
+    let whole: Vec<_> = evals
+        .iter()
+        .filter(|l| l["greedy_success"].is_f64())
+        .collect();
+    match stage["kept_from_episode"].as_u64() {
+        None => assert!(whole.iter().all(|l| successes(l) == 0), "{evals:?}"),
+        Some(kept) => {
+            let kept = whole
+                .iter()
+                .find(|l| l["episode"] == kept)
+                .expect("one run whole");
+            assert!(
+                whole.iter().all(|l| successes(l) <= successes(kept)),
+                "{evals:?}"
+            );
+        }
+    }
     // The results against Table II: the searched cases carry the final evaluation's rate, the
     // cases and skills this run did not train say so.
     let results = std::fs::read_to_string(out.join("results.md")).expect("results.md");
@@ -383,5 +407,55 @@ fn the_run_ends_with_table_ii_measured_end_to_end() {
     assert!(!out.join("eval-paper-A.json").exists());
     assert!(!out.join("hist-paper-A.png").exists());
     assert!(report.contains("![insertion](learning-insertion.png)"));
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Learning happens on the peg task itself: 60 training episodes of the flat insertion (from
+/// the simulator's placement just inside the mouth) lift its greedy success on the
+/// evaluation's 20 scenarios well above what the same network reached untrained on them.
+#[test]
+fn the_insertion_learns_what_its_untrained_network_cannot() {
+    let out = std::env::temp_dir().join(format!("tenon-train-learns-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "train",
+            "--per-configuration",
+            "--stages",
+            "paper-1_insertion",
+        ])
+        .args([
+            "--episodes",
+            "60",
+            "--eval-every",
+            "60",
+            "--eval-episodes",
+            "20",
+        ])
+        .args(["--full-evaluations", "--keep", "last", "--seed", "1"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).expect("metrics");
+    let rate = |episode: u64| {
+        metrics
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("json"))
+            .find(|l| l["kind"] == "eval" && l["episode"] == episode)
+            .and_then(|l| l["greedy_success"].as_f64())
+            .unwrap_or_else(|| panic!("no whole evaluation at episode {episode}: {metrics}"))
+    };
+    let (untrained, trained) = (rate(0), rate(60));
+    assert!(
+        trained >= untrained + 0.3,
+        "greedy success {untrained} untrained, {trained} after 60 episodes"
+    );
+    let summary = read_summary(&out);
+    assert_eq!(
+        summary["stages"][0]["kept_from_episode"],
+        serde_json::Value::Null
+    );
     let _ = std::fs::remove_dir_all(&out);
 }

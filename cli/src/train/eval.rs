@@ -2,8 +2,7 @@
 //! on the evaluator's own cells, and the thread that runs them as the weights come.
 
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::mpsc;
+use std::sync::{Mutex, mpsc};
 
 use actor::curriculum::{CASE_NAMES, SearchInPlace, Stage};
 use anyhow::{Context, Result, anyhow};
@@ -77,11 +76,38 @@ impl EvalResult {
             .collect()
     }
 
-    fn of(by_case: [CaseTally; 3], episodes: usize) -> Self {
-        let mut all = CaseTally::default();
-        by_case.iter().for_each(|c| all.add(*c));
+    /// Successes before the evaluation ended: every success of one run whole, or of one given
+    /// up, those before the failure that put 95 % out of reach. One run whole always scores
+    /// above one given up, so the score ranks the weights of a stage's evaluations.
+    pub fn successes(&self) -> usize {
+        self.episodes_run - self.failures
+    }
+
+    /// The result of episodes `outcomes` (by index) when at most `give_up_after` failures are
+    /// allowed: all of them, or the episodes up to and including the failure one past the
+    /// allowance, in index order (so the result is the same however the threads ran).
+    fn of(outcomes: &[Option<Outcome>], give_up_after: Option<usize>) -> Self {
+        let mut by_case = [CaseTally::default(); 3];
+        let (mut all, mut complete) = (CaseTally::default(), true);
+        for o in outcomes {
+            let Some(o) = o else {
+                complete = false;
+                break;
+            };
+            let tally = CaseTally {
+                run: 1,
+                ok: usize::from(o.ok),
+                time_s: if o.ok { o.time_s } else { 0.0 },
+            };
+            by_case[o.case].add(tally);
+            all.add(tally);
+            if give_up_after.is_some_and(|g| all.run - all.ok > g) {
+                break;
+            }
+        }
+        let complete = complete && all.run == outcomes.len();
         Self {
-            rate: (all.run == episodes).then(|| all.ok as f64 / episodes.max(1) as f64),
+            rate: complete.then(|| all.ok as f64 / outcomes.len().max(1) as f64),
             mean_time_s: (all.ok > 0).then(|| all.time_s / all.ok as f64),
             episodes_run: all.run,
             failures: all.run - all.ok,
@@ -91,57 +117,76 @@ impl EvalResult {
     }
 }
 
+/// One evaluation episode: its Table II case, success, and time (s).
+#[derive(Clone, Copy, Debug)]
+struct Outcome {
+    case: usize,
+    ok: bool,
+    time_s: f64,
+}
+
+/// Failures among the finished episodes before episode `j`.
+fn failures_before(outcomes: &[Option<Outcome>], j: usize) -> usize {
+    outcomes[..j].iter().flatten().filter(|o| !o.ok).count()
+}
+
 /// One evaluation thread's share: episodes t, t + threads, … Episode j's scenario comes from
 /// its own stream, so every evaluation of a stage sees the same scenarios and two evaluations
-/// differ only by their weights.
+/// differ only by their weights. With `give_up_after`, a thread skips episode j once more
+/// failures than that are known among the episodes before it: j is then past the failure
+/// that ends the evaluation, and every episode before that failure still runs.
 fn evaluate_share(
     setup: &EvalSetup,
     net: &QNetwork,
-    t: usize,
-    threads: usize,
-    failures: &AtomicUsize,
+    (t, threads): (usize, usize),
+    outcomes: &Mutex<Vec<Option<Outcome>>>,
     give_up_after: Option<usize>,
-) -> Result<[CaseTally; 3]> {
+) -> Result<()> {
     super::priority::yield_to_learner();
     let mut robot = SimRobot::new(setup.sim.clone())?;
     let mut policy = GreedyPolicy::new(net.clone());
-    let mut by_case = [CaseTally::default(); 3];
+    let lock = || {
+        outcomes
+            .lock()
+            .map_err(|_| anyhow!("an evaluation thread panicked"))
+    };
     for j in (t..setup.episodes).step_by(threads) {
-        if give_up_after.is_some_and(|g| failures.load(Ordering::Relaxed) > g) {
+        if let Some(g) = give_up_after
+            && failures_before(&lock()?, j) > g
+        {
             break;
         }
         let mut rng = SplitMix64::new(setup.seed, 0xe7a1_0000 + j as u64);
         let ep = setup
             .stage
             .run(&mut robot, setup.search.as_ref(), &mut policy, &mut rng)?;
-        let tally = &mut by_case[ep.case];
-        tally.run += 1;
-        if ep.record.outcome == EpisodeOutcome::Success {
-            tally.ok += 1;
-            tally.time_s += ep.record.duration_s;
-        } else {
-            // Counted as it happens, so that every thread stops soon once one has given up.
-            failures.fetch_add(1, Ordering::Relaxed);
-        }
+        lock()?[j] = Some(Outcome {
+            case: ep.case,
+            ok: ep.record.outcome == EpisodeOutcome::Success,
+            time_s: ep.record.duration_s,
+        });
     }
-    Ok(by_case)
+    Ok(())
 }
 
 /// Greedy episodes that feed nothing back, spread over `setup.threads` cells. With
-/// `give_up_after` failures allowed, the evaluation stops as soon as one more has failed: it
-/// can no longer reach the threshold, and `episodes_to_95` only asks whether it did.
+/// `give_up_after` failures allowed, the evaluation ends at the failure one past it (in
+/// episode order): it can no longer reach the threshold, and `episodes_to_95` only asks
+/// whether it did. The result does not depend on the threads' timing.
 pub fn evaluate(
     setup: &EvalSetup,
     net: &QNetwork,
     give_up_after: Option<usize>,
 ) -> Result<EvalResult> {
     let threads = setup.threads.clamp(1, setup.episodes.max(1));
-    let failures = AtomicUsize::new(0);
-    let shares: Vec<Result<[CaseTally; 3]>> = std::thread::scope(|scope| {
+    let outcomes = Mutex::new(vec![None; setup.episodes]);
+    let shares: Vec<Result<()>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
-                let failures = &failures;
-                scope.spawn(move || evaluate_share(setup, net, t, threads, failures, give_up_after))
+                let outcomes = &outcomes;
+                scope.spawn(move || {
+                    evaluate_share(setup, net, (t, threads), outcomes, give_up_after)
+                })
             })
             .collect();
         handles
@@ -152,23 +197,29 @@ pub fn evaluate(
             })
             .collect()
     });
-    let mut by_case = [CaseTally::default(); 3];
-    for share in shares {
-        for (all, this) in by_case.iter_mut().zip(share?) {
-            all.add(this);
-        }
-    }
-    Ok(EvalResult::of(by_case, setup.episodes))
+    shares.into_iter().collect::<Result<()>>()?;
+    let outcomes = outcomes
+        .into_inner()
+        .map_err(|_| anyhow!("an evaluation thread panicked"))?;
+    Ok(EvalResult::of(&outcomes, give_up_after))
 }
 
 /// Weights to evaluate: the training episode count they stand for, the network, its updates.
 type Job = (usize, QNetwork, u64);
 
-/// Evaluations run beside training on their own thread: (episode count, weights) in,
-/// (episode count, result) out, in order.
+/// A periodic evaluation's result, with the weights it evaluated.
+pub struct Evaluated {
+    /// The training episode count the weights stand for.
+    pub at: usize,
+    pub result: EvalResult,
+    pub net: QNetwork,
+}
+
+/// Evaluations run beside training on their own thread: weights in, [`Evaluated`] out, in
+/// order.
 pub struct Evaluator {
     tx: Option<mpsc::Sender<Job>>,
-    rx: mpsc::Receiver<Result<(usize, EvalResult)>>,
+    rx: mpsc::Receiver<Result<Evaluated>>,
     handle: Option<std::thread::JoinHandle<()>>,
     pending: usize,
 }
@@ -179,9 +230,13 @@ impl Evaluator {
         let (done, rx) = mpsc::channel();
         let handle = std::thread::spawn(move || {
             for (at, net, updates) in jobs {
-                let r = evaluate(&setup, &net, give_up_after).map(|e| {
-                    let updates = Some(updates);
-                    (at, EvalResult { updates, ..e })
+                let r = evaluate(&setup, &net, give_up_after).map(|e| Evaluated {
+                    at,
+                    result: EvalResult {
+                        updates: Some(updates),
+                        ..e
+                    },
+                    net,
                 });
                 if done.send(r).is_err() {
                     break;
@@ -212,14 +267,14 @@ impl Evaluator {
     }
 
     /// A finished evaluation, if there is one.
-    pub fn try_take(&mut self) -> Option<Result<(usize, EvalResult)>> {
+    pub fn try_take(&mut self) -> Option<Result<Evaluated>> {
         let r = self.rx.try_recv().ok()?;
         self.pending -= 1;
         Some(r)
     }
 
     /// The next evaluation, waiting for it.
-    pub fn take(&mut self) -> Result<(usize, EvalResult)> {
+    pub fn take(&mut self) -> Result<Evaluated> {
         let r = self
             .rx
             .recv()
@@ -235,5 +290,60 @@ impl Drop for Evaluator {
         if let Some(h) = self.handle.take() {
             let _ = h.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn outcomes(oks: &[bool]) -> Vec<Option<Outcome>> {
+        oks.iter()
+            .enumerate()
+            .map(|(j, &ok)| {
+                Some(Outcome {
+                    case: j % 3,
+                    ok,
+                    time_s: 1.0,
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn an_evaluation_run_whole_has_a_rate_and_outscores_one_given_up() {
+        let whole = EvalResult::of(&outcomes(&[true, false, true, true]), Some(1));
+        assert_eq!(whole.rate, Some(0.75));
+        assert_eq!((whole.episodes_run, whole.failures), (4, 1));
+        let given_up = EvalResult::of(&outcomes(&[true, true, false, false, true]), Some(1));
+        assert_eq!(given_up.rate, None);
+        assert_eq!((given_up.episodes_run, given_up.failures), (4, 2));
+        assert!(whole.successes() > 0 && given_up.successes() == 2);
+        // Of the same length, an evaluation run whole always scores above one given up.
+        let whole = EvalResult::of(&outcomes(&[false, true, true, true, true]), Some(1));
+        assert!(whole.successes() > given_up.successes());
+        let by_case: usize = whole.by_case.iter().map(|c| c.run).sum();
+        assert_eq!(by_case, 5);
+    }
+
+    #[test]
+    fn a_given_up_evaluation_ends_at_the_same_failure_whatever_ran_after_it() {
+        // The second failure (index 3) ends it; what a faster thread ran after it, or did
+        // not run, changes nothing.
+        let mut a = outcomes(&[true, false, true, false, true, true]);
+        let b = a.clone();
+        a[4] = None;
+        a[5] = Some(Outcome {
+            case: 2,
+            ok: false,
+            time_s: 3.0,
+        });
+        let (ra, rb) = (EvalResult::of(&a, Some(1)), EvalResult::of(&b, Some(1)));
+        assert_eq!((ra.episodes_run, ra.failures), (4, 2));
+        assert_eq!((rb.episodes_run, rb.failures), (4, 2));
+        assert_eq!(ra.by_case, rb.by_case);
+        // A thread skips an episode only once the failures before it pass the allowance.
+        assert_eq!(failures_before(&a, 3), 1);
+        assert_eq!(failures_before(&a, 4), 2);
     }
 }

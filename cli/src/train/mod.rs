@@ -3,10 +3,12 @@
 //! would have (the same code `tenon learner` and `tenon actor` run).
 //!
 //! Stages: search at d0 = 1 mm (ε from 1.0); search at d0 = 3 mm from those weights (ε from
-//! 0.5); insertion. Every `eval_every` training episodes (counted over all actors), the
-//! weights of that moment are evaluated on `eval_episodes` greedy episodes that feed nothing
-//! back, on the evaluator's own cells; the first evaluation that succeeds ≥ 95% gives
-//! `episodes_to_95`. With one actor the learner and actor alternate (lockstep), so a run is
+//! 0.5); insertion. At the start and every `eval_every` training episodes (counted over all
+//! actors), the weights of that moment are evaluated on `eval_episodes` greedy episodes that
+//! feed nothing back, on the evaluator's own cells; the first evaluation that succeeds ≥ 95%
+//! gives `episodes_to_95`. A stage ends with the weights of its best evaluation (`--keep
+//! best`, the default) or its last (`--keep last`, the paper's), and the final evaluation
+//! measures them on scenarios no periodic evaluation ran. With one actor the learner and actor alternate (lockstep), so a run is
 //! reproducible from its seed, its periodic evaluations included (each evaluates the weights
 //! after every update its episodes allow).
 //!
@@ -73,6 +75,19 @@ pub struct TrainOptions {
     /// One skill per Table II configuration, as the paper trained them (seven stages),
     /// instead of one search and one insertion skill drawing from all the cases.
     pub per_configuration: bool,
+    /// Which weights a stage ends with.
+    pub keep: Keep,
+}
+
+/// Which weights a stage ends with, saves and hands on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Keep {
+    /// Those of the best periodic evaluation run whole (≥ 95 % unless every evaluation runs
+    /// whole): the most successes, then the quickest, then the later; as Stable-Baselines3's
+    /// EvalCallback keeps its best model. The last weights where no evaluation qualifies.
+    Best,
+    /// The last, as the paper's learner ends.
+    Last,
 }
 
 impl TrainOptions {
@@ -137,6 +152,10 @@ struct StageSummary {
     stage: &'static str,
     episodes: usize,
     episodes_to_95: Option<usize>,
+    /// The periodic evaluation whose weights the stage kept (`--keep best`); `None`: the
+    /// last weights.
+    kept_from_episode: Option<usize>,
+    /// The final evaluation of the kept weights, on scenarios no periodic evaluation ran.
     greedy_success: f64,
     /// The skill the stage trains (`Skill::name`: "search" or "insertion").
     skill: &'static str,

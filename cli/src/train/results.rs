@@ -73,6 +73,7 @@ mod tests {
             stage: name,
             episodes: 230,
             episodes_to_95: None,
+            kept_from_episode: None,
             greedy_success: 0.0,
             skill,
             greedy_success_by_case: cases.iter().map(|&(c, r, _)| (c, r)).collect(),

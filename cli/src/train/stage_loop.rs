@@ -10,19 +10,27 @@ use anyhow::{Context, Result};
 use learner::service::LearnerService;
 use protocol::wire::EpisodeMetrics;
 
-use super::eval::{EvalResult, EvalSetup, Evaluator, evaluate};
+use super::eval::{EvalResult, EvalSetup, Evaluated, Evaluator, evaluate};
 use super::log::{LearnerAt, Log};
 use super::progress::Progress;
-use super::{StageSummary, TrainOptions};
+use super::{Keep, StageSummary, TrainOptions};
 
 /// How long the end of a stage may wait for its last chunks and metrics.
 const DRAIN_DEADLINE: Duration = Duration::from_secs(120);
 
-/// A finished stage: its summary and its trained network (its acting weights; a search
-/// stage's are what the next stages start from).
+/// A finished stage: its summary and its trained network (the weights it keeps: its best
+/// evaluated, or its last; a search stage's are what the next stages start from).
 pub struct StageDone {
     pub summary: StageSummary,
     pub net: skills::network::QNetwork,
+}
+
+/// How an evaluation ranks the weights it evaluated for `--keep best`: more successes, then
+/// the quicker. Only one run whole (≥ 95 %) ranks: one given up saw too few episodes to rank
+/// weights by.
+fn rank(e: &EvalResult) -> Option<(usize, f64)> {
+    let time = e.rate.and(e.mean_time_s)?;
+    Some((e.successes(), -time))
 }
 
 /// A stage while it runs.
@@ -35,6 +43,9 @@ pub struct StageLoop<'r> {
     log: &'r mut Log,
     episodes: &'r bus::Inbox,
     episodes_to_95: Option<usize>,
+    /// The best periodic evaluation run whole so far: its episode count, (successes, minus
+    /// the mean time of the successful episodes) and weights.
+    best: Option<(usize, (usize, f64), skills::network::QNetwork)>,
     /// The training episode count of the next periodic evaluation.
     next_eval: usize,
     started: Instant,
@@ -59,7 +70,11 @@ impl<'r> StageLoop<'r> {
             log,
             episodes,
             episodes_to_95: None,
-            next_eval: opts.eval_every,
+            best: None,
+            // The stage's starting weights are evaluated too: what it learned is measured
+            // against them, and a stage that only lost (a search going on from another's
+            // weights) can keep them.
+            next_eval: 0,
             started,
         }
     }
@@ -137,8 +152,8 @@ impl<'r> StageLoop<'r> {
         Ok(())
     }
 
-    fn take_eval(&mut self, r: Result<(usize, EvalResult)>) -> Result<()> {
-        let (at, e) = r?;
+    fn take_eval(&mut self, r: Result<Evaluated>) -> Result<()> {
+        let Evaluated { at, result: e, net } = r?;
         let greedy = match e.rate {
             Some(rate) => {
                 if rate >= 0.95 && self.episodes_to_95.is_none_or(|x| at < x) {
@@ -148,6 +163,12 @@ impl<'r> StageLoop<'r> {
             }
             None => format!("<95% @{at} ({} failed of {})", e.failures, e.episodes_run),
         };
+        if let Some(score) = rank(&e)
+            && self.best.as_ref().is_none_or(|b| score >= b.1)
+        {
+            // `>=`: a tie goes to the later weights (as good here, and trained longer).
+            self.best = Some((at, score, net));
+        }
         self.progress.set_greedy(greedy);
         self.log.eval(self.stage.name, at, &e)
     }
@@ -173,11 +194,17 @@ impl<'r> StageLoop<'r> {
         Ok(())
     }
 
-    /// Fig. 9, the final evaluation on `last`'s scenarios, the saved network and the summary.
+    /// Fig. 9, the kept weights evaluated on `last`'s scenarios (none of the periodic
+    /// evaluations'), the saved network and the summary.
     pub fn finish(self, last: EvalSetup) -> Result<StageDone> {
         let (name, opts) = (self.stage.name, self.opts);
         self.log.plot(&opts.out, name)?;
-        let net = self.svc.network()?;
+        // The weights the stage keeps: its best periodic evaluation's (chosen on those
+        // scenarios; the final evaluation is on others), or the last.
+        let (kept_from, net) = match (opts.keep, self.best) {
+            (Keep::Best, Some((at, _, net))) => (Some(at), net),
+            _ => (None, self.svc.network()?),
+        };
         let final_eval = evaluate(&last, &net, None)?;
         let rate = final_eval.rate.unwrap_or(0.0);
         self.progress.finish(self.svc.episodes());
@@ -190,8 +217,9 @@ impl<'r> StageLoop<'r> {
             .map(|(c, r)| format!("{c} {:.0}%", 100.0 * r))
             .collect();
         let wall_s = self.started.elapsed().as_secs_f64();
+        let kept = kept_from.map_or("the last".to_string(), |at| format!("episode {at}'s"));
         println!(
-            "stage {name} done: {} episodes, greedy success {:.0}% ({}), episodes to 95%: {}, {wall_s:.0} s",
+            "stage {name} done: {} episodes, greedy success {:.0}% ({}) with {kept} weights, episodes to 95%: {}, {wall_s:.0} s",
             self.svc.episodes(),
             100.0 * rate,
             cases.join(", "),
@@ -205,6 +233,7 @@ impl<'r> StageLoop<'r> {
             stage: name,
             episodes: self.svc.episodes() as usize,
             episodes_to_95: self.episodes_to_95,
+            kept_from_episode: kept_from,
             greedy_success: rate,
             skill: self.stage.spec.skill.name(),
             greedy_success_by_case: by_case,
@@ -214,5 +243,36 @@ impl<'r> StageLoop<'r> {
             wall_s,
         };
         Ok(StageDone { summary, net })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(rate: Option<f64>, run: usize, failures: usize, time: f64) -> EvalResult {
+        EvalResult {
+            rate,
+            mean_time_s: Some(time),
+            episodes_run: run,
+            failures,
+            by_case: Default::default(),
+            updates: None,
+        }
+    }
+
+    #[test]
+    fn weights_rank_by_successes_then_speed_and_only_when_evaluated_whole() {
+        let whole = |failures, time| rank(&result(Some(0.97), 100, failures, time));
+        assert!(whole(3, 2.0) > whole(4, 1.0), "successes first");
+        assert!(whole(3, 1.0) > whole(3, 2.0), "then the quicker");
+        assert_eq!(whole(3, 2.0), whole(3, 2.0));
+        // Given up (6 failures in 40): not ranked, however many successes it saw.
+        assert_eq!(rank(&result(None, 40, 6, 1.0)), None);
+        let no_success = EvalResult {
+            mean_time_s: None,
+            ..result(Some(0.0), 2, 2, 0.0)
+        };
+        assert_eq!(rank(&no_success), None);
     }
 }
