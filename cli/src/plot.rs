@@ -11,7 +11,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use anyhow::{Result, anyhow};
-use plotters::coord::Shift;
+use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use plotters::style::register_font;
 
@@ -94,6 +94,25 @@ fn tick(v: f64, span: f64) -> String {
 
 type Drawn<DB> = std::result::Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
 
+/// The chart's legend at `at`, framed on a light background.
+fn legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    at: SeriesLabelPosition,
+) -> Drawn<DB> {
+    chart
+        .configure_series_labels()
+        .position(at)
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+}
+
+/// A legend's sample of a line series: a short stroke.
+fn stroke_sample(style: ShapeStyle) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style)
+}
+
 /// One panel of Fig. 9: the moving mean of `values` per episode (numbered from 1) and its band.
 fn learning_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
@@ -143,14 +162,8 @@ fn learning_panel<DB: DrawingBackend>(
             colour.stroke_width(2),
         ))?
         .label(format!("mean of the last {WINDOW} episodes"))
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(2)));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FAMILY, 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
+        .legend(stroke_sample(colour.stroke_width(2)));
+    legend(&mut chart, SeriesLabelPosition::UpperLeft)
 }
 
 fn draw_fig9<DB: DrawingBackend>(
@@ -272,7 +285,7 @@ fn histogram_panel<DB: DrawingBackend>(
                 BLACK.stroke_width(2),
             ))?
             .label(format!("mean {mean:.2} s"))
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(2)));
+            .legend(stroke_sample(BLACK.stroke_width(2)));
     }
     if let Some(p) = t.paper_s {
         chart
@@ -283,18 +296,12 @@ fn histogram_panel<DB: DrawingBackend>(
                 PAPER.stroke_width(2),
             ))?
             .label(format!("paper {p:.2} s"))
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], PAPER.stroke_width(2)));
+            .legend(stroke_sample(PAPER.stroke_width(2)));
     }
     if t.seconds.is_empty() && t.paper_s.is_none() {
         return Ok(());
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FAMILY, 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
+    legend(&mut chart, SeriesLabelPosition::UpperRight)
 }
 
 fn draw_fig10<DB: DrawingBackend>(
