@@ -143,18 +143,65 @@ impl CaseArgs {
                 sim.safe_boundary_mm
             );
         }
-        let named =
-            self.clearance_um.is_none() && self.tilt_deg.is_none() && self.offset_mm.is_none();
+        let named = self.case.is_some()
+            && self.clearance_um.is_none()
+            && self.tilt_deg.is_none()
+            && self.offset_mm.is_none();
         Ok(Case {
+            // Any other cell is named by its geometry, so the reports of a sweep written to
+            // one folder do not overwrite each other.
             name: if named {
                 name.to_string()
             } else {
-                format!("{name}-custom")
+                format!("{clearance_um}um-{tilt_deg}deg-{offset_mm}mm")
             },
             peg_diameter_mm: sim.bore_diameter_mm - clearance_um * 1e-3,
             tilt_deg,
             tilt_axis_deg: self.tilt_axis_deg,
             offset_mm,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(
+        case: Option<PaperCaseArg>,
+        clearance_um: Option<f64>,
+        tilt_deg: Option<f64>,
+    ) -> CaseArgs {
+        CaseArgs {
+            case,
+            clearance_um,
+            tilt_deg,
+            tilt_axis_deg: None,
+            offset_mm: None,
+            friction: None,
+            trials: 1,
+            seed: 1,
+            jobs: None,
+            out: PathBuf::from("unused"),
+            search_drop_mm: 0.5,
+            rotation_step_deg: 0.1,
+            config: None,
+        }
+    }
+
+    #[test]
+    fn a_paper_case_keeps_its_name_and_any_other_cell_is_named_by_its_geometry() {
+        let sim = SimConfig::default();
+        let name = |a: CaseArgs| a.case(&sim).expect("a valid case").name;
+        assert_eq!(
+            name(args(Some(PaperCaseArg::PaperB), None, None)),
+            "paper-B"
+        );
+        assert_eq!(
+            name(args(Some(PaperCaseArg::Paper1), None, Some(0.8))),
+            "10um-0.8deg-1mm"
+        );
+        assert_eq!(name(args(None, Some(15.0), None)), "15um-0deg-1mm");
+        assert_eq!(name(args(None, None, None)), "10um-0deg-1mm");
     }
 }
