@@ -301,7 +301,14 @@ fn histogram_panel<DB: DrawingBackend>(
     if t.seconds.is_empty() && t.paper_s.is_none() {
         return Ok(());
     }
-    legend(&mut chart, SeriesLabelPosition::UpperRight)
+    // The legend on the side the times leave free.
+    let mean = t.seconds.iter().sum::<f64>() / t.seconds.len().max(1) as f64;
+    let side = if mean > right / 2.0 {
+        SeriesLabelPosition::UpperLeft
+    } else {
+        SeriesLabelPosition::UpperRight
+    };
+    legend(&mut chart, side)
 }
 
 fn draw_fig10<DB: DrawingBackend>(
