@@ -263,22 +263,20 @@ fn histogram_panel<DB: DrawingBackend>(
         .axis_desc_style((FAMILY, 16))
         .light_line_style(WHITE)
         .draw()?;
-    chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
+    // Every bin filled, then outlined where it holds a trial.
+    let bar = |(i, &c): (usize, &usize), style: ShapeStyle| {
         let x0 = i as f64 * width;
-        Rectangle::new([(x0, 0), (x0 + width, c as u32)], BARS.mix(0.6).filled())
-    }))?;
-    chart.draw_series(
-        counts
-            .iter()
-            .enumerate()
-            .filter(|(_, c)| **c > 0)
-            .map(|(i, &c)| {
-                let x0 = i as f64 * width;
-                Rectangle::new([(x0, 0), (x0 + width, c as u32)], BARS.stroke_width(1))
-            }),
-    )?;
-    if !t.seconds.is_empty() {
-        let mean = t.seconds.iter().sum::<f64>() / t.seconds.len() as f64;
+        Rectangle::new([(x0, 0), (x0 + width, c as u32)], style)
+    };
+    let bins = counts.iter().enumerate();
+    let fills = bins.clone().map(|b| bar(b, BARS.mix(0.6).filled()));
+    let outlines = bins
+        .filter(|(_, c)| **c > 0)
+        .map(|b| bar(b, BARS.stroke_width(1)));
+    chart.draw_series(fills.chain(outlines))?;
+    let mean =
+        (!t.seconds.is_empty()).then(|| t.seconds.iter().sum::<f64>() / t.seconds.len() as f64);
+    if let Some(mean) = mean {
         chart
             .draw_series(LineSeries::new(
                 [(mean, 0), (mean, top)],
@@ -302,8 +300,7 @@ fn histogram_panel<DB: DrawingBackend>(
         return Ok(());
     }
     // The legend on the side the times leave free.
-    let mean = t.seconds.iter().sum::<f64>() / t.seconds.len().max(1) as f64;
-    let side = if mean > right / 2.0 {
+    let side = if mean.is_some_and(|m| m > right / 2.0) {
         SeriesLabelPosition::UpperLeft
     } else {
         SeriesLabelPosition::UpperRight

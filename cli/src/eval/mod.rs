@@ -148,15 +148,7 @@ impl CaseArgs {
         let settings = (self.seed, self.search_drop_mm, self.rotation_step_deg);
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating the output folder {}", self.out.display()))?;
-        let hist = self
-            .out
-            .join(report::histogram_name(prefix, &setup.case.name));
-        let what = match prefix {
-            "eval" => "learned skills".to_string(),
-            p => p.replace('-', " "),
-        };
-        report::histogram(&hist, &setup.case, &what, &trials)
-            .with_context(|| format!("writing {}", hist.display()))?;
+        report::histogram(&self.out, prefix, &setup.case, &trials)?;
         let r = report::Report::of(setup.case, setup.sim, &trials, settings, program);
         let json = self.out.join(format!("{name}.json"));
         std::fs::write(&json, serde_json::to_string_pretty(&r)?)

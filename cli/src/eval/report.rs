@@ -2,7 +2,9 @@
 //! hand-over, the times of the successful trials, the failures by cause, and the Table II row.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
 
 use serde::Serialize;
 use sim_robot::SimConfig;
@@ -142,9 +144,20 @@ pub fn histogram_name(prefix: &str, case: &str) -> String {
     }
 }
 
-/// Writes the paper's Fig. 10 for `trials` of `case`: the search, insertion and total times of
-/// the successful ones, with their means and the paper's (Table II) marked; `what` ran.
-pub fn histogram(path: &Path, case: &Case, what: &str, trials: &[Trial]) -> anyhow::Result<()> {
+/// Writes the paper's Fig. 10 for `trials` of `case` into `out` ([`histogram_name`]): the
+/// search, insertion and total times of the successful ones, with their means and the paper's
+/// (Table II) marked; `prefix` says what ran, as for the reports. Returns the file's path.
+pub fn histogram(
+    out: &Path,
+    prefix: &str,
+    case: &Case,
+    trials: &[Trial],
+) -> anyhow::Result<PathBuf> {
+    let path = out.join(histogram_name(prefix, &case.name));
+    let what = match prefix {
+        "eval" => "learned skills".to_string(),
+        p => p.replace('-', " "),
+    };
     let ok: Vec<&Trial> = trials.iter().filter(|t| t.success).collect();
     let search: Vec<f64> = ok.iter().map(|t| t.search_s).collect();
     let insertion: Vec<f64> = ok.iter().filter_map(|t| t.insertion_s).collect();
@@ -176,7 +189,9 @@ pub fn histogram(path: &Path, case: &Case, what: &str, trials: &[Trial]) -> anyh
             paper_s: paper.map(|p| p.total_s),
         },
     ];
-    crate::plot::fig10(path, &title, protocol::STEP_PERIOD_S, &panels)
+    crate::plot::fig10(&path, &title, protocol::STEP_PERIOD_S, &panels)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
 }
 
 /// The head of a Table II table of [`Report::row`]s.

@@ -77,8 +77,7 @@ impl EvalResult {
     }
 
     /// Successes before the evaluation ended: every success of one run whole, or of one given
-    /// up, those before the failure that put 95 % out of reach. One run whole always scores
-    /// above one given up, so the score ranks the weights of a stage's evaluations.
+    /// up, those before the failure that put 95 % out of reach.
     pub fn successes(&self) -> usize {
         self.episodes_run - self.failures
     }
@@ -88,12 +87,10 @@ impl EvalResult {
     /// allowance, in index order (so the result is the same however the threads ran).
     fn of(outcomes: &[Option<Outcome>], give_up_after: Option<usize>) -> Self {
         let mut by_case = [CaseTally::default(); 3];
-        let (mut all, mut complete) = (CaseTally::default(), true);
-        for o in outcomes {
-            let Some(o) = o else {
-                complete = false;
-                break;
-            };
+        let mut all = CaseTally::default();
+        // A missing episode (none is missing before the failure that ends an evaluation) ends
+        // the tally too.
+        for o in outcomes.iter().map_while(|o| o.as_ref()) {
             let tally = CaseTally {
                 run: 1,
                 ok: usize::from(o.ok),
@@ -105,9 +102,8 @@ impl EvalResult {
                 break;
             }
         }
-        let complete = complete && all.run == outcomes.len();
         Self {
-            rate: complete.then(|| all.ok as f64 / outcomes.len().max(1) as f64),
+            rate: (all.run == outcomes.len()).then(|| all.ok as f64 / outcomes.len().max(1) as f64),
             mean_time_s: (all.ok > 0).then(|| all.time_s / all.ok as f64),
             episodes_run: all.run,
             failures: all.run - all.ok,
