@@ -59,6 +59,9 @@ pub struct SkillParams {
     pub moment_reference_m: f64,
     /// The search's success drop Δzs (`skills::SkillSpec::search_drop_m`), metres.
     pub search_drop_m: f64,
+    /// Calibrate the peg's orientation on the plate before each search
+    /// (`skills::SkillSpec::calibrate_orientation`).
+    pub calibrate_orientation: bool,
 }
 
 impl Default for SkillParams {
@@ -69,6 +72,7 @@ impl Default for SkillParams {
             rotation_step_rad: 0.1f64.to_radians(),
             moment_reference_m: 0.0,
             search_drop_m: 0.5e-3,
+            calibrate_orientation: false,
         }
     }
 }
@@ -78,6 +82,7 @@ pub fn search_spec(params: &SkillParams, d0_m: f64) -> SkillSpec {
     SkillSpec {
         moment_reference_m: params.moment_reference_m,
         search_drop_m: params.search_drop_m,
+        calibrate_orientation: params.calibrate_orientation,
         ..SkillSpec::search(d0_m)
     }
 }
@@ -318,17 +323,25 @@ mod per_configuration_tests {
             rotation_step_rad: 0.2f64.to_radians(),
             moment_reference_m: 0.1,
             search_drop_m: 0.6e-3,
+            calibrate_orientation: true,
         };
         for s in curriculum(&p).into_iter().chain(per_configuration(&p)) {
             assert_eq!(s.spec.moment_reference_m, 0.1, "{}", s.name);
             match s.spec.skill {
-                Skill::Search => assert_eq!(s.spec.search_drop_m, 0.6e-3, "{}", s.name),
+                Skill::Search => {
+                    assert_eq!(s.spec.search_drop_m, 0.6e-3, "{}", s.name);
+                    assert!(s.spec.calibrate_orientation, "{}", s.name);
+                }
                 Skill::Insertion => assert_eq!(s.spec.rotation_rad, 0.2f64.to_radians()),
             }
         }
         // The paper's Δzs by default.
         let d = stage("search-1mm", &SkillParams::default()).unwrap();
         assert_eq!(d.spec.search_drop_m, 0.5e-3);
+        assert!(
+            !d.spec.calibrate_orientation,
+            "the paper's vertical peg by default"
+        );
     }
 
     #[test]

@@ -82,6 +82,10 @@ enum Command {
         /// run greedily, leaves the peg, as in the paper.
         #[arg(long)]
         search_weights: Option<PathBuf>,
+        /// Search with the paper's vertical peg, without the orientation calibration on the
+        /// plate before each search (as `tenon train --no-calibration`).
+        #[arg(long)]
+        no_calibration: bool,
         /// sim-robot configuration in TOML, over the training cell.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -159,6 +163,13 @@ struct TrainArgs {
     /// R·tan θ = 0.49 mm without entering (docs/RESULTS.md, "the 1.6° hand-over").
     #[arg(long, default_value_t = 0.5)]
     search_drop_mm: f64,
+    /// Search with the paper's vertical peg: no orientation calibration on the plate before
+    /// each search. By default the robot first nulls the moment under Fz = 20 N on the
+    /// plate's face away from the hole (the paper's own calibration, Sec. IV-B, done on the
+    /// plate it faces), so that on the 1.6° plate the face meets the mouth flush instead of
+    /// straddling it (docs/RESULTS.md, "the orientation calibration").
+    #[arg(long)]
+    no_calibration: bool,
     /// Learner preset in TOML: any of the learner's knobs (the flags under "Learner" name
     /// them, with '_' for '-'), over the embedded defaults (presets/train.toml, themselves
     /// over the paper's); the flags override it.
@@ -400,6 +411,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         stages,
         rotation_step_deg,
         search_drop_mm,
+        no_calibration,
         learner_config,
         knobs,
         config,
@@ -421,6 +433,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         stages,
         rotation_step_deg,
         search_drop_mm,
+        calibrate_orientation: !no_calibration,
         full_evaluations,
         per_configuration,
         keep,
@@ -532,6 +545,7 @@ fn run() -> Result<()> {
             seed,
             episodes,
             search_weights,
+            no_calibration,
             config,
         } => {
             if robot != "sim" {
@@ -547,6 +561,7 @@ fn run() -> Result<()> {
                 seed,
                 episodes,
                 search_weights,
+                calibrate_orientation: !no_calibration,
                 sim,
             })?
         }

@@ -175,6 +175,8 @@ pub struct ActorArgs {
     pub seed: u64,
     pub episodes: Option<u64>,
     pub search_weights: Option<std::path::PathBuf>,
+    /// Calibrate the peg's orientation on the plate before each search.
+    pub calibrate_orientation: bool,
     pub sim: SimConfig,
 }
 
@@ -187,6 +189,7 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     cfg.max_episodes = args.episodes;
     // The state's moment about the peg tip, as `tenon train` learns it.
     cfg.skill_params.moment_reference_m = args.sim.sensor_height_mm * 1e-3;
+    cfg.skill_params.calibrate_orientation = args.calibrate_orientation;
     if let Some(p) = &args.search_weights {
         let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
         let net = QNetwork::from_safetensors(NetworkShape::paper(Skill::Search), &bytes)

@@ -103,8 +103,20 @@ impl PegPreset {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum ScenarioKind {
     /// The search start: peg pressed on the plate at `offset_m` from the hole axis in direction
-    /// `direction` (one of 16, `direction × 22.5°` from +x), plus the robot's own error.
-    Search { offset_m: f64, direction: u8 },
+    /// `direction` (one of 16, `direction × 22.5°` from +x), plus the robot's own error, held
+    /// at `peg_tilt_rad` about world x and y (radians; zero: vertical, the paper's start; else
+    /// the orientation a calibration found, `skills::calibration`).
+    Search {
+        offset_m: f64,
+        direction: u8,
+        #[serde(default)]
+        peg_tilt_rad: [f64; 2],
+    },
+    /// Where the robot calibrates its orientation on the plate (the paper's Sec. IV-B: "we
+    /// adjust the peg orientation (Rx, Ry) to ensure that both Mx and My are 0 for a vertical
+    /// downward force Fz = 20 N"): the vertical peg pressed on the plate's face `distance_m`
+    /// from the hole axis in `direction` (as `Search`'s), its face clear of the mouth.
+    Touch { distance_m: f64, direction: u8 },
     /// The insertion start: the peg just inside the mouth, as a successful search leaves it.
     Insertion,
     /// The peg tip physically at an explicit position (the robot's belief then differs by its
@@ -136,6 +148,7 @@ impl Scenario {
             kind: ScenarioKind::Search {
                 offset_m,
                 direction,
+                peg_tilt_rad: [0.0, 0.0],
             },
             peg_diameter_m: peg.diameter_m(),
             plate_tilt_rad: 0.0,
@@ -152,6 +165,14 @@ impl Scenario {
             tilt_axis_rad,
             seed,
         }
+    }
+
+    /// A search start held at `tilt` (about world x and y, radians); other kinds unchanged.
+    pub fn with_peg_tilt(mut self, tilt: [f64; 2]) -> Self {
+        if let ScenarioKind::Search { peg_tilt_rad, .. } = &mut self.kind {
+            *peg_tilt_rad = tilt;
+        }
+        self
     }
 
     pub fn with_tilt(mut self, plate_tilt_rad: f64, tilt_axis_rad: f64) -> Self {

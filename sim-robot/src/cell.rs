@@ -190,7 +190,17 @@ impl SimRobot {
             ScenarioKind::Search {
                 offset_m,
                 direction,
+                peg_tilt_rad,
             } => {
+                if peg_tilt_rad
+                    .iter()
+                    .any(|t| !(t.is_finite() && t.abs() <= max))
+                {
+                    return bad(format!(
+                        "search peg tilt {peg_tilt_rad:?} rad must be finite and within ±{:.1}°",
+                        self.config.max_tilt_deg
+                    ));
+                }
                 let boundary = self.config.safe_boundary_mm * 1e-3;
                 if !(offset_m.is_finite() && offset_m >= 0.0) {
                     return bad(format!("search offset {offset_m} m must be finite and ≥ 0"));
@@ -204,6 +214,29 @@ impl SimRobot {
                 }
                 if direction >= 16 {
                     return bad(format!("search direction {direction} must be 0 to 15"));
+                }
+            }
+            ScenarioKind::Touch {
+                distance_m,
+                direction,
+            } => {
+                if direction >= 16 {
+                    return bad(format!("touch direction {direction} must be 0 to 15"));
+                }
+                // The face must clear the mouth (with 1 mm for the robot's error) and stay on
+                // the square plate.
+                let r = d / 2.0;
+                let a = direction as f64 * std::f64::consts::TAU / 16.0;
+                let reach = a.cos().abs().max(a.sin().abs());
+                let near = bore / 2.0 + r + 1e-3;
+                let far = (self.config.plate_side_mm * 0.5e-3 - r - 1e-3) / reach;
+                if !(distance_m.is_finite() && (near..=far).contains(&distance_m)) {
+                    return bad(format!(
+                        "touch distance {:.1} mm in direction {direction} must be from {:.1} to {:.1} mm (the face clear of the mouth, on the plate)",
+                        distance_m * 1e3,
+                        near * 1e3,
+                        far * 1e3
+                    ));
                 }
             }
             ScenarioKind::Insertion => {
@@ -543,6 +576,29 @@ impl SimRobot {
         }
     }
 
+    /// The peg held at `tilt` (about world x, then y) resting on its lowest rim point on the
+    /// (tilted) plate plane through the origin, `distance` from the hole axis in `direction`
+    /// (of 16), plus the robot's error. The rim circle's extreme along the plate normal n lies
+    /// r·|n − (n·u)u| below the tip along n (u the peg axis), so tip·n = r·|n − (n·u)u|
+    /// (vertical: r·|n_xy|).
+    fn resting(
+        &self,
+        g: &CellGeometry,
+        plate: &Pose,
+        distance: f64,
+        direction: u8,
+        [tx, ty]: [f64; 2],
+    ) -> Pose {
+        let a = direction as f64 * std::f64::consts::TAU / 16.0;
+        let xy = Vector::new(distance * a.cos(), distance * a.sin(), 0.0) + self.robot_error;
+        let rotation = Rotation::from_rotation_x(tx) * Rotation::from_rotation_y(ty);
+        let u = rotation * Vector::Z;
+        let n = plate.rotation * Vector::Z;
+        let reach = g.peg_radius * (n - u * n.dot(u)).length();
+        let z = (reach - n.x * xy.x - n.y * xy.y) / n.z;
+        Pose::from_parts(Vector::new(xy.x, xy.y, z), rotation)
+    }
+
     /// Where the peg tip is, as a pose in the world, for a scenario (and the robot's error).
     fn start_pose(&mut self, s: &Scenario) -> Result<Pose, RobotError> {
         let g = self.config.geometry(s.peg_diameter_m);
@@ -552,17 +608,12 @@ impl SimRobot {
             ScenarioKind::Search {
                 offset_m,
                 direction,
-            } => {
-                let a = direction as f64 * std::f64::consts::TAU / 16.0;
-                let xy =
-                    Vector::new(offset_m * a.cos(), offset_m * a.sin(), 0.0) + self.robot_error;
-                // Vertical peg resting on its lowest rim point on the (tilted) plate plane
-                // through the origin: tip·n = r·|n_xy|.
-                let n = plate.rotation * Vector::Z;
-                let nxy = (n.x * n.x + n.y * n.y).sqrt();
-                let z = (g.peg_radius * nxy - n.x * xy.x - n.y * xy.y) / n.z;
-                Ok(Pose::from_translation(Vector::new(xy.x, xy.y, z)))
-            }
+                peg_tilt_rad,
+            } => Ok(self.resting(&g, &plate, offset_m, direction, peg_tilt_rad)),
+            ScenarioKind::Touch {
+                distance_m,
+                direction,
+            } => Ok(self.resting(&g, &plate, distance_m, direction, [0.0, 0.0])),
             ScenarioKind::Insertion => Ok(insertion_start(
                 &g,
                 &plate,
@@ -747,7 +798,7 @@ impl Robot for SimRobot {
         self.latest = self.measure(f, m);
         let settle = (self.config.settle_s / SAMPLE_PERIOD_S).round() as usize;
         match scenario.kind {
-            ScenarioKind::Search { .. } => {
+            ScenarioKind::Search { .. } | ScenarioKind::Touch { .. } => {
                 // Pressed on the plate as a robot does it: touching, then the press force
                 // ramped up over the first two thirds of the settling time and held. Loading
                 // at once would knock the peg sideways before friction could hold it.

@@ -501,6 +501,7 @@ fn bad_scenarios_and_commands_are_clear_errors() {
             kind: ScenarioKind::Search {
                 offset_m: 11e-3,
                 direction: 0,
+                peg_tilt_rad: [0.0, 0.0],
             },
             ..good
         },
@@ -508,6 +509,7 @@ fn bad_scenarios_and_commands_are_clear_errors() {
             kind: ScenarioKind::Search {
                 offset_m: f64::NAN,
                 direction: 0,
+                peg_tilt_rad: [0.0, 0.0],
             },
             ..good
         },
@@ -515,6 +517,45 @@ fn bad_scenarios_and_commands_are_clear_errors() {
             kind: ScenarioKind::Search {
                 offset_m: 1e-3,
                 direction: 16,
+                peg_tilt_rad: [0.0, 0.0],
+            },
+            ..good
+        },
+        Scenario {
+            kind: ScenarioKind::Search {
+                offset_m: 1e-3,
+                direction: 0,
+                peg_tilt_rad: [f64::NAN, 0.0],
+            },
+            ..good
+        },
+        Scenario {
+            kind: ScenarioKind::Search {
+                offset_m: 1e-3,
+                direction: 0,
+                peg_tilt_rad: [0.0, 0.2],
+            },
+            ..good
+        },
+        // A calibration touch over the mouth, or off the plate.
+        Scenario {
+            kind: ScenarioKind::Touch {
+                distance_m: 20e-3,
+                direction: 2,
+            },
+            ..good
+        },
+        Scenario {
+            kind: ScenarioKind::Touch {
+                distance_m: 40e-3,
+                direction: 0,
+            },
+            ..good
+        },
+        Scenario {
+            kind: ScenarioKind::Touch {
+                distance_m: f64::NAN,
+                direction: 2,
             },
             ..good
         },

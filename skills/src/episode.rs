@@ -159,6 +159,10 @@ pub struct EpisodeRecord {
     pub duration_s: f64,
     /// The last poll's samples: where the episode left the robot.
     pub final_samples: Vec<SensorSample>,
+    /// Time of the orientation calibration before a search (`SkillSpec::calibrate_orientation`),
+    /// not part of `duration_s`: 0 when none ran.
+    #[serde(default)]
+    pub calibration_s: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -182,9 +186,18 @@ pub fn run_episode<R: Robot + ?Sized, P: Policy + ?Sized>(
     scenario: &Scenario,
 ) -> Result<EpisodeRecord, EpisodeError> {
     spec.validate()?;
-    robot.reset(scenario)?;
+    let (scenario, calibration_s) = match (spec.skill, spec.calibrate_orientation) {
+        (Skill::Search, true) => {
+            let c = crate::calibration::calibrate(robot, spec, scenario)?;
+            (scenario.with_peg_tilt(c.rotation_rad), c.duration_s())
+        }
+        _ => (*scenario, 0.0),
+    };
+    robot.reset(&scenario)?;
     let samples = robot.poll()?;
-    episode_from(robot, spec, policy, samples.to_vec())
+    let mut record = episode_from(robot, spec, policy, samples.to_vec())?;
+    record.calibration_s = calibration_s;
+    Ok(record)
 }
 
 /// An episode from where `before` left the robot, without a reset: the insertion that follows
@@ -235,6 +248,7 @@ fn episode_from<R: Robot + ?Sized, P: Policy + ?Sized>(
                 reward: r.reward,
                 duration_s,
                 final_samples: samples.to_vec(),
+                calibration_s: 0.0,
             });
         }
     }

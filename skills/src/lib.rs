@@ -24,6 +24,7 @@
 //! plus the loop that drives a `Robot` through a `Policy`.
 
 pub mod baseline;
+pub mod calibration;
 mod episode;
 pub mod network;
 mod observation;

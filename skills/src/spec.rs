@@ -51,6 +51,12 @@ pub struct SkillSpec {
     /// 3.8 N, twenty times the search's offset moment): see `observation::observe`.
     #[serde(default)]
     pub moment_reference_m: f64,
+    /// Search: before each episode, calibrate the peg's orientation on the plate's face away
+    /// from the hole until the moment under Fz vanishes (the paper's Sec. IV-B calibration,
+    /// done on the plate the robot faces; `calibration::calibrate`), and search with it. Off:
+    /// the paper's vertical peg, which on the 1.6° plate straddles the mouth.
+    #[serde(default)]
+    pub calibrate_orientation: bool,
 }
 
 impl SkillSpec {
@@ -68,6 +74,7 @@ impl SkillSpec {
             search_drop_m: 0.5e-3,
             goal_depth_m: 19e-3,
             moment_reference_m: 0.0,
+            calibrate_orientation: false,
         }
     }
 
@@ -84,6 +91,7 @@ impl SkillSpec {
             search_drop_m: 0.5e-3,
             goal_depth_m: 19e-3,
             moment_reference_m: 0.0,
+            calibrate_orientation: false,
         }
     }
 

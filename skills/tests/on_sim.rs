@@ -185,3 +185,90 @@ fn complying_with_the_moment_inserts_into_the_tilted_plate() {
     }
     assert_eq!(inserted, n, "complying inserted {inserted} of {n}");
 }
+
+/// The 1.6° plate's peg, the training cell (lateral gain 1.25e-4 (m/s)/N), moments about the
+/// tip, the calibration on.
+fn calibrated_search() -> (SimRobot, SkillSpec) {
+    let sim = SimConfig {
+        lateral_admittance_m_s_n: 1.25e-4,
+        ..SimConfig::default()
+    };
+    let spec = SkillSpec {
+        moment_reference_m: sim.sensor_height_mm * 1e-3,
+        calibrate_orientation: true,
+        ..SkillSpec::search(1e-3)
+    };
+    (SimRobot::new(sim).expect("cell"), spec)
+}
+
+fn degrees_off_the_bore_axis(r: &SimRobot) -> f64 {
+    r.true_state()
+        .axis_in_plate
+        .z
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
+}
+
+#[test]
+fn the_calibration_brings_the_face_flush_with_the_tilted_plate_and_not_on_the_flat_one() {
+    use protocol::Robot;
+    use skills::calibration::calibrate;
+    let (mut r, spec) = calibrated_search();
+    let tilted = Scenario::search(PegPreset::S2, 1e-3, 5, 11).with_tilt(1.6f64.to_radians(), 0.7);
+    r.reset(&tilted).unwrap();
+    let vertical = degrees_off_the_bore_axis(&r);
+    assert!((vertical - 1.6).abs() < 0.01, "{vertical}");
+    let c = calibrate(&mut r, &spec, &tilted).unwrap();
+    r.reset(&tilted.with_peg_tilt(c.rotation_rad)).unwrap();
+    let calibrated = degrees_off_the_bore_axis(&r);
+    assert!(
+        calibrated < 0.001,
+        "{calibrated}° off after {} steps",
+        c.steps
+    );
+    assert!(c.steps <= skills::calibration::MAX_STEPS);
+    // On the flat plate the vertical face is flush already: nothing to do.
+    let flat = Scenario::search(PegPreset::S1, 1e-3, 5, 11);
+    let c = calibrate(&mut r, &spec, &flat).unwrap();
+    assert_eq!(c.steps, 0, "{c:?}");
+    assert_eq!(c.rotation_rad.map(|t| t.abs() < 1e-9), [true, true]);
+}
+
+#[test]
+fn a_calibrated_search_on_the_tilted_plate_enters_the_bore_where_the_vertical_peg_does_not() {
+    let (mut r, spec) = calibrated_search();
+    let vertical = SkillSpec {
+        calibrate_orientation: false,
+        ..spec.clone()
+    };
+    let clearance = (35e-3 - PegPreset::S2.diameter_m()) / 2.0;
+    let entered = |r: &mut SimRobot, spec: &SkillSpec, sc: &Scenario| {
+        let rec = run_episode(r, spec, &mut FollowMoment, sc).unwrap();
+        let t = r.true_state().tip_in_plate;
+        let inside = t.z < 0.0 && t.x.hypot(t.y) < clearance + 50e-6;
+        (
+            rec.outcome == EpisodeOutcome::Success && inside,
+            rec.outcome,
+            rec.calibration_s,
+        )
+    };
+    // Eight starts on a plate tilted about the axis 2.5 rad from +x (measured: calibrated,
+    // the moment follower enters from 6 of 8; vertical, from none, and 4 of its 8 "finds"
+    // straddle the mouth).
+    let (mut calibrated, mut upright, mut straddled) = (0, 0, 0);
+    for direction in (0..16u8).step_by(2) {
+        let sc = Scenario::search(PegPreset::S2, 1e-3, direction, 3000 + direction as u64)
+            .with_tilt(1.6f64.to_radians(), 2.5);
+        let (inside, _, calibration_s) = entered(&mut r, &spec, &sc);
+        assert!(calibration_s > 0.0);
+        calibrated += inside as usize;
+        let (inside, outcome, calibration_s) = entered(&mut r, &vertical, &sc);
+        assert_eq!(calibration_s, 0.0);
+        upright += inside as usize;
+        straddled += (!inside && outcome == EpisodeOutcome::Success) as usize;
+    }
+    assert!(calibrated >= 6, "calibrated: {calibrated} of 8 entered");
+    assert!(upright <= 1, "vertical: {upright} of 8 entered");
+    assert!(straddled >= 3, "vertical: {straddled} of 8 straddled");
+}

@@ -5,6 +5,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod align;
 mod common;
 mod handover;
 mod search_cases;
@@ -32,6 +33,8 @@ enum Which {
     SearchOracle(search_oracle::Args),
     /// Scripted search policies' success on a cell with the given knobs.
     SearchRates(search_rates::Args),
+    /// The peg aligned to the plate under 20 N before a scripted search and insertion.
+    Align(align::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -41,6 +44,7 @@ fn main() -> std::process::ExitCode {
         Which::Handover(a) => handover::run(a),
         Which::SearchOracle(a) => search_oracle::run(a),
         Which::SearchRates(a) => search_rates::run(a),
+        Which::Align(a) => align::run(a),
     };
     match r {
         Ok(()) => std::process::ExitCode::SUCCESS,

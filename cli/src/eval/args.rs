@@ -101,6 +101,10 @@ pub struct CaseArgs {
     /// The search's success drop Δzs, mm (the paper's 0.5), as the skill was trained.
     #[arg(long, default_value_t = 0.5)]
     pub search_drop_mm: f64,
+    /// Search with the paper's vertical peg, without the orientation calibration on the
+    /// plate before each search (as `tenon train --no-calibration` trained it).
+    #[arg(long)]
+    pub no_calibration: bool,
     /// Rotation step Rd of the insertion, degrees, as the skill was trained.
     #[arg(long, default_value_t = 0.1)]
     pub rotation_step_deg: f64,
@@ -184,6 +188,7 @@ mod tests {
             jobs: None,
             out: PathBuf::from("unused"),
             search_drop_mm: 0.5,
+            no_calibration: false,
             rotation_step_deg: 0.1,
             config: None,
         }

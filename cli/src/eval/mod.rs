@@ -116,6 +116,7 @@ impl CaseArgs {
             rotation_step_rad: self.rotation_step_deg.to_radians(),
             moment_reference_m: sim.sensor_height_mm * 1e-3,
             search_drop_m: self.search_drop_mm * 1e-3,
+            calibrate_orientation: !self.no_calibration,
         };
         let specs = (
             search_spec(&params, case.offset_mm * 1e-3),
@@ -231,7 +232,7 @@ pub fn after_training(
     case: PaperCaseArg,
     (search, insertion): (QNetwork, QNetwork),
     (trials, seed): (usize, u64),
-    (search_drop_mm, rotation_step_deg): (f64, f64),
+    (search_drop_mm, rotation_step_deg, calibrate): (f64, f64, bool),
 ) -> Result<[String; 2]> {
     let args = CaseArgs {
         case: Some(case),
@@ -245,6 +246,7 @@ pub fn after_training(
         jobs: None,
         out: out.to_path_buf(),
         search_drop_mm,
+        no_calibration: !calibrate,
         rotation_step_deg,
         config: None,
     };

@@ -70,6 +70,7 @@ pub fn scenario(case: &Case, seed: u64, j: usize) -> Scenario {
         kind: ScenarioKind::Search {
             offset_m: case.offset_mm * 1e-3,
             direction,
+            peg_tilt_rad: [0.0, 0.0],
         },
         peg_diameter_m: case.peg_diameter_mm * 1e-3,
         plate_tilt_rad: case.tilt_deg.to_radians(),

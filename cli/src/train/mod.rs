@@ -70,6 +70,8 @@ pub struct TrainOptions {
     pub rotation_step_deg: f64,
     /// The search's success drop Δzs, mm (the paper's 0.5).
     pub search_drop_mm: f64,
+    /// Calibrate the peg's orientation on the plate before each search.
+    pub calibrate_orientation: bool,
     /// Run every periodic evaluation to the end, even once 95 % is out of reach.
     pub full_evaluations: bool,
     /// One skill per Table II configuration, as the paper trained them (seven stages),
@@ -97,6 +99,7 @@ impl TrainOptions {
             rotation_step_rad: self.rotation_step_deg.to_radians(),
             moment_reference_m: self.sim.sensor_height_mm * 1e-3,
             search_drop_m: self.search_drop_mm * 1e-3,
+            calibrate_orientation: self.calibrate_orientation,
         }
     }
 

@@ -48,7 +48,11 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
             ));
             continue;
         };
-        let settings = (opts.search_drop_mm, opts.rotation_step_deg);
+        let settings = (
+            opts.search_drop_mm,
+            opts.rotation_step_deg,
+            opts.calibrate_orientation,
+        );
         let measured = after_training(
             &opts.out,
             &opts.sim,
