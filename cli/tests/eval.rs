@@ -168,3 +168,38 @@ fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--spiral-leg-steps 0"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// On the 1.6° plate the robot calibrates its orientation before each search by default, and
+/// the report gives that time apart; `--no-calibration` searches with the paper's vertical peg.
+#[test]
+fn the_tilted_case_is_calibrated_unless_told_not_to() {
+    let dir = skills_dir("calibration");
+    for (flag, calibrated) in [(None, true), (Some("--no-calibration"), false)] {
+        let out = dir.join(format!("out-{calibrated}"));
+        let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args([
+                "baseline", "--search", "moment", "--case", "paper-B", "--trials", "2",
+            ])
+            .args(flag)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("run tenon");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(out.join("baseline-moment-paper-B.json")).expect("the report"),
+        )
+        .expect("json");
+        let c = &r["time_s"]["calibration"];
+        let md = std::fs::read_to_string(out.join("baseline-moment-paper-B.md")).expect("md");
+        if calibrated {
+            let mean = c["mean"].as_f64().expect("the calibration's time");
+            assert!(mean > 0.0 && mean <= 64.0 * 0.04, "{mean}");
+            assert!(md.contains("calibrated its orientation"), "{md}");
+        } else {
+            assert!(c.is_null(), "{r}");
+            assert!(!md.contains("calibrated"), "{md}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

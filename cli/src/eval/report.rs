@@ -26,6 +26,8 @@ struct Times {
     search: Option<Spread>,
     insertion: Option<Spread>,
     total: Option<Spread>,
+    /// The orientation calibration before each search, over every trial (not in the others).
+    calibration: Option<Spread>,
 }
 
 #[derive(Serialize)]
@@ -93,6 +95,13 @@ impl Report {
                 search: spread(&|t| t.search_s),
                 insertion: spread(&|t| t.insertion_s.unwrap_or(0.0)),
                 total: spread(&|t| t.search_s + t.insertion_s.unwrap_or(0.0)),
+                calibration: trials
+                    .iter()
+                    .any(|t| t.calibration_s > 0.0)
+                    .then(|| {
+                        Spread::of(&trials.iter().map(|t| t.calibration_s).collect::<Vec<_>>())
+                    })
+                    .flatten(),
             },
             failures,
             program,
@@ -100,9 +109,24 @@ impl Report {
         }
     }
 
-    /// The Table II row: success with its interval, mean times, the paper's beside.
+    /// The Table II row: success with its interval, mean times, the paper's beside; and the
+    /// calibration's time where one ran.
     pub fn table(&self) -> String {
-        format!("{TABLE_HEADER}{}", self.row(None))
+        format!(
+            "{TABLE_HEADER}{}{}",
+            self.row(None),
+            self.calibration_note()
+        )
+    }
+
+    /// A line on the orientation calibration before the searches, or nothing when none ran.
+    pub fn calibration_note(&self) -> String {
+        self.time_s.calibration.map_or(String::new(), |c| {
+            format!(
+                "\nBefore each search the robot calibrated its orientation on the plate (`--no-calibration`: the paper's vertical peg): {:.2} s on average, not in the times above (nor is the paper's calibration in its Table II).\n",
+                c.mean
+            )
+        })
     }
 
     /// One row under [`TABLE_HEADER`], its case labelled with `what` ran when given.

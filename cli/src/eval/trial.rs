@@ -43,6 +43,9 @@ pub struct Trial {
     pub handover: Handover,
     pub failure: Option<Failure>,
     pub search_s: f64,
+    /// The orientation calibration before the search (0 when off); not in `search_s`, as the
+    /// paper's calibration is not in its Table II.
+    pub calibration_s: f64,
     /// `None` when the search failed and no insertion ran.
     pub insertion_s: Option<f64>,
 }
@@ -123,6 +126,7 @@ pub fn run<R: GroundTruth>(
             handover: Handover::None,
             failure,
             search_s,
+            calibration_s: found.calibration_s,
             insertion_s: None,
         });
     }
@@ -145,6 +149,7 @@ pub fn run<R: GroundTruth>(
         handover,
         failure,
         search_s,
+        calibration_s: found.calibration_s,
         insertion_s: Some(ins.duration_s),
     })
 }
