@@ -26,6 +26,10 @@ pub struct Args {
     /// Print each episode.
     #[arg(long)]
     trace: bool,
+    /// A trained insertion (.safetensors) to run greedily after the search, beside pushing:
+    /// its steps and the actions it took.
+    #[arg(long)]
+    insertion: Option<std::path::PathBuf>,
     #[command(flatten)]
     cell: CellArgs,
 }
@@ -76,13 +80,17 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             Some(calibrate(&mut r, &spec, &sc)?)
         };
-        let off = r
-            .true_state()
-            .axis_in_plate
-            .z
-            .clamp(-1.0, 1.0)
-            .acos()
-            .to_degrees();
+        // (A cell not yet reset has no state to read.)
+        let off = match c {
+            Some(_) => r
+                .true_state()
+                .axis_in_plate
+                .z
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees(),
+            None => f64::NAN,
+        };
         if let (Some(c), true) = (c, args.trace) {
             protocol::Robot::reset(&mut r, &sc.with_peg_tilt(c.rotation_rad))?;
             let t = r.true_state();
@@ -105,6 +113,31 @@ pub fn run(args: Args) -> Result<()> {
             if ins.outcome == EpisodeOutcome::Success {
                 inserted = Some(ins.steps.len());
             }
+        }
+        if let (true, Some(path)) = (ok, &args.insertion) {
+            let bytes = std::fs::read(path)?;
+            let net = skills::network::QNetwork::from_safetensors(
+                protocol::wire::NetworkShape::paper(protocol::Skill::Insertion),
+                &bytes,
+            )?;
+            let rec = run_episode(&mut r, &spec, &mut FollowMoment, &sc)?;
+            let mut g = skills::network::GreedyPolicy::new(net);
+            let ins = continue_episode(&mut r, &ins_spec, &mut g, &rec)?;
+            let mut counts = [0usize; 5];
+            for st in &ins.steps {
+                counts[st.action] += 1;
+            }
+            let seq: String = ins
+                .steps
+                .iter()
+                .take(60)
+                .map(|st| char::from(b'0' + st.action as u8))
+                .collect();
+            println!(
+                "  learned insertion {:?} in {} steps, actions {counts:?}: {seq}",
+                ins.outcome,
+                ins.steps.len()
+            );
         }
         if let Some(c) = c {
             cal_steps += c.steps;
