@@ -72,6 +72,14 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
         .iter()
         .map(|(s, _)| format!("![{0}](learning-{0}.png)", s.name))
         .collect();
+    let calibration = if opts.calibrate_orientation {
+        "Before each search the robot calibrated its orientation on the plate (none needed on \
+         the flat one; the time is `time_s.calibration` in the JSON, not in the search's, as the \
+         paper's calibration is not in its Table II); `--no-calibration` searches with the \
+         paper's vertical peg."
+    } else {
+        "The searches ran with the paper's vertical peg (`--no-calibration`)."
+    };
     let text = format!(
         "# Table II, end to end\n\n\
          {trials} trials per case (seed {seed}, scenarios no stage trained or evaluated on): the \
@@ -80,7 +88,7 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
          (`tenon baseline --search moment`). Found / entered / straddled: searches that met the \
          search's rule, and of those the ones the simulator says were in the bore or only on \
          its mouth. Times: means of the successful trials, the paper's beside. Details per case \
-         in `eval-<case>.json` and `baseline-moment-<case>.json`.\n\n\
+         in `eval-<case>.json` and `baseline-moment-<case>.json`. {calibration}\n\n\
          {TABLE_HEADER}{rows}\n\
          ## Times (Fig. 10)\n\n\
          Per case, the learned skills and then the moment baseline: histograms of the search, \
