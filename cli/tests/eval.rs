@@ -134,25 +134,30 @@ fn bad_input_is_a_one_line_error_with_status_2() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `tenon baseline --search moment` on two trials of `case` into `out` (with `flag`), and its
+/// JSON report.
+fn moment_baseline(case: &str, out: &Path, flag: Option<&str>) -> serde_json::Value {
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "baseline", "--search", "moment", "--case", case, "--trials", "2",
+        ])
+        .args(flag)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = out.join(format!("baseline-moment-{case}.json"));
+    serde_json::from_slice(&std::fs::read(report).expect("the report")).expect("json")
+}
+
 /// `tenon baseline`: the moment-following search and force-guided insertion, on the training
 /// cell's flat 10 µm case, written out with the program's parameters.
 #[test]
 fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
     let dir = skills_dir("baseline");
     let out = dir.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args([
-            "baseline", "--search", "moment", "--case", "paper-1", "--trials", "2",
-        ])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("run tenon");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let r: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(out.join("baseline-moment-paper-1.json")).expect("the report"),
-    )
-    .expect("json");
+    let r = moment_baseline("paper-1", &out, None);
     assert_eq!(r["success"]["count"], 2, "{r}");
     assert_eq!(r["search_entered"], 2);
     assert!(out.join("hist-baseline-moment-paper-1.png").exists());
@@ -176,20 +181,7 @@ fn the_tilted_case_is_calibrated_unless_told_not_to() {
     let dir = skills_dir("calibration");
     for (flag, calibrated) in [(None, true), (Some("--no-calibration"), false)] {
         let out = dir.join(format!("out-{calibrated}"));
-        let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-            .args([
-                "baseline", "--search", "moment", "--case", "paper-B", "--trials", "2",
-            ])
-            .args(flag)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .expect("run tenon");
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let r: serde_json::Value = serde_json::from_slice(
-            &std::fs::read(out.join("baseline-moment-paper-B.json")).expect("the report"),
-        )
-        .expect("json");
+        let r = moment_baseline("paper-B", &out, flag);
         let c = &r["time_s"]["calibration"];
         let md = std::fs::read_to_string(out.join("baseline-moment-paper-B.md")).expect("md");
         if calibrated {

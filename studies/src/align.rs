@@ -4,8 +4,8 @@
 //! start; against the paper's vertical peg.
 
 use anyhow::Result;
+use protocol::Scenario;
 use protocol::rng::SplitMix64;
-use protocol::{PegPreset, Scenario};
 use sim_robot::SimRobot;
 use skills::baseline::FollowMoment;
 use skills::calibration::calibrate;
@@ -54,11 +54,7 @@ impl<P: Policy> Policy for Traced<P> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let peg = if args.tilt_deg > 0.0 {
-        PegPreset::S2
-    } else {
-        PegPreset::S1
-    };
+    let peg = crate::common::peg_for_tilt(args.tilt_deg);
     let mut r = SimRobot::new(args.cell.sim())?;
     let params = args.cell.skill_params();
     let spec = SkillSpec {

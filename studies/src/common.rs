@@ -70,3 +70,13 @@ impl Policy for RandomActions {
         self.0.below(self.1)
     }
 }
+
+/// The peg of a study's tilted or flat cell: S2 (20 µm) on a tilted plate, as paper-B; S1
+/// (10 µm) on the flat one, as paper-1.
+pub fn peg_for_tilt(tilt_deg: f64) -> protocol::PegPreset {
+    if tilt_deg > 0.0 {
+        protocol::PegPreset::S2
+    } else {
+        protocol::PegPreset::S1
+    }
+}

@@ -3,7 +3,7 @@
 //! axis. What no policy of F/T and pose alone can beat.
 
 use anyhow::{Context, Result};
-use protocol::{PegPreset, Robot, Scenario};
+use protocol::{Robot, Scenario};
 use sim_robot::SimRobot;
 use skills::{Episode, EpisodeOutcome, SkillSpec, observe};
 
@@ -37,11 +37,7 @@ fn toward_axis(x: f64, y: f64) -> usize {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let peg = if args.tilt_deg > 0.0 {
-        PegPreset::S2
-    } else {
-        PegPreset::S1
-    };
+    let peg = crate::common::peg_for_tilt(args.tilt_deg);
     let mut r = SimRobot::new(args.cell.sim())?;
     let spec = SkillSpec {
         search_drop_m: args.cell.drop_mm * 1e-3,

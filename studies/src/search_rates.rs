@@ -3,8 +3,8 @@
 //! episodes each, on a cell with the given knobs.
 
 use anyhow::Result;
+use protocol::Scenario;
 use protocol::rng::SplitMix64;
-use protocol::{PegPreset, Scenario};
 use sim_robot::{SimConfig, SimRobot};
 use skills::baseline::{FollowMoment, FollowTipMoment};
 use skills::{EpisodeOutcome, Policy, SkillSpec, run_episode};
@@ -37,11 +37,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let peg = if a.tilt_deg > 0.0 {
-        PegPreset::S2
-    } else {
-        PegPreset::S1
-    };
+    let peg = crate::common::peg_for_tilt(a.tilt_deg);
     let cfg = SimConfig {
         lateral_admittance_m_s_n: a.lateral_gain,
         bore_chamfer_mm: a.bore_chamfer_mm,
