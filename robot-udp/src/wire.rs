@@ -1,0 +1,635 @@
+//! The datagrams of docs/robot-udp.md: a 20-byte header, a fixed-size payload per kind, a
+//! CRC-32 over both. [`encode`] writes one; [`decode`] checks everything (size, magic, version,
+//! kind, flags, length, CRC, then every field) before it returns a [`Datagram`].
+
+use protocol::{Command, Scenario, ScenarioKind, SensorSample};
+
+use crate::crc::crc32;
+
+/// The first four bytes of every datagram.
+pub const MAGIC: [u8; 4] = *b"TNRU";
+/// The protocol version this crate speaks.
+pub const VERSION: u16 = 1;
+/// Header bytes before the payload.
+pub const HEADER_LEN: usize = 20;
+/// CRC bytes after the payload.
+pub const CRC_LEN: usize = 4;
+/// Bytes of one sample in a `PollReply`.
+pub const SAMPLE_LEN: usize = 112;
+/// Most samples one `PollReply` may carry.
+pub const MAX_SAMPLES: usize = 64;
+/// Bytes of the reason text in a `ResetReply`.
+pub const REASON_LEN: usize = 60;
+/// Bytes of the controller's name in a `HelloReply`.
+pub const NAME_LEN: usize = 16;
+/// The largest datagram: a `PollReply` of [`MAX_SAMPLES`].
+pub const MAX_DATAGRAM: usize = HEADER_LEN + 8 + SAMPLE_LEN * MAX_SAMPLES + CRC_LEN;
+
+/// Capability bits of a `HelloReply`.
+pub mod capability {
+    /// The controller is a simulator: it accepts `Reset`.
+    pub const RESET: u32 = 1;
+    /// It can run in lockstep: 20 cycles per poll, answered when they are done.
+    pub const LOCKSTEP: u32 = 2;
+}
+
+/// What the controller tells a host that said hello.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HelloReply {
+    pub version: u16,
+    pub capabilities: u32,
+    pub cycle_us: u32,
+    pub samples_per_poll: u16,
+    pub watchdog_ms: u16,
+    pub max_force_n: f64,
+    pub max_rotation_rad: f64,
+    /// UTF-8, at most [`NAME_LEN`] bytes.
+    pub name: String,
+}
+
+/// The status of a `Reset`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResetStatus {
+    Done = 0,
+    BadScenario = 1,
+    NotASimulator = 2,
+}
+
+/// What happened to the last command the controller saw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CommandStatus {
+    Applied = 0,
+    OutOfBounds = 1,
+    NotFinite = 2,
+    Stopped = 3,
+    Stale = 4,
+}
+
+/// The controller's state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ControllerState {
+    Running = 0,
+    /// No valid command within the watchdog: holding position at zero force.
+    Holding = 1,
+    ProtectiveStop = 2,
+    NotReady = 3,
+}
+
+/// One sample as the controller stamps it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StampedSample {
+    /// The controller's cycle counter (2 ms cycles).
+    pub cycle: u64,
+    pub sample: SensorSample,
+}
+
+/// The answer to a `Poll`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PollReply {
+    /// Sequence number of the last command the controller saw, and what it did with it.
+    pub last_command: u32,
+    pub command_status: CommandStatus,
+    pub state: ControllerState,
+    /// Oldest first, at most [`MAX_SAMPLES`].
+    pub samples: Vec<StampedSample>,
+}
+
+/// A message, by kind.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Message {
+    Hello { min_version: u16, max_version: u16 },
+    HelloReply(HelloReply),
+    Reset(Scenario),
+    ResetReply { status: ResetStatus, reason: String },
+    Command(Command),
+    Poll { samples: u16 },
+    PollReply(PollReply),
+    Stop,
+    StopReply { state: ControllerState },
+}
+
+impl Message {
+    /// The kind byte of the header.
+    pub fn kind(&self) -> u8 {
+        match self {
+            Message::Hello { .. } => 1,
+            Message::HelloReply(_) => 2,
+            Message::Reset(_) => 3,
+            Message::ResetReply { .. } => 4,
+            Message::Command(_) => 5,
+            Message::Poll { .. } => 6,
+            Message::PollReply(_) => 7,
+            Message::Stop => 8,
+            Message::StopReply { .. } => 9,
+        }
+    }
+}
+
+/// One datagram: the host's session and request sequence, and the message.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Datagram {
+    pub session: u32,
+    pub sequence: u32,
+    pub message: Message,
+}
+
+/// Why a datagram was refused. Every refusal has a reason to count it by.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Reject {
+    #[error("{0} bytes: shorter than a header and a CRC")]
+    TooShort(usize),
+    #[error("{0} bytes: longer than any message ({MAX_DATAGRAM})")]
+    TooLong(usize),
+    #[error("not a tenon robot datagram (magic {0:02x?})")]
+    BadMagic([u8; 4]),
+    #[error("protocol version {0}, this side speaks {VERSION}")]
+    BadVersion(u16),
+    #[error("unknown message kind {0}")]
+    BadKind(u8),
+    #[error("flags {0:#04x} set (none are defined)")]
+    BadFlags(u8),
+    #[error("reserved bytes set")]
+    BadReserved,
+    #[error(
+        "kind {kind}: payload of {got} bytes where the header says {said} and the kind needs {needs}"
+    )]
+    BadLength {
+        kind: u8,
+        said: usize,
+        got: usize,
+        needs: usize,
+    },
+    #[error("CRC-32 {got:#010x}, computed {computed:#010x}")]
+    BadCrc { got: u32, computed: u32 },
+    #[error("{0}: not a finite number")]
+    NotFinite(&'static str),
+    #[error("{field}: {why}")]
+    BadField { field: &'static str, why: String },
+}
+
+impl Reject {
+    /// A short name for counting refusals by reason.
+    pub fn reason(&self) -> &'static str {
+        match self {
+            Reject::TooShort(_) => "too_short",
+            Reject::TooLong(_) => "too_long",
+            Reject::BadMagic(_) => "bad_magic",
+            Reject::BadVersion(_) => "bad_version",
+            Reject::BadKind(_) => "bad_kind",
+            Reject::BadFlags(_) => "bad_flags",
+            Reject::BadReserved => "bad_reserved",
+            Reject::BadLength { .. } => "bad_length",
+            Reject::BadCrc { .. } => "bad_crc",
+            Reject::NotFinite(_) => "not_finite",
+            Reject::BadField { .. } => "bad_field",
+        }
+    }
+}
+
+/// The payload size a kind needs; for a `PollReply`, the size of its sample count (`None`:
+/// not a known kind).
+fn payload_len(kind: u8, samples: usize) -> Option<usize> {
+    Some(match kind {
+        1 => 4,
+        2 => 48,
+        3 => 76,
+        4 => 4 + REASON_LEN,
+        5 => 40,
+        6 => 4,
+        7 => 8 + SAMPLE_LEN * samples,
+        8 => 4,
+        9 => 4,
+        _ => return None,
+    })
+}
+
+/// A little-endian writer.
+struct Out(Vec<u8>);
+
+impl Out {
+    fn u8(&mut self, v: u8) {
+        self.0.push(v);
+    }
+    fn u16(&mut self, v: u16) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn u32(&mut self, v: u32) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn u64(&mut self, v: u64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f64(&mut self, v: f64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f64s(&mut self, v: &[f64]) {
+        for x in v {
+            self.f64(*x);
+        }
+    }
+    /// `text` in `n` bytes, zero-padded, cut at a character boundary if longer.
+    fn text(&mut self, text: &str, n: usize) -> usize {
+        let mut end = text.len().min(n);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.0.extend_from_slice(&text.as_bytes()[..end]);
+        self.0.resize(self.0.len() + n - end, 0);
+        end
+    }
+}
+
+/// A little-endian reader over a payload whose length was checked.
+struct In<'a>(&'a [u8]);
+
+impl In<'_> {
+    fn take<const N: usize>(&mut self) -> [u8; N] {
+        let mut b = [0u8; N];
+        // The payload's length was checked against its kind, so this never runs short;
+        // if it did, the missing bytes read as zero rather than panic.
+        let n = N.min(self.0.len());
+        b[..n].copy_from_slice(&self.0[..n]);
+        self.0 = &self.0[n..];
+        b
+    }
+    fn u8(&mut self) -> u8 {
+        self.take::<1>()[0]
+    }
+    fn u16(&mut self) -> u16 {
+        u16::from_le_bytes(self.take())
+    }
+    fn u32(&mut self) -> u32 {
+        u32::from_le_bytes(self.take())
+    }
+    fn u64(&mut self) -> u64 {
+        u64::from_le_bytes(self.take())
+    }
+    fn f64(&mut self, field: &'static str) -> Result<f64, Reject> {
+        let v = f64::from_le_bytes(self.take());
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(Reject::NotFinite(field))
+        }
+    }
+    fn f64s<const N: usize>(&mut self, field: &'static str) -> Result<[f64; N], Reject> {
+        let mut v = [0.0; N];
+        for x in &mut v {
+            *x = self.f64(field)?;
+        }
+        Ok(v)
+    }
+    /// `n` bytes of zero-padded UTF-8, of which `len` are text.
+    fn text(&mut self, n: usize, len: usize, field: &'static str) -> Result<String, Reject> {
+        let bytes = &self.0[..n.min(self.0.len())];
+        self.0 = &self.0[bytes.len()..];
+        if len > bytes.len() || bytes[len..].iter().any(|b| *b != 0) {
+            return Err(Reject::BadField {
+                field,
+                why: format!("text length {len} of {n} bytes, or padding not zero"),
+            });
+        }
+        String::from_utf8(bytes[..len].to_vec()).map_err(|_| Reject::BadField {
+            field,
+            why: "not UTF-8".into(),
+        })
+    }
+}
+
+/// The datagram's bytes.
+pub fn encode(d: &Datagram) -> Vec<u8> {
+    let mut p = Out(Vec::with_capacity(64));
+    match &d.message {
+        Message::Hello {
+            min_version,
+            max_version,
+        } => {
+            p.u16(*min_version);
+            p.u16(*max_version);
+        }
+        Message::HelloReply(h) => {
+            p.u16(h.version);
+            p.u16(0);
+            p.u32(h.capabilities);
+            p.u32(h.cycle_us);
+            p.u16(h.samples_per_poll);
+            p.u16(h.watchdog_ms);
+            p.f64(h.max_force_n);
+            p.f64(h.max_rotation_rad);
+            p.text(&h.name, NAME_LEN);
+        }
+        Message::Reset(s) => {
+            let (kind, direction, abc, tilt) = match s.kind {
+                ScenarioKind::Search {
+                    offset_m,
+                    direction,
+                    peg_tilt_rad,
+                } => (0u8, direction, [offset_m, 0.0, 0.0], peg_tilt_rad),
+                ScenarioKind::Insertion => (1, 0, [0.0; 3], [0.0; 2]),
+                ScenarioKind::Touch {
+                    distance_m,
+                    direction,
+                } => (2, direction, [distance_m, 0.0, 0.0], [0.0; 2]),
+                ScenarioKind::Explicit {
+                    tip_position_m,
+                    peg_tilt_rad,
+                } => (3, 0, tip_position_m, peg_tilt_rad),
+            };
+            p.u8(kind);
+            p.u8(direction);
+            p.u16(0);
+            p.f64s(&abc);
+            p.f64s(&tilt);
+            p.f64(s.peg_diameter_m);
+            p.f64(s.plate_tilt_rad);
+            p.f64(s.tilt_axis_rad);
+            p.u64(s.seed);
+        }
+        Message::ResetReply { status, reason } => {
+            p.u8(*status as u8);
+            p.u8(0);
+            let at = p.0.len();
+            p.u16(0);
+            let n = p.text(reason, REASON_LEN);
+            p.0[at..at + 2].copy_from_slice(&(n as u16).to_le_bytes());
+        }
+        Message::Command(c) => {
+            p.f64s(&c.force_n);
+            p.f64s(&c.rotation_rad);
+        }
+        Message::Poll { samples } => {
+            p.u16(*samples);
+            p.u16(0);
+        }
+        Message::PollReply(r) => {
+            p.u32(r.last_command);
+            p.u8(r.command_status as u8);
+            p.u8(r.state as u8);
+            p.u16(r.samples.len() as u16);
+            for s in &r.samples {
+                p.u64(s.cycle);
+                p.f64(s.sample.time_s);
+                p.f64s(&s.sample.force_n);
+                p.f64s(&s.sample.moment_nm);
+                p.f64s(&s.sample.tip_position_m);
+                p.f64s(&s.sample.orientation_rad);
+            }
+        }
+        Message::Stop => p.u32(0),
+        Message::StopReply { state } => {
+            p.u8(*state as u8);
+            p.0.extend_from_slice(&[0; 3]);
+        }
+    }
+    let payload = p.0;
+    let mut out = Out(Vec::with_capacity(HEADER_LEN + payload.len() + CRC_LEN));
+    out.0.extend_from_slice(&MAGIC);
+    out.u16(VERSION);
+    out.u8(d.message.kind());
+    out.u8(0);
+    out.u32(d.session);
+    out.u32(d.sequence);
+    out.u16(payload.len() as u16);
+    out.u16(0);
+    out.0.extend_from_slice(&payload);
+    let crc = crc32(&out.0);
+    out.u32(crc);
+    out.0
+}
+
+fn command_status(v: u8) -> Result<CommandStatus, Reject> {
+    Ok(match v {
+        0 => CommandStatus::Applied,
+        1 => CommandStatus::OutOfBounds,
+        2 => CommandStatus::NotFinite,
+        3 => CommandStatus::Stopped,
+        4 => CommandStatus::Stale,
+        _ => return Err(bad("command status", v)),
+    })
+}
+
+fn controller_state(v: u8) -> Result<ControllerState, Reject> {
+    Ok(match v {
+        0 => ControllerState::Running,
+        1 => ControllerState::Holding,
+        2 => ControllerState::ProtectiveStop,
+        3 => ControllerState::NotReady,
+        _ => return Err(bad("controller state", v)),
+    })
+}
+
+fn bad(field: &'static str, v: impl std::fmt::Display) -> Reject {
+    Reject::BadField {
+        field,
+        why: format!("{v} is not a defined value"),
+    }
+}
+
+/// Checks a datagram whole, then reads it. Never panics.
+pub fn decode(bytes: &[u8]) -> Result<Datagram, Reject> {
+    if bytes.len() < HEADER_LEN + CRC_LEN {
+        return Err(Reject::TooShort(bytes.len()));
+    }
+    if bytes.len() > MAX_DATAGRAM {
+        return Err(Reject::TooLong(bytes.len()));
+    }
+    let mut h = In(&bytes[..HEADER_LEN]);
+    let magic = h.take::<4>();
+    if magic != MAGIC {
+        return Err(Reject::BadMagic(magic));
+    }
+    let version = h.u16();
+    if version != VERSION {
+        return Err(Reject::BadVersion(version));
+    }
+    let kind = h.u8();
+    let flags = h.u8();
+    let session = h.u32();
+    let sequence = h.u32();
+    let said = h.u16() as usize;
+    let reserved = h.u16();
+    let body = &bytes[..bytes.len() - CRC_LEN];
+    let got_crc = In(&bytes[bytes.len() - CRC_LEN..]).u32();
+    let computed = crc32(body);
+    if got_crc != computed {
+        return Err(Reject::BadCrc {
+            got: got_crc,
+            computed,
+        });
+    }
+    if flags != 0 {
+        return Err(Reject::BadFlags(flags));
+    }
+    if reserved != 0 {
+        return Err(Reject::BadReserved);
+    }
+    let payload = &body[HEADER_LEN..];
+    // A PollReply's size follows from its sample count (bytes 6..8 of its payload).
+    let samples = if kind == 7 && payload.len() >= 8 {
+        u16::from_le_bytes([payload[6], payload[7]]) as usize
+    } else {
+        0
+    };
+    let needs = payload_len(kind, samples).ok_or(Reject::BadKind(kind))?;
+    if said != payload.len() || needs != payload.len() {
+        return Err(Reject::BadLength {
+            kind,
+            said,
+            got: payload.len(),
+            needs,
+        });
+    }
+    let mut p = In(payload);
+    let message = match kind {
+        1 => Message::Hello {
+            min_version: p.u16(),
+            max_version: p.u16(),
+        },
+        2 => {
+            let version = p.u16();
+            if p.u16() != 0 {
+                return Err(Reject::BadReserved);
+            }
+            let capabilities = p.u32();
+            let cycle_us = p.u32();
+            let samples_per_poll = p.u16();
+            let watchdog_ms = p.u16();
+            let max_force_n = p.f64("largest force")?;
+            let max_rotation_rad = p.f64("largest rotation step")?;
+            let raw = p.take::<NAME_LEN>();
+            let len = raw.iter().position(|b| *b == 0).unwrap_or(NAME_LEN);
+            let name = In(&raw).text(NAME_LEN, len, "controller name")?;
+            Message::HelloReply(HelloReply {
+                version,
+                capabilities,
+                cycle_us,
+                samples_per_poll,
+                watchdog_ms,
+                max_force_n,
+                max_rotation_rad,
+                name,
+            })
+        }
+        3 => {
+            let kind = p.u8();
+            let direction = p.u8();
+            if p.u16() != 0 {
+                return Err(Reject::BadReserved);
+            }
+            let abc = p.f64s::<3>("scenario position")?;
+            let tilt = p.f64s::<2>("scenario peg tilt")?;
+            let peg_diameter_m = p.f64("peg diameter")?;
+            let plate_tilt_rad = p.f64("plate tilt")?;
+            let tilt_axis_rad = p.f64("tilt axis")?;
+            let seed = p.u64();
+            let kind = match kind {
+                0 => ScenarioKind::Search {
+                    offset_m: abc[0],
+                    direction,
+                    peg_tilt_rad: tilt,
+                },
+                1 => ScenarioKind::Insertion,
+                2 => ScenarioKind::Touch {
+                    distance_m: abc[0],
+                    direction,
+                },
+                3 => ScenarioKind::Explicit {
+                    tip_position_m: abc,
+                    peg_tilt_rad: tilt,
+                },
+                k => return Err(bad("scenario kind", k)),
+            };
+            Message::Reset(Scenario {
+                kind,
+                peg_diameter_m,
+                plate_tilt_rad,
+                tilt_axis_rad,
+                seed,
+            })
+        }
+        4 => {
+            let status = match p.u8() {
+                0 => ResetStatus::Done,
+                1 => ResetStatus::BadScenario,
+                2 => ResetStatus::NotASimulator,
+                v => return Err(bad("reset status", v)),
+            };
+            if p.u8() != 0 {
+                return Err(Reject::BadReserved);
+            }
+            let len = p.u16() as usize;
+            let reason = p.text(REASON_LEN, len, "reset reason")?;
+            Message::ResetReply { status, reason }
+        }
+        5 => Message::Command(Command::new(
+            p.f64s::<3>("desired force")?,
+            p.f64s::<2>("rotation step")?,
+        )),
+        6 => {
+            let samples = p.u16();
+            if p.u16() != 0 {
+                return Err(Reject::BadReserved);
+            }
+            Message::Poll { samples }
+        }
+        7 => {
+            let last_command = p.u32();
+            let command_status = command_status(p.u8())?;
+            let state = controller_state(p.u8())?;
+            let n = p.u16() as usize;
+            if n > MAX_SAMPLES {
+                return Err(Reject::BadField {
+                    field: "sample count",
+                    why: format!("{n} samples, at most {MAX_SAMPLES}"),
+                });
+            }
+            let mut samples = Vec::with_capacity(n);
+            for _ in 0..n {
+                let cycle = p.u64();
+                let sample = SensorSample {
+                    time_s: p.f64("sample time")?,
+                    force_n: p.f64s("force")?,
+                    moment_nm: p.f64s("moment")?,
+                    tip_position_m: p.f64s("tip position")?,
+                    orientation_rad: p.f64s("orientation")?,
+                };
+                samples.push(StampedSample { cycle, sample });
+            }
+            Message::PollReply(PollReply {
+                last_command,
+                command_status,
+                state,
+                samples,
+            })
+        }
+        8 => {
+            if p.u32() != 0 {
+                return Err(Reject::BadReserved);
+            }
+            Message::Stop
+        }
+        9 => {
+            let state = controller_state(p.u8())?;
+            if p.take::<3>() != [0; 3] {
+                return Err(Reject::BadReserved);
+            }
+            Message::StopReply { state }
+        }
+        k => return Err(Reject::BadKind(k)),
+    };
+    let d = Datagram {
+        session,
+        sequence,
+        message,
+    };
+    // One encoding per message: bytes a kind does not use (an insertion's position, a
+    // search's second and third coordinates) must be zero, so what is accepted is exactly what
+    // `encode` writes.
+    if encode(&d) != bytes {
+        return Err(Reject::BadField {
+            field: "unused fields",
+            why: "must be zero".into(),
+        });
+    }
+    Ok(d)
+}
