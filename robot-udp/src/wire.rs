@@ -63,6 +63,8 @@ pub enum CommandStatus {
     NotFinite = 2,
     Stopped = 3,
     Stale = 4,
+    /// Lockstep: the poll named a command the controller has not received; nothing ran.
+    Missing = 5,
 }
 
 /// The controller's state.
@@ -97,15 +99,29 @@ pub struct PollReply {
 /// A message, by kind.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Message {
-    Hello { min_version: u16, max_version: u16 },
+    Hello {
+        min_version: u16,
+        max_version: u16,
+    },
     HelloReply(HelloReply),
     Reset(Scenario),
-    ResetReply { status: ResetStatus, reason: String },
+    ResetReply {
+        status: ResetStatus,
+        reason: String,
+    },
     Command(Command),
-    Poll { samples: u16 },
+    /// `command`: the sequence of the last command the host sent (0: none yet). A lockstep
+    /// controller advances only once it has applied it, so a lost command is sent again
+    /// rather than its step run with the previous one.
+    Poll {
+        samples: u16,
+        command: u32,
+    },
     PollReply(PollReply),
     Stop,
-    StopReply { state: ControllerState },
+    StopReply {
+        state: ControllerState,
+    },
 }
 
 impl Message {
@@ -195,7 +211,7 @@ fn payload_len(kind: u8, samples: usize) -> Option<usize> {
         3 => 76,
         4 => 4 + REASON_LEN,
         5 => 40,
-        6 => 4,
+        6 => 8,
         7 => 8 + SAMPLE_LEN * samples,
         8 => 4,
         9 => 4,
@@ -357,9 +373,10 @@ pub fn encode(d: &Datagram) -> Vec<u8> {
             p.f64s(&c.force_n);
             p.f64s(&c.rotation_rad);
         }
-        Message::Poll { samples } => {
+        Message::Poll { samples, command } => {
             p.u16(*samples);
             p.u16(0);
+            p.u32(*command);
         }
         Message::PollReply(r) => {
             p.u32(r.last_command);
@@ -404,6 +421,7 @@ fn command_status(v: u8) -> Result<CommandStatus, Reject> {
         2 => CommandStatus::NotFinite,
         3 => CommandStatus::Stopped,
         4 => CommandStatus::Stale,
+        5 => CommandStatus::Missing,
         _ => return Err(bad("command status", v)),
     })
 }
@@ -570,7 +588,10 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, Reject> {
             if p.u16() != 0 {
                 return Err(Reject::BadReserved);
             }
-            Message::Poll { samples }
+            Message::Poll {
+                samples,
+                command: p.u32(),
+            }
         }
         7 => {
             let last_command = p.u32();

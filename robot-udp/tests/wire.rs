@@ -74,7 +74,10 @@ fn messages() -> Vec<Message> {
             [20.0, 0.0, -20.0],
             [0.0, -0.1f64.to_radians()],
         )),
-        Message::Poll { samples: 20 },
+        Message::Poll {
+            samples: 20,
+            command: 41,
+        },
         Message::PollReply(PollReply {
             last_command: 41,
             command_status: CommandStatus::Stale,
@@ -131,7 +134,7 @@ fn the_sizes_are_the_documented_ones() {
     assert_eq!(
         sizes,
         [
-            28, 72, 100, 100, 100, 100, 88, 88, 64, 28, 2_272, 32, 28, 28
+            28, 72, 100, 100, 100, 100, 88, 88, 64, 32, 2_272, 32, 28, 28
         ]
     );
     assert_eq!(&datagrams()[0][..4], b"TNRU");
