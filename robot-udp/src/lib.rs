@@ -6,5 +6,7 @@
 //! Invariant: decoding never panics, whatever the bytes; every refusal names its reason
 //! ([`wire::Reject::reason`]) so that receivers count them.
 
+pub mod client;
 pub mod crc;
+pub mod emulator;
 pub mod wire;
