@@ -62,8 +62,9 @@ enum Command {
         /// The learner's endpoint, e.g. tcp/127.0.0.1:7447.
         #[arg(long)]
         connect: String,
-        /// The robot: `sim`, the simulated cell (the UDP bridge to real controllers is future
-        /// work).
+        /// The robot: `sim`, the simulated cell in this process; or `udp://HOST:PORT`, a
+        /// controller speaking tenon's robot protocol (docs/robot-udp.md), such as `tenon
+        /// sim-robot --bind HOST:PORT`, driven in lockstep through the bridge.
         #[arg(long, default_value = "sim")]
         robot: String,
         /// Run name: all keys live under tenon/<run>/.
@@ -86,6 +87,29 @@ enum Command {
         /// plate before each search (as `tenon train --no-calibration`).
         #[arg(long)]
         no_calibration: bool,
+        /// sim-robot configuration in TOML, over the training cell.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Serve the simulated cell as a robot controller over UDP (docs/robot-udp.md), in
+    /// lockstep: 20 cycles per poll, as fast as the host polls. Prints the address it
+    /// listens on, then serves until Ctrl-C. Faults can be injected to test a host.
+    SimRobot {
+        /// Address to listen on, e.g. 127.0.0.1:7600 (port 0: any free port).
+        #[arg(long, default_value = "127.0.0.1:7600")]
+        bind: String,
+        /// Probability that a datagram is dropped, each way (0 to 1).
+        #[arg(long, default_value_t = 0.0)]
+        loss: f64,
+        /// Probability that a reply is sent twice.
+        #[arg(long, default_value_t = 0.0)]
+        duplicate: f64,
+        /// Probability that one byte of a reply is changed.
+        #[arg(long, default_value_t = 0.0)]
+        corrupt: f64,
+        /// Seed of the injected faults.
+        #[arg(long, default_value_t = 1)]
+        fault_seed: u64,
         /// sim-robot configuration in TOML, over the training cell.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -548,13 +572,10 @@ fn run() -> Result<()> {
             no_calibration,
             config,
         } => {
-            if robot != "sim" {
-                bail!(
-                    "--robot {robot}: only `sim` exists (the UDP bridge to real controllers is not built yet)"
-                );
-            }
+            let robot = service::RobotChoice::parse(&robot)?;
             let sim = load_sim_config_over(training_cell(), config.as_ref())?;
             service::actor(service::ActorArgs {
+                robot,
                 connect,
                 run,
                 id: id.unwrap_or_else(|| format!("sim-{}", std::process::id())),
@@ -564,6 +585,32 @@ fn run() -> Result<()> {
                 calibrate_orientation: !no_calibration,
                 sim,
             })?
+        }
+        Command::SimRobot {
+            bind,
+            loss,
+            duplicate,
+            corrupt,
+            fault_seed,
+            config,
+        } => {
+            let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+            for (name, p) in [
+                ("--loss", loss),
+                ("--duplicate", duplicate),
+                ("--corrupt", corrupt),
+            ] {
+                if !(0.0..=1.0).contains(&p) {
+                    bail!("{name} {p}: a probability, from 0 to 1");
+                }
+            }
+            let faults = robot_udp::emulator::Faults {
+                loss,
+                duplicate,
+                corrupt,
+                seed: fault_seed,
+            };
+            service::sim_robot(&bind, sim, faults)?
         }
         Command::Monitor {
             connect,

@@ -167,8 +167,64 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     Ok(())
 }
 
+/// The robot an actor drives.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RobotChoice {
+    /// The simulated cell in this process.
+    Sim,
+    /// A controller behind tenon's robot protocol over UDP.
+    Udp(std::net::SocketAddr),
+}
+
+impl RobotChoice {
+    /// `sim` or `udp://HOST:PORT`.
+    pub fn parse(s: &str) -> Result<Self> {
+        if s == "sim" {
+            return Ok(RobotChoice::Sim);
+        }
+        let Some(addr) = s.strip_prefix("udp://") else {
+            bail!("--robot {s}: `sim` or `udp://HOST:PORT`");
+        };
+        use std::net::ToSocketAddrs;
+        let addr = addr
+            .to_socket_addrs()
+            .with_context(|| format!("--robot {s}: not a HOST:PORT"))?
+            .next()
+            .with_context(|| format!("--robot {s}: the host has no address"))?;
+        Ok(RobotChoice::Udp(addr))
+    }
+}
+
+/// `tenon sim-robot`: the simulated cell behind the UDP protocol until Ctrl-C.
+pub fn sim_robot(bind: &str, sim: SimConfig, faults: robot_udp::emulator::Faults) -> Result<()> {
+    let stop = stop_flag()?;
+    let socket = std::net::UdpSocket::bind(bind).with_context(|| format!("binding UDP {bind}"))?;
+    let addr = socket.local_addr()?;
+    let mut robot = SimRobot::new(sim)?;
+    // The address on stdout, so a script (or a test) that asked for port 0 can read it.
+    println!("sim-robot listening on udp://{addr}");
+    let config = robot_udp::emulator::EmulatorConfig {
+        faults,
+        ..Default::default()
+    };
+    let stats = robot_udp::emulator::serve(&socket, &mut robot, &config, &stop)
+        .with_context(|| format!("serving on {addr}"))?;
+    tracing::info!(
+        received = stats.received,
+        steps = stats.steps,
+        commands_applied = stats.commands_applied,
+        commands_refused = stats.commands_refused,
+        watchdog_holds = stats.watchdog_holds,
+        rejected = ?stats.rejected,
+        faults = ?stats.faults,
+        "sim-robot stopped"
+    );
+    Ok(())
+}
+
 /// What `tenon actor` was asked.
 pub struct ActorArgs {
+    pub robot: RobotChoice,
     pub connect: String,
     pub run: String,
     pub id: String,
@@ -184,7 +240,25 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     let stop = stop_flag()?;
     let session = bus::open(&Endpoints::connect(&args.connect))
         .with_context(|| format!("connecting to {}", args.connect))?;
-    let mut robot = SimRobot::new(args.sim.clone())?;
+    let mut robot: Box<dyn protocol::Robot> = match args.robot {
+        RobotChoice::Sim => Box::new(SimRobot::new(args.sim.clone())?),
+        RobotChoice::Udp(addr) => {
+            // A session of its own per process start, so that a restarted actor's replies
+            // never mix with its predecessor's.
+            let nanos = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.subsec_nanos());
+            let session = std::process::id().rotate_left(16) ^ nanos;
+            let r = robot_udp::client::UdpRobot::connect(
+                addr,
+                session,
+                robot_udp::client::Patience::default(),
+            )
+            .with_context(|| format!("connecting to the robot at udp://{addr}"))?;
+            tracing::info!(controller = %r.hello.name, %addr, "robot connected");
+            Box::new(r)
+        }
+    };
     let mut cfg = NodeConfig::new(&args.run, &args.id, args.seed);
     cfg.max_episodes = args.episodes;
     // The state's moment about the peg tip, as `tenon train` learns it.
@@ -200,7 +274,7 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         cfg.search_in_place = Some(actor::curriculum::SearchInPlace { spec, net });
     }
     tracing::info!(endpoint = %args.connect, actor = %args.id, "actor started");
-    let report = run_actor(&session, &mut robot, &cfg, &stop)?;
+    let report = run_actor(&session, robot.as_mut(), &cfg, &stop)?;
     tracing::info!(
         episodes = report.episodes,
         successes = report.successes,

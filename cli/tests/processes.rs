@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use bus::Endpoints;
 use bus::zenoh::Wait;
-use bus::zenoh::handlers::FifoChannel;
+use bus::zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use protocol::wire::{Keys, LearnerMetrics, WeightsMessage};
 
 /// Kills its process when dropped, so a failing test leaves nothing behind.
@@ -31,6 +31,112 @@ fn tenon(args: &[&str]) -> Proc {
     )
 }
 
+/// A session watching a run's learner metrics.
+struct Watch {
+    _session: bus::zenoh::Session,
+    metrics: bus::zenoh::pubsub::Subscriber<FifoChannelHandler<bus::zenoh::sample::Sample>>,
+}
+
+impl Watch {
+    fn new(ep: &str, run: &str) -> Self {
+        let session = bus::open(&Endpoints::connect(ep)).expect("watching session");
+        let keys = Keys::new(run).expect("keys");
+        let metrics = session
+            .declare_subscriber(keys.metrics_learner())
+            .with(FifoChannel::new(4096))
+            .wait()
+            .expect("subscribe");
+        Self {
+            _session: session,
+            metrics,
+        }
+    }
+
+    /// The newest learner metrics, waiting up to 200 ms (not past `deadline`) if none is queued.
+    fn newest(&self, deadline: Instant) -> Option<LearnerMetrics> {
+        let mut last = None;
+        while let Ok(Some(s)) = self.metrics.try_recv() {
+            last = protocol::codec::from_json(&s.payload().to_bytes()).ok();
+        }
+        if last.is_none()
+            && Instant::now() < deadline
+            && let Ok(Some(s)) = self.metrics.recv_timeout(Duration::from_millis(200))
+        {
+            last = protocol::codec::from_json(&s.payload().to_bytes()).ok();
+        }
+        last
+    }
+
+    /// Waits up to `seconds` for metrics that satisfy `done`.
+    fn until(&self, seconds: u64, what: &str, done: impl Fn(&LearnerMetrics) -> bool) {
+        let deadline = Instant::now() + Duration::from_secs(seconds);
+        loop {
+            if let Some(m) = self.newest(deadline)
+                && done(&m)
+            {
+                return;
+            }
+            assert!(Instant::now() < deadline, "{what}");
+        }
+    }
+}
+
+#[test]
+fn an_actor_drives_the_udp_emulator_and_feeds_the_learner() {
+    let ep = bus::free_loopback_endpoint().expect("port");
+    let _learner = tenon(&[
+        "learner",
+        "--skill",
+        "search",
+        "--listen",
+        &ep,
+        "--run",
+        "u1",
+        "--metrics-period-ms",
+        "100",
+    ]);
+    let watch = Watch::new(&ep, "u1");
+    // The emulator on a free port, with faults; it prints where it listens.
+    let mut emulator = Proc(
+        Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args([
+                "sim-robot",
+                "--bind",
+                "127.0.0.1:0",
+                "--loss",
+                "0.05",
+                "--duplicate",
+                "0.05",
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start tenon sim-robot"),
+    );
+    let stdout = emulator.0.stdout.take().expect("its stdout");
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(stdout), &mut line).expect("a line");
+    let addr = line
+        .trim()
+        .strip_prefix("sim-robot listening on ")
+        .unwrap_or_else(|| panic!("{line:?}"))
+        .to_string();
+    let _actor = tenon(&[
+        "actor",
+        "--connect",
+        &ep,
+        "--run",
+        "u1",
+        "--id",
+        "u1",
+        "--robot",
+        &addr,
+    ]);
+    watch.until(90, "no episodes from the actor over UDP", |m| {
+        m.actors == 1 && m.replay_episodes >= 2
+    });
+}
+
 #[test]
 fn actor_processes_feed_the_learner_late_joiners_query_and_killed_actors_leave() {
     let ep = bus::free_loopback_endpoint().expect("port");
@@ -45,26 +151,9 @@ fn actor_processes_feed_the_learner_late_joiners_query_and_killed_actors_leave()
         "--metrics-period-ms",
         "100",
     ]);
-    let watch = bus::open(&Endpoints::connect(&ep)).expect("watching session");
+    let watch = Watch::new(&ep, "p1");
     let keys = Keys::new("p1").expect("keys");
-    let metrics = watch
-        .declare_subscriber(keys.metrics_learner())
-        .with(FifoChannel::new(4096))
-        .wait()
-        .expect("subscribe");
-    let newest = |deadline: Instant| -> Option<LearnerMetrics> {
-        let mut last = None;
-        while let Ok(Some(s)) = metrics.try_recv() {
-            last = protocol::codec::from_json(&s.payload().to_bytes()).ok();
-        }
-        if last.is_none()
-            && Instant::now() < deadline
-            && let Ok(Some(s)) = metrics.recv_timeout(Duration::from_millis(200))
-        {
-            last = protocol::codec::from_json(&s.payload().to_bytes()).ok();
-        }
-        last
-    };
+    let newest = |deadline: Instant| watch.newest(deadline);
     let mut actor = tenon(&["actor", "--connect", &ep, "--run", "p1", "--id", "a1"]);
 
     // The actor's episodes reach the learner's pool.
@@ -150,6 +239,9 @@ fn services_refuse_bad_arguments_clearly() {
     let o = run(&["actor", "--connect", "tcp/127.0.0.1:1", "--robot", "ur5"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--robot ur5"));
+    let o = run(&["sim-robot", "--bind", "127.0.0.1:0", "--loss", "1.5"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--loss 1.5"));
 }
 
 #[test]
