@@ -118,3 +118,133 @@ fn through_loss_duplicates_and_corruption_the_bridge_passes_on_the_same_samples(
         );
     }
 }
+
+/// A host speaking the wire format by hand, to see what the controller does with what the
+/// bridge never sends.
+struct RawHost {
+    socket: UdpSocket,
+    sequence: u32,
+}
+
+impl RawHost {
+    fn new(addr: std::net::SocketAddr) -> Self {
+        let socket = UdpSocket::bind("127.0.0.1:0").expect("a port");
+        socket.connect(addr).expect("connect");
+        socket
+            .set_read_timeout(Some(std::time::Duration::from_millis(500)))
+            .expect("timeout");
+        Self {
+            socket,
+            sequence: 0,
+        }
+    }
+
+    fn send(&mut self, message: robot_udp::wire::Message) -> u32 {
+        self.sequence += 1;
+        let bytes = robot_udp::wire::encode(&robot_udp::wire::Datagram {
+            session: 5,
+            sequence: self.sequence,
+            message,
+        });
+        self.socket.send(&bytes).expect("send");
+        self.sequence
+    }
+
+    fn ask(&mut self, message: robot_udp::wire::Message) -> robot_udp::wire::Message {
+        let sequence = self.send(message);
+        let mut buf = vec![0u8; robot_udp::wire::MAX_DATAGRAM];
+        let n = self.socket.recv(&mut buf).expect("a reply");
+        let d = robot_udp::wire::decode(&buf[..n]).expect("a valid reply");
+        assert_eq!((d.session, d.sequence), (5, sequence));
+        d.message
+    }
+
+    fn poll(&mut self, command: u32) -> robot_udp::wire::PollReply {
+        match self.ask(robot_udp::wire::Message::Poll {
+            samples: 20,
+            command,
+        }) {
+            robot_udp::wire::Message::PollReply(r) => r,
+            other => panic!("{other:?}"),
+        }
+    }
+}
+
+#[test]
+fn the_emulator_refuses_bad_commands_and_holds_the_cell_when_commands_stop() {
+    use protocol::Command;
+    use robot_udp::wire::{CommandStatus, ControllerState, Message};
+    let emulator = Emulator::start(Faults::default());
+    let mut host = RawHost::new(emulator.addr);
+    assert!(matches!(
+        host.ask(Message::Hello {
+            min_version: 1,
+            max_version: 1
+        }),
+        Message::HelloReply(_)
+    ));
+    let sc = Scenario::search(PegPreset::S1, 1e-3, 0, 1);
+    assert!(matches!(
+        host.ask(Message::Reset(sc)),
+        Message::ResetReply { .. }
+    ));
+    // A lateral push, polled: applied.
+    let push = host.send(Message::Command(Command::new([20.0, 0.0, -20.0], [0.0; 2])));
+    let r = host.poll(push);
+    assert_eq!(
+        (r.command_status, r.state),
+        (CommandStatus::Applied, ControllerState::Running)
+    );
+    // Beyond the rated force or rotation step: refused with the reason, the push stays in
+    // force (two steps of 20 cycles since it: 40).
+    let mut last = push;
+    for bad in [
+        Command::new([0.0, 0.0, -500.0], [0.0; 2]),
+        Command::new([0.0, 0.0, -20.0], [0.2, 0.0]),
+    ] {
+        last = host.send(Message::Command(bad));
+        let r = host.poll(last);
+        assert_eq!(
+            (r.last_command, r.command_status),
+            (last, CommandStatus::OutOfBounds)
+        );
+        assert_eq!(r.state, ControllerState::Running);
+    }
+    // Not finite: the datagram itself is refused (and counted), so the command never arrived,
+    // and a lockstep poll naming it runs nothing.
+    let nan = host.send(Message::Command(Command::new(
+        [f64::NAN, 0.0, -20.0],
+        [0.0; 2],
+    )));
+    let r = host.poll(nan);
+    assert_eq!(
+        (r.command_status, r.samples.len()),
+        (CommandStatus::Missing, 0)
+    );
+    // A command older than the last one seen is stale and ignored.
+    let bytes = robot_udp::wire::encode(&robot_udp::wire::Datagram {
+        session: 5,
+        sequence: push,
+        message: Message::Command(Command::new([-20.0, 0.0, -20.0], [0.0; 2])),
+    });
+    host.socket.send(&bytes).expect("send");
+    // The third step since the last valid command passes 100 ms (50 cycles): the watchdog
+    // holds the cell at zero force.
+    let r = host.poll(last);
+    assert_eq!(r.state, ControllerState::Holding, "{r:?}");
+    // Holding: the peg stops sliding (the lateral force command is gone).
+    let before = host.poll(last).samples[19].sample.tip_position_m[0];
+    let after = host.poll(last).samples[19].sample.tip_position_m[0];
+    assert!(
+        (after - before).abs() < 2e-6,
+        "still sliding: {before} → {after}"
+    );
+    // A valid command ends the hold.
+    let s = host.send(Message::Command(Command::new([0.0, 0.0, -20.0], [0.0; 2])));
+    assert_eq!(host.poll(s).state, ControllerState::Running);
+    let stats = emulator.stop();
+    assert_eq!(stats.watchdog_holds, 1, "{stats:?}");
+    assert_eq!(stats.commands_refused, 2, "{stats:?}");
+    assert_eq!(stats.rejected.get("stale"), Some(&1), "{stats:?}");
+    assert_eq!(stats.rejected.get("not_finite"), Some(&1), "{stats:?}");
+}
