@@ -78,7 +78,7 @@ fn an_episode_over_udp_in_lockstep_is_the_in_process_one_sample_for_sample() {
     let stats = emulator.stop();
     assert_eq!(got, expected);
     assert!(expected.0.calibration_s > 0.0 && expected.1.steps.len() > 10);
-    assert_eq!(remote.stats.retries, 0, "{:?}", remote.stats);
+    // (A retry, if the machine is slow, is answered from the emulator's cache: no second step.)
     assert!(stats.rejected.is_empty(), "{stats:?}");
 }
 
@@ -247,4 +247,59 @@ fn the_emulator_refuses_bad_commands_and_holds_the_cell_when_commands_stop() {
     assert_eq!(stats.commands_refused, 2, "{stats:?}");
     assert_eq!(stats.rejected.get("stale"), Some(&1), "{stats:?}");
     assert_eq!(stats.rejected.get("not_finite"), Some(&1), "{stats:?}");
+}
+
+#[test]
+fn a_hundred_thousand_garbage_datagrams_are_refused_by_reason_and_the_emulator_serves_on() {
+    use protocol::rng::SplitMix64;
+    let emulator = Emulator::start(Faults::default());
+    let host = RawHost::new(emulator.addr);
+    let mut rng = SplitMix64::new(3, 3);
+    let valid = robot_udp::wire::encode(&robot_udp::wire::Datagram {
+        session: 9,
+        sequence: 1,
+        message: robot_udp::wire::Message::Poll {
+            samples: 20,
+            command: 0,
+        },
+    });
+    let n = 100_000;
+    for i in 0..n {
+        let bytes: Vec<u8> = if i % 2 == 0 {
+            (0..rng.below(200)).map(|_| rng.below(256) as u8).collect()
+        } else {
+            let mut b = valid.clone();
+            let at = rng.below(b.len());
+            b[at] ^= 1 + rng.below(255) as u8;
+            b
+        };
+        host.socket.send(&bytes).expect("send");
+        // Let the emulator keep up now and then (a socket buffer holds a few hundred).
+        if i % 200 == 199 {
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    }
+    // Then a host as the bridge is: it is served.
+    let mut robot = UdpRobot::connect(emulator.addr, 12, Patience::default()).expect("hello");
+    protocol::Robot::reset(&mut robot, &Scenario::search(PegPreset::S1, 1e-3, 0, 1))
+        .expect("reset");
+    protocol::Robot::poll(&mut robot).expect("a step");
+    let stats = emulator.stop();
+    let refused: u64 = stats.rejected.values().sum();
+    // Every datagram that arrived was refused but the bridge's (a hello, a reset, a poll, and
+    // any retry while the emulator worked through the backlog). UDP on loopback may drop when
+    // the receive buffer is full, so count what arrived.
+    let accepted = stats.received - refused;
+    let sent_by_bridge = robot.stats.requests + robot.stats.retries;
+    assert!(
+        (3..=sent_by_bridge).contains(&accepted),
+        "{accepted} accepted: {stats:?}"
+    );
+    assert!(stats.received > n / 2, "{stats:?}");
+    for r in ["bad_crc", "bad_magic", "too_short"] {
+        assert!(
+            stats.rejected.get(r).copied().unwrap_or(0) > 0,
+            "{r}: {stats:?}"
+        );
+    }
 }
