@@ -95,6 +95,9 @@ pub struct ActorReport {
     /// search failed and that started from the simulator's placement instead.
     pub handovers: u64,
     pub search_failures: u64,
+    /// Episodes that ended on a failed cycle of the robot's link (`RobotError::Link`): kept
+    /// out of the experience, reported in the episode metrics, and the next episode begun.
+    pub failed_episodes: u64,
 }
 
 type Fifo = Subscriber<FifoChannelHandler<Sample>>;
@@ -276,7 +279,34 @@ pub fn run_actor<R: Robot + ?Sized>(
             )
         });
         p.update(net, control.epsilon as f64);
-        let ep = st.run(robot, config.search_in_place.as_ref(), p, &mut rng)?;
+        let ep = match st.run(robot, config.search_in_place.as_ref(), p, &mut rng) {
+            Ok(ep) => ep,
+            // A failed cycle: the robot gave no valid samples in time. Nothing of the
+            // episode is trained on; it is reported, and the next episode starts with a reset.
+            Err(skills::EpisodeError::Robot(protocol::RobotError::Link(why))) => {
+                tracing::warn!(episode = episode_id, %why, "episode ended on a failed cycle: not published as experience");
+                report.failed_episodes += 1;
+                let m = EpisodeMetrics {
+                    schema: SCHEMA_VERSION,
+                    actor: config.actor.clone(),
+                    episode: episode_id,
+                    skill: control.skill,
+                    stage: control.stage.clone(),
+                    epsilon: control.epsilon,
+                    steps: 0,
+                    reward: 0.0,
+                    success: false,
+                    duration_s: 0.0,
+                    weight_version: version,
+                    greedy: control.epsilon == 0.0,
+                    failed_cycle: true,
+                };
+                bus::put_json(&metrics, &m)?;
+                episode_id += 1;
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
         if let Some(handed) = ep.handed_over {
             report.handovers += handed as u64;
             report.search_failures += !handed as u64;
@@ -308,6 +338,7 @@ pub fn run_actor<R: Robot + ?Sized>(
             duration_s: rec.duration_s,
             weight_version: version,
             greedy: control.epsilon == 0.0,
+            failed_cycle: false,
         };
         bus::put_json(&metrics, &m)?;
         report.episodes += 1;

@@ -327,6 +327,10 @@ pub struct EpisodeMetrics {
     pub duration_s: f64,
     pub weight_version: u64,
     pub greedy: bool,
+    /// The episode ended on a failed cycle (the robot's link gave no valid samples in time):
+    /// nothing of it was published as experience, and its other fields are zero.
+    #[serde(default)]
+    pub failed_cycle: bool,
 }
 
 /// The learner's state on `metrics/learner`, as JSON.

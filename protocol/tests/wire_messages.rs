@@ -73,6 +73,7 @@ fn metrics_are_json_any_subscriber_can_read() {
         duration_s: 0.92,
         weight_version: 2,
         greedy: false,
+        failed_cycle: false,
     };
     let bytes = codec::to_json(&m).unwrap();
     let text = std::str::from_utf8(&bytes).unwrap();

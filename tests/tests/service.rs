@@ -339,3 +339,60 @@ fn a_resumed_learner_continues_exactly() {
     assert!(err.to_string().contains("junk.ckpt"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The cell, whose link fails one poll in `every` (as a UDP bridge does when a cycle's
+/// retries run out).
+struct FlakyLink {
+    cell: SimRobot,
+    polls: u64,
+    every: u64,
+}
+
+impl protocol::Robot for FlakyLink {
+    fn reset(&mut self, s: &protocol::Scenario) -> Result<(), protocol::RobotError> {
+        self.cell.reset(s)
+    }
+    fn send(&mut self, c: &protocol::Command) -> Result<(), protocol::RobotError> {
+        self.cell.send(c)
+    }
+    fn poll(
+        &mut self,
+    ) -> Result<[protocol::SensorSample; protocol::SAMPLES_PER_STEP], protocol::RobotError> {
+        self.polls += 1;
+        let samples = self.cell.poll()?;
+        if self.polls % self.every == 0 {
+            return Err(protocol::RobotError::Link(
+                "no valid reply within the cycle".into(),
+            ));
+        }
+        Ok(samples)
+    }
+}
+
+#[test]
+fn an_episode_that_ends_on_a_failed_cycle_never_reaches_the_pool() {
+    let (ep, ls) = listener();
+    let mut svc = service(&ls, "t9", Some(6));
+    let stop = Arc::new(AtomicBool::new(false));
+    let handle = std::thread::spawn(move || {
+        let s = bus::open(&Endpoints::connect(&ep)).expect("actor session");
+        let mut robot = FlakyLink {
+            cell: SimRobot::new(SimConfig::default()).expect("robot"),
+            polls: 0,
+            every: 150,
+        };
+        let cfg = NodeConfig::new("t9", "flaky", 4);
+        run_actor(&s, &mut robot, &cfg, &stop).expect("the actor survives failed cycles")
+    });
+    poll_until(&mut svc, "the stage's episodes", |s| s.stopping());
+    let report = handle.join().expect("actor thread");
+    assert!(report.failed_episodes >= 1, "{report:?}");
+    // Every chunk the actor published arrived; the pool holds the whole episodes only.
+    let start = Instant::now();
+    while svc.received() < report.chunks {
+        svc.poll(Duration::from_millis(5)).expect("poll");
+        assert!(start.elapsed() < Duration::from_secs(20), "chunks lost");
+    }
+    assert_eq!(svc.episodes(), report.episodes, "{report:?}");
+    assert_eq!(svc.refusals().total(), 0, "{:?}", svc.refusals());
+}
