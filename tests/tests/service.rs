@@ -360,7 +360,7 @@ impl protocol::Robot for FlakyLink {
     ) -> Result<[protocol::SensorSample; protocol::SAMPLES_PER_STEP], protocol::RobotError> {
         self.polls += 1;
         let samples = self.cell.poll()?;
-        if self.polls % self.every == 0 {
+        if self.polls.is_multiple_of(self.every) {
             return Err(protocol::RobotError::Link(
                 "no valid reply within the cycle".into(),
             ));
