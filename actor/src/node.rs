@@ -279,6 +279,22 @@ pub fn run_actor<R: Robot + ?Sized>(
             )
         });
         p.update(net, control.epsilon as f64);
+        // This episode's metrics from its steps, reward, success and duration.
+        let metrics_of = |steps: u32, reward: f64, success: bool, duration_s: f64| EpisodeMetrics {
+            schema: SCHEMA_VERSION,
+            actor: config.actor.clone(),
+            episode: episode_id,
+            skill: control.skill,
+            stage: control.stage.clone(),
+            epsilon: control.epsilon,
+            steps,
+            reward,
+            success,
+            duration_s,
+            weight_version: version,
+            greedy: control.epsilon == 0.0,
+            failed_cycle: false,
+        };
         let ep = match st.run(robot, config.search_in_place.as_ref(), p, &mut rng) {
             Ok(ep) => ep,
             // A failed cycle: the robot gave no valid samples in time. Nothing of the
@@ -287,19 +303,8 @@ pub fn run_actor<R: Robot + ?Sized>(
                 tracing::warn!(episode = episode_id, %why, "episode ended on a failed cycle: not published as experience");
                 report.failed_episodes += 1;
                 let m = EpisodeMetrics {
-                    schema: SCHEMA_VERSION,
-                    actor: config.actor.clone(),
-                    episode: episode_id,
-                    skill: control.skill,
-                    stage: control.stage.clone(),
-                    epsilon: control.epsilon,
-                    steps: 0,
-                    reward: 0.0,
-                    success: false,
-                    duration_s: 0.0,
-                    weight_version: version,
-                    greedy: control.epsilon == 0.0,
                     failed_cycle: true,
+                    ..metrics_of(0, 0.0, false, 0.0)
                 };
                 bus::put_json(&metrics, &m)?;
                 episode_id += 1;
@@ -325,21 +330,7 @@ pub fn run_actor<R: Robot + ?Sized>(
             report.chunks += 1;
         }
         let success = rec.outcome == EpisodeOutcome::Success;
-        let m = EpisodeMetrics {
-            schema: SCHEMA_VERSION,
-            actor: config.actor.clone(),
-            episode: episode_id,
-            skill: control.skill,
-            stage: control.stage.clone(),
-            epsilon: control.epsilon,
-            steps: rec.steps.len() as u32,
-            reward: rec.reward,
-            success,
-            duration_s: rec.duration_s,
-            weight_version: version,
-            greedy: control.epsilon == 0.0,
-            failed_cycle: false,
-        };
+        let m = metrics_of(rec.steps.len() as u32, rec.reward, success, rec.duration_s);
         bus::put_json(&metrics, &m)?;
         report.episodes += 1;
         report.successes += success as u64;

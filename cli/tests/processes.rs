@@ -31,6 +31,23 @@ fn tenon(args: &[&str]) -> Proc {
     )
 }
 
+/// A search learner on a free loopback endpoint for run `run`, metrics every 100 ms.
+fn search_learner(run: &str) -> (String, Proc) {
+    let ep = bus::free_loopback_endpoint().expect("port");
+    let learner = tenon(&[
+        "learner",
+        "--skill",
+        "search",
+        "--listen",
+        &ep,
+        "--run",
+        run,
+        "--metrics-period-ms",
+        "100",
+    ]);
+    (ep, learner)
+}
+
 /// A session watching a run's learner metrics.
 struct Watch {
     _session: bus::zenoh::Session,
@@ -83,18 +100,7 @@ impl Watch {
 
 #[test]
 fn an_actor_drives_the_udp_emulator_and_feeds_the_learner() {
-    let ep = bus::free_loopback_endpoint().expect("port");
-    let _learner = tenon(&[
-        "learner",
-        "--skill",
-        "search",
-        "--listen",
-        &ep,
-        "--run",
-        "u1",
-        "--metrics-period-ms",
-        "100",
-    ]);
+    let (ep, _learner) = search_learner("u1");
     let watch = Watch::new(&ep, "u1");
     // The emulator on a free port, with faults; it prints where it listens.
     let mut emulator = Proc(
@@ -139,18 +145,7 @@ fn an_actor_drives_the_udp_emulator_and_feeds_the_learner() {
 
 #[test]
 fn actor_processes_feed_the_learner_late_joiners_query_and_killed_actors_leave() {
-    let ep = bus::free_loopback_endpoint().expect("port");
-    let _learner = tenon(&[
-        "learner",
-        "--skill",
-        "search",
-        "--listen",
-        &ep,
-        "--run",
-        "p1",
-        "--metrics-period-ms",
-        "100",
-    ]);
+    let (ep, _learner) = search_learner("p1");
     let watch = Watch::new(&ep, "p1");
     let keys = Keys::new("p1").expect("keys");
     let newest = |deadline: Instant| watch.newest(deadline);
