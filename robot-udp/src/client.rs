@@ -144,14 +144,7 @@ impl UdpRobot {
                 self.socket.set_read_timeout(Some(left)).map_err(link)?;
                 let n = match self.socket.recv(&mut buf) {
                     Ok(n) => n,
-                    Err(e)
-                        if matches!(
-                            e.kind(),
-                            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                        ) =>
-                    {
-                        break;
-                    }
+                    Err(e) if crate::timed_out(&e) => break,
                     // Nobody at the port yet (ICMP unreachable): as good as silence.
                     Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {
                         std::thread::sleep(left.min(Duration::from_millis(5)));

@@ -101,14 +101,7 @@ pub fn serve<R: Robot + ?Sized>(
     while !stop.load(Ordering::Relaxed) {
         let (n, from) = match socket.recv_from(&mut buf) {
             Ok(x) => x,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                continue;
-            }
+            Err(e) if crate::timed_out(&e) => continue,
             // A peer's port unreachable (ICMP) surfaces here on some systems: not ours to end on.
             Err(e) if e.kind() == std::io::ErrorKind::ConnectionReset => continue,
             Err(e) => return Err(e),
@@ -169,18 +162,6 @@ fn reply(session: u32, sequence: u32, message: Message) -> Vec<u8> {
         sequence,
         message,
     })
-}
-
-/// A command the controller accepts: finite, within the rated force and rotation step.
-fn check(command: &Command) -> CommandStatus {
-    let values = command.force_n.iter().chain(command.rotation_rad.iter());
-    if values.clone().any(|v| !v.is_finite()) {
-        CommandStatus::NotFinite
-    } else if command.validate().is_err() {
-        CommandStatus::OutOfBounds
-    } else {
-        CommandStatus::Applied
-    }
 }
 
 /// One datagram's effect, and the reply to send (if any).
@@ -253,14 +234,16 @@ fn handle<R: Robot + ?Sized>(
                 count(stats, "stale");
                 return None;
             }
-            let status = check(&command);
-            let status = match (status, c.state) {
-                (CommandStatus::Applied, ControllerState::ProtectiveStop) => CommandStatus::Stopped,
-                (CommandStatus::Applied, _) => match robot.send(&command) {
+            // A non-finite command never gets here: the decoder refuses its datagram.
+            let status = if command.validate().is_err() {
+                CommandStatus::OutOfBounds
+            } else if c.state == ControllerState::ProtectiveStop {
+                CommandStatus::Stopped
+            } else {
+                match robot.send(&command) {
                     Ok(()) => CommandStatus::Applied,
                     Err(_) => CommandStatus::OutOfBounds,
-                },
-                (s, _) => s,
+                }
             };
             c.last_command = d.sequence;
             c.command_status = status;

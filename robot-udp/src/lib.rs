@@ -10,3 +10,11 @@ pub mod client;
 pub mod crc;
 pub mod emulator;
 pub mod wire;
+
+/// Whether a socket read ended on its timeout (`WouldBlock` or `TimedOut`, by platform).
+pub(crate) fn timed_out(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+    )
+}

@@ -49,22 +49,10 @@ impl Calibration {
     }
 }
 
-/// The moment about the point `spec.moment_reference_m` below the sensor, averaged over the
-/// step's samples (as `observe` takes it).
+/// The step's mean moment about the tip (`spec.moment_reference_m`), as `observe` takes it;
+/// `None` when a reading is not finite.
 fn moment(spec: &SkillSpec, samples: &[SensorSample]) -> Option<[f64; 2]> {
-    if samples.is_empty() {
-        return None;
-    }
-    let n = samples.len() as f64;
-    let (mut m, mut f) = ([0.0; 2], [0.0; 2]);
-    for s in samples {
-        m[0] += s.moment_nm[0] / n;
-        m[1] += s.moment_nm[1] / n;
-        f[0] += s.force_n[0] / n;
-        f[1] += s.force_n[1] / n;
-    }
-    let l = spec.moment_reference_m;
-    let m = [m[0] - l * f[1], m[1] + l * f[0]];
+    let (_, m) = crate::observation::mean_wrench(spec, samples)?;
     m.iter().all(|v| v.is_finite()).then_some(m)
 }
 

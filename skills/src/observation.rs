@@ -25,11 +25,13 @@ pub fn grid_round(p: f64, c: f64) -> f64 {
     (p / c).trunc() * c
 }
 
-/// The state of one step: eq. (1) for search, eq. (11) for insertion, from the averages of the
-/// step's samples (F, M) and the last sample's position (P), scaled by the constants above,
-/// the moment taken about `spec.moment_reference_m` below the sensor.
-/// Returns `None` when a sample holds a non-finite number (a broken reading is not a state).
-pub fn observe(spec: &SkillSpec, samples: &[SensorSample]) -> Option<Observation> {
+/// The step's mean force (sensor axes) and its mean moment about the point
+/// `spec.moment_reference_m` below the sensor's origin, x and y; `None` without samples. Not
+/// checked for finiteness: the callers do.
+pub(crate) fn mean_wrench(
+    spec: &SkillSpec,
+    samples: &[SensorSample],
+) -> Option<([f64; 3], [f64; 2])> {
     if samples.is_empty() {
         return None;
     }
@@ -47,7 +49,15 @@ pub fn observe(spec: &SkillSpec, samples: &[SensorSample]) -> Option<Observation
     // a wrench's reference point): M_ref = M − r × F with r = (0, 0, −ℓ), so
     // M_ref,x = Mx − ℓ·Fy and M_ref,y = My + ℓ·Fx.
     let l = spec.moment_reference_m;
-    let m = [m[0] - l * f[1], m[1] + l * f[0]];
+    Some((f, [m[0] - l * f[1], m[1] + l * f[0]]))
+}
+
+/// The state of one step: eq. (1) for search, eq. (11) for insertion, from the averages of the
+/// step's samples (F, M) and the last sample's position (P), scaled by the constants above,
+/// the moment taken about `spec.moment_reference_m` below the sensor.
+/// Returns `None` when a sample holds a non-finite number (a broken reading is not a state).
+pub fn observe(spec: &SkillSpec, samples: &[SensorSample]) -> Option<Observation> {
+    let (f, m) = mean_wrench(spec, samples)?;
     let p = samples[samples.len() - 1].tip_position_m;
     let values = match spec.skill {
         Skill::Search => [

@@ -120,7 +120,7 @@ impl Report {
     }
 
     /// A line on the orientation calibration before the searches, or nothing when none ran.
-    pub fn calibration_note(&self) -> String {
+    fn calibration_note(&self) -> String {
         self.time_s.calibration.map_or(String::new(), |c| {
             format!(
                 "\nBefore each search the robot calibrated its orientation on the plate (`--no-calibration`: the paper's vertical peg): {:.2} s on average, not in the times above (nor is the paper's calibration in its Table II).\n",
