@@ -11,6 +11,7 @@ use clap::{Parser, Subcommand};
 use sim_robot::SimConfig;
 
 mod bench_transport;
+mod bench_udp;
 mod eval;
 mod paper;
 mod plot;
@@ -91,22 +92,38 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// Serve the simulated cell as a robot controller over UDP (docs/robot-udp.md), in
-    /// lockstep: 20 cycles per poll, as fast as the host polls. Prints the address it
-    /// listens on, then serves until Ctrl-C. Faults can be injected to test a host.
+    /// Serve the simulated cell as a robot controller over UDP (docs/robot-udp.md). In
+    /// lockstep (the default) its cycles run when a host polls for them, as fast as it polls,
+    /// and a run is reproducible sample for sample; with `--pace realtime` they run every 2 ms
+    /// on the wall clock, as a controller's do. Prints the address it listens on, then serves
+    /// until Ctrl-C. Faults can be injected to test a host, e.g.
+    /// `tenon sim-robot --pace realtime --loss 0.2 --jitter-ms 10 --reorder 0.1`.
     SimRobot {
         /// Address to listen on, e.g. 127.0.0.1:7600 (port 0: any free port).
         #[arg(long, default_value = "127.0.0.1:7600")]
         bind: String,
+        /// `lockstep` (cycles run when polled) or `realtime` (a cycle every 2 ms).
+        #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
+        pace: String,
         /// Probability that a datagram is dropped, each way (0 to 1).
         #[arg(long, default_value_t = 0.0)]
         loss: f64,
-        /// Probability that a reply is sent twice.
+        /// Probability that a datagram arrives twice, each way.
         #[arg(long, default_value_t = 0.0)]
         duplicate: f64,
         /// Probability that one byte of a reply is changed.
         #[arg(long, default_value_t = 0.0)]
         corrupt: f64,
+        /// Delay added to every datagram, each way, ms.
+        #[arg(long, default_value_t = 0.0)]
+        delay_ms: f64,
+        /// A further delay per datagram drawn from 0 to this, ms (datagrams may pass each
+        /// other).
+        #[arg(long, default_value_t = 0.0)]
+        jitter_ms: f64,
+        /// Probability that a datagram is held back until the next one has passed it.
+        #[arg(long, default_value_t = 0.0)]
+        reorder: f64,
         /// Seed of the injected faults.
         #[arg(long, default_value_t = 1)]
         fault_seed: u64,
@@ -224,6 +241,23 @@ impl From<SkillArg> for protocol::Skill {
 
 #[derive(Subcommand)]
 enum Bench {
+    /// The UDP bridge against the controller emulator in real time on loopback: the 40 ms
+    /// step as the host holds it (`cycle_ms_p50`, `cycle_ms_p99`, `late_cycles`: steps over
+    /// 42 ms), failed cycles, and the cycles commands wait for. 1,000 steps take 40 s.
+    Udp {
+        /// Print the report as one JSON line (the default).
+        #[arg(long)]
+        json: bool,
+        /// Steps (40 ms each) to time.
+        #[arg(long, default_value_t = 1000)]
+        cycles: usize,
+        /// Probability that a datagram is dropped, each way.
+        #[arg(long, default_value_t = 0.0)]
+        loss: f64,
+        /// A delay per datagram drawn from 0 to this, each way, ms.
+        #[arg(long, default_value_t = 0.0)]
+        jitter_ms: f64,
+    },
     /// The simulated cell at full fidelity on one core: a seeded mix of search and insertion
     /// episodes (Table II's three cases) driven by random actions.
     Sim {
@@ -511,6 +545,23 @@ fn bench(what: Bench) -> Result<()> {
             let r = bench_transport::run(actors, episodes, rounds)?;
             println!("{}", serde_json::to_string(&r)?);
         }
+        Bench::Udp {
+            json: _,
+            cycles,
+            loss,
+            jitter_ms,
+        } => {
+            if cycles == 0 || cycles > 1_000_000 {
+                bail!("--cycles {cycles}: from 1 to 1,000,000");
+            }
+            let faults = robot_udp::emulator::Faults {
+                loss,
+                jitter_ms,
+                ..Default::default()
+            };
+            let r = bench_udp::run(cycles, faults, training_cell())?;
+            println!("{}", serde_json::to_string(&r)?);
+        }
         Bench::Policy { json: _, steps } => {
             if steps == 0 {
                 bail!("--steps must be at least 1");
@@ -588,29 +639,32 @@ fn run() -> Result<()> {
         }
         Command::SimRobot {
             bind,
+            pace,
             loss,
             duplicate,
             corrupt,
+            delay_ms,
+            jitter_ms,
+            reorder,
             fault_seed,
             config,
         } => {
             let sim = load_sim_config_over(training_cell(), config.as_ref())?;
-            for (name, p) in [
-                ("--loss", loss),
-                ("--duplicate", duplicate),
-                ("--corrupt", corrupt),
-            ] {
-                if !(0.0..=1.0).contains(&p) {
-                    bail!("{name} {p}: a probability, from 0 to 1");
-                }
-            }
             let faults = robot_udp::emulator::Faults {
                 loss,
                 duplicate,
                 corrupt,
+                delay_ms,
+                jitter_ms,
+                reorder,
                 seed: fault_seed,
             };
-            service::sim_robot(&bind, sim, faults)?
+            faults.validate().map_err(|e| anyhow::anyhow!("--{e}"))?;
+            let pace = match pace.as_str() {
+                "realtime" => robot_udp::emulator::Pace::RealTime,
+                _ => robot_udp::emulator::Pace::Lockstep,
+            };
+            service::sim_robot(&bind, sim, pace, faults)?
         }
         Command::Monitor {
             connect,

@@ -196,7 +196,12 @@ impl RobotChoice {
 }
 
 /// `tenon sim-robot`: the simulated cell behind the UDP protocol until Ctrl-C.
-pub fn sim_robot(bind: &str, sim: SimConfig, faults: robot_udp::emulator::Faults) -> Result<()> {
+pub fn sim_robot(
+    bind: &str,
+    sim: SimConfig,
+    pace: robot_udp::emulator::Pace,
+    faults: robot_udp::emulator::Faults,
+) -> Result<()> {
     let stop = stop_flag()?;
     let socket = std::net::UdpSocket::bind(bind).with_context(|| format!("binding UDP {bind}"))?;
     let addr = socket.local_addr()?;
@@ -204,6 +209,7 @@ pub fn sim_robot(bind: &str, sim: SimConfig, faults: robot_udp::emulator::Faults
     // The address on stdout, so a script (or a test) that asked for port 0 can read it.
     println!("sim-robot listening on udp://{addr}");
     let config = robot_udp::emulator::EmulatorConfig {
+        pace,
         faults,
         ..Default::default()
     };
@@ -211,7 +217,9 @@ pub fn sim_robot(bind: &str, sim: SimConfig, faults: robot_udp::emulator::Faults
         .with_context(|| format!("serving on {addr}"))?;
     tracing::info!(
         received = stats.received,
-        steps = stats.steps,
+        cycles = stats.cycles,
+        late_cycles = stats.late_cycles,
+        protective_stops = stats.protective_stops,
         commands_applied = stats.commands_applied,
         commands_refused = stats.commands_refused,
         watchdog_holds = stats.watchdog_holds,
@@ -279,6 +287,7 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         episodes = report.episodes,
         successes = report.successes,
         chunks = report.chunks,
+        failed_episodes = report.failed_episodes,
         "actor stopped"
     );
     Ok(())

@@ -31,9 +31,28 @@ fn tenon(args: &[&str]) -> Proc {
     )
 }
 
-/// A search learner on a free loopback endpoint for run `run`, metrics every 100 ms.
-fn search_learner(run: &str) -> (String, Proc) {
+/// A learner process, and its checkpoint file (removed when the learner is stopped).
+struct Learner {
+    proc: Proc,
+    checkpoint: std::path::PathBuf,
+}
+
+impl Drop for Learner {
+    fn drop(&mut self) {
+        // The process first (its own drop would come after this), then what it wrote.
+        let _ = self.proc.0.kill();
+        let _ = self.proc.0.wait();
+        let _ = std::fs::remove_file(&self.checkpoint);
+    }
+}
+
+/// A search learner on a free loopback endpoint for run `run`, metrics every 100 ms, its
+/// checkpoint in the temporary directory (not the run directory a user's run would use).
+fn search_learner(run: &str) -> (String, Learner) {
     let ep = bus::free_loopback_endpoint().expect("port");
+    let checkpoint =
+        std::env::temp_dir().join(format!("tenon-test-{run}-{}.ckpt", std::process::id()));
+    let _ = std::fs::remove_file(&checkpoint);
     let learner = tenon(&[
         "learner",
         "--skill",
@@ -44,8 +63,16 @@ fn search_learner(run: &str) -> (String, Proc) {
         run,
         "--metrics-period-ms",
         "100",
+        "--checkpoint",
+        &checkpoint.to_string_lossy(),
     ]);
-    (ep, learner)
+    (
+        ep,
+        Learner {
+            proc: learner,
+            checkpoint,
+        },
+    )
 }
 
 /// A session watching a run's learner metrics.
@@ -98,22 +125,12 @@ impl Watch {
     }
 }
 
-#[test]
-fn an_actor_drives_the_udp_emulator_and_feeds_the_learner() {
-    let (ep, _learner) = search_learner("u1");
-    let watch = Watch::new(&ep, "u1");
-    // The emulator on a free port, with faults; it prints where it listens.
+/// `tenon sim-robot` on a free port with `args`, and the address it printed.
+fn emulator(args: &[&str]) -> (Proc, String) {
     let mut emulator = Proc(
         Command::new(env!("CARGO_BIN_EXE_tenon"))
-            .args([
-                "sim-robot",
-                "--bind",
-                "127.0.0.1:0",
-                "--loss",
-                "0.05",
-                "--duplicate",
-                "0.05",
-            ])
+            .args(["sim-robot", "--bind", "127.0.0.1:0"])
+            .args(args)
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -127,6 +144,15 @@ fn an_actor_drives_the_udp_emulator_and_feeds_the_learner() {
         .strip_prefix("sim-robot listening on ")
         .unwrap_or_else(|| panic!("{line:?}"))
         .to_string();
+    (emulator, addr)
+}
+
+#[test]
+fn an_actor_drives_the_udp_emulator_and_feeds_the_learner() {
+    let (ep, _learner) = search_learner("u1");
+    let watch = Watch::new(&ep, "u1");
+    // The emulator in lockstep, with faults.
+    let (_emulator, addr) = emulator(&["--loss", "0.05", "--duplicate", "0.05"]);
     let _actor = tenon(&[
         "actor",
         "--connect",
@@ -140,6 +166,73 @@ fn an_actor_drives_the_udp_emulator_and_feeds_the_learner() {
     ]);
     watch.until(90, "no episodes from the actor over UDP", |m| {
         m.actors == 1 && m.replay_episodes >= 2
+    });
+}
+
+#[test]
+fn over_a_lossy_jittery_link_in_real_time_only_whole_episodes_reach_the_pool() {
+    let (ep, _learner) = search_learner("u2");
+    let watch = Watch::new(&ep, "u2");
+    let (_emulator, addr) = emulator(&[
+        "--pace",
+        "realtime",
+        "--loss",
+        "0.2",
+        "--jitter-ms",
+        "10",
+        "--duplicate",
+        "0.1",
+        "--reorder",
+        "0.1",
+        "--corrupt",
+        "0.02",
+    ]);
+    // Three whole episodes; those that end on a failed cycle do not count, and the actor's
+    // last line says how many there were.
+    let actor = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "actor",
+            "--connect",
+            &ep,
+            "--run",
+            "u2",
+            "--id",
+            "u2",
+            "--robot",
+            &addr,
+            "--episodes",
+            "3",
+        ])
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start tenon actor");
+    let out = actor.wait_with_output().expect("the actor's output");
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    let stopped = log
+        .lines()
+        .find(|l| l.contains("actor stopped"))
+        .unwrap_or_else(|| panic!("{log}"));
+    let count = |field: &str| -> u64 {
+        let at = stopped.find(field).unwrap_or_else(|| panic!("{stopped}")) + field.len();
+        let digits: String = stopped[at..]
+            .chars()
+            .take_while(char::is_ascii_digit)
+            .collect();
+        digits.parse().unwrap_or_else(|_| panic!("{stopped}"))
+    };
+    let (whole, failed) = (count(" episodes="), count("failed_episodes="));
+    eprintln!("{whole} whole episodes, {failed} ended on a failed cycle");
+    assert_eq!(whole, 3);
+    assert_eq!(
+        log.matches("episode ended on a failed cycle").count() as u64,
+        failed
+    );
+    // The pool holds the whole episodes, and only them.
+    watch.until(20, "the pool never settled at the whole episodes", |m| {
+        m.replay_episodes == whole
     });
 }
 

@@ -211,6 +211,15 @@ pub trait Robot {
     fn poll(&mut self) -> Result<[SensorSample; SAMPLES_PER_STEP], RobotError>;
 }
 
+/// A robot whose controller cycles can be run one at a time (a simulated cell): what a
+/// controller emulator needs to run its 2 ms cycles on the wall clock and answer a poll with
+/// the last 20 samples whenever it comes. `poll` is 20 `cycle`s.
+pub trait CycleRobot: Robot {
+    /// Runs one 2 ms controller cycle (a command sent before it is in force from it) and
+    /// returns the sample the controller reports for it.
+    fn cycle(&mut self) -> Result<SensorSample, RobotError>;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -22,14 +22,17 @@ pub const MAX_SAMPLES: usize = 64;
 pub const REASON_LEN: usize = 60;
 /// Bytes of the controller's name in a `HelloReply`.
 pub const NAME_LEN: usize = 16;
+/// Bytes of a `PollReply` before its samples.
+pub const POLL_REPLY_HEAD: usize = 16;
 /// The largest datagram: a `PollReply` of [`MAX_SAMPLES`].
-pub const MAX_DATAGRAM: usize = HEADER_LEN + 8 + SAMPLE_LEN * MAX_SAMPLES + CRC_LEN;
+pub const MAX_DATAGRAM: usize = HEADER_LEN + POLL_REPLY_HEAD + SAMPLE_LEN * MAX_SAMPLES + CRC_LEN;
 
 /// Capability bits of a `HelloReply`.
 pub mod capability {
     /// The controller is a simulator: it accepts `Reset`.
     pub const RESET: u32 = 1;
-    /// It can run in lockstep: 20 cycles per poll, answered when they are done.
+    /// It runs in lockstep: cycles run only when a poll asks for them, and the poll is
+    /// answered when they are done (simulators). Clear: its cycles run on its own clock.
     pub const LOCKSTEP: u32 = 2;
 }
 
@@ -92,7 +95,10 @@ pub struct PollReply {
     pub last_command: u32,
     pub command_status: CommandStatus,
     pub state: ControllerState,
-    /// Oldest first, at most [`MAX_SAMPLES`].
+    /// The controller's last completed cycle (0: none since it started).
+    pub latest_cycle: u64,
+    /// Oldest first, at most [`MAX_SAMPLES`]; none when the cycles asked for are not done yet
+    /// (`latest_cycle` says how far it is) or no longer kept.
     pub samples: Vec<StampedSample>,
 }
 
@@ -112,19 +118,40 @@ pub enum Message {
     Command(Command),
     /// `command`: the sequence of the last command the host sent (0: none yet). A lockstep
     /// controller advances only once it has applied it, so a lost command is sent again
-    /// rather than its step run with the previous one.
+    /// rather than its step run with the previous one. `from_cycle`: the first cycle wanted
+    /// (0: the latest `samples` completed, or in lockstep the next ones).
     Poll {
         samples: u16,
         command: u32,
+        from_cycle: u64,
     },
     PollReply(PollReply),
     Stop,
     StopReply {
         state: ControllerState,
     },
+    /// The answer to a `Command`: what the controller did with it and, when applied, the
+    /// first cycle it is in force (a retry of the same command gets the same answer).
+    CommandReply {
+        status: CommandStatus,
+        state: ControllerState,
+        effective_cycle: u64,
+    },
 }
 
 impl Message {
+    /// The kind of the reply a request gets (`None`: not a request).
+    pub fn reply_kind(&self) -> Option<u8> {
+        match self {
+            Message::Hello { .. } => Some(2),
+            Message::Reset(_) => Some(4),
+            Message::Command(_) => Some(10),
+            Message::Poll { .. } => Some(7),
+            Message::Stop => Some(9),
+            _ => None,
+        }
+    }
+
     /// The kind byte of the header.
     pub fn kind(&self) -> u8 {
         match self {
@@ -137,6 +164,7 @@ impl Message {
             Message::PollReply(_) => 7,
             Message::Stop => 8,
             Message::StopReply { .. } => 9,
+            Message::CommandReply { .. } => 10,
         }
     }
 }
@@ -211,10 +239,11 @@ fn payload_len(kind: u8, samples: usize) -> Option<usize> {
         3 => 76,
         4 => 4 + REASON_LEN,
         5 => 40,
-        6 => 8,
-        7 => 8 + SAMPLE_LEN * samples,
+        6 => 16,
+        7 => POLL_REPLY_HEAD + SAMPLE_LEN * samples,
         8 => 4,
         9 => 4,
+        10 => 12,
         _ => return None,
     })
 }
@@ -373,16 +402,22 @@ pub fn encode(d: &Datagram) -> Vec<u8> {
             p.f64s(&c.force_n);
             p.f64s(&c.rotation_rad);
         }
-        Message::Poll { samples, command } => {
+        Message::Poll {
+            samples,
+            command,
+            from_cycle,
+        } => {
             p.u16(*samples);
             p.u16(0);
             p.u32(*command);
+            p.u64(*from_cycle);
         }
         Message::PollReply(r) => {
             p.u32(r.last_command);
             p.u8(r.command_status as u8);
             p.u8(r.state as u8);
             p.u16(r.samples.len() as u16);
+            p.u64(r.latest_cycle);
             for s in &r.samples {
                 p.u64(s.cycle);
                 p.f64(s.sample.time_s);
@@ -396,6 +431,16 @@ pub fn encode(d: &Datagram) -> Vec<u8> {
         Message::StopReply { state } => {
             p.u8(*state as u8);
             p.0.extend_from_slice(&[0; 3]);
+        }
+        Message::CommandReply {
+            status,
+            state,
+            effective_cycle,
+        } => {
+            p.u8(*status as u8);
+            p.u8(*state as u8);
+            p.u16(0);
+            p.u64(*effective_cycle);
         }
     }
     let payload = p.0;
@@ -591,6 +636,7 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, Reject> {
             Message::Poll {
                 samples,
                 command: p.u32(),
+                from_cycle: p.u64(),
             }
         }
         7 => {
@@ -598,6 +644,7 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, Reject> {
             let command_status = command_status(p.u8())?;
             let state = controller_state(p.u8())?;
             let n = p.u16() as usize;
+            let latest_cycle = p.u64();
             if n > MAX_SAMPLES {
                 return Err(Reject::BadField {
                     field: "sample count",
@@ -620,6 +667,7 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, Reject> {
                 last_command,
                 command_status,
                 state,
+                latest_cycle,
                 samples,
             })
         }
@@ -635,6 +683,18 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, Reject> {
                 return Err(Reject::BadReserved);
             }
             Message::StopReply { state }
+        }
+        10 => {
+            let status = command_status(p.u8())?;
+            let state = controller_state(p.u8())?;
+            if p.u16() != 0 {
+                return Err(Reject::BadReserved);
+            }
+            Message::CommandReply {
+                status,
+                state,
+                effective_cycle: p.u64(),
+            }
         }
         k => return Err(Reject::BadKind(k)),
     };

@@ -9,7 +9,8 @@ use std::thread::JoinHandle;
 
 use protocol::{PegPreset, Scenario};
 use robot_udp::client::{Patience, UdpRobot};
-use robot_udp::emulator::{EmulatorConfig, EmulatorStats, Faults, serve};
+use robot_udp::emulator::{EmulatorConfig, EmulatorStats, Faults, Pace, serve};
+use robot_udp::wire::{CommandStatus, ControllerState, Message, PollReply};
 use sim_robot::{SimConfig, SimRobot};
 use skills::baseline::{ComplyWithMoment, FollowMoment};
 use skills::{EpisodeRecord, SkillSpec, continue_episode, run_episode};
@@ -30,16 +31,19 @@ struct Emulator {
 
 impl Emulator {
     fn start(faults: Faults) -> Self {
+        Self::start_with(EmulatorConfig {
+            faults,
+            ..EmulatorConfig::default()
+        })
+    }
+
+    fn start_with(config: EmulatorConfig) -> Self {
         let socket = UdpSocket::bind("127.0.0.1:0").expect("a loopback port");
         let addr = socket.local_addr().expect("its address");
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let thread = std::thread::spawn(move || {
             let mut robot = SimRobot::new(cell()).expect("cell");
-            let config = EmulatorConfig {
-                faults,
-                ..EmulatorConfig::default()
-            };
             serve(&socket, &mut robot, &config, &flag).expect("the emulator's socket")
         });
         Self { addr, stop, thread }
@@ -90,7 +94,10 @@ fn through_loss_duplicates_and_corruption_the_bridge_passes_on_the_same_samples(
         loss: 0.2,
         duplicate: 0.2,
         corrupt: 0.05,
+        jitter_ms: 3.0,
+        reorder: 0.2,
         seed: 11,
+        ..Faults::default()
     });
     let patience = Patience {
         reply_timeout: std::time::Duration::from_millis(5),
@@ -103,7 +110,6 @@ fn through_loss_duplicates_and_corruption_the_bridge_passes_on_the_same_samples(
     // repeated or corrupted reply was never passed on.
     assert_eq!(got, expected);
     assert!(remote.stats.retries > 10, "{:?}", remote.stats);
-    assert!(remote.stats.commands_resent > 0, "{:?}", remote.stats);
     for r in ["stale", "bad_crc"] {
         assert!(
             remote.stats.dropped.get(r).copied().unwrap_or(0) > 0,
@@ -111,7 +117,14 @@ fn through_loss_duplicates_and_corruption_the_bridge_passes_on_the_same_samples(
             remote.stats
         );
     }
-    for f in ["inbound_lost", "outbound_lost", "duplicated", "corrupted"] {
+    for f in [
+        "inbound_lost",
+        "outbound_lost",
+        "duplicated",
+        "corrupted",
+        "delayed",
+        "reordered",
+    ] {
         assert!(
             stats.faults.get(f).copied().unwrap_or(0) > 0,
             "{f}: {stats:?}"
@@ -139,7 +152,8 @@ impl RawHost {
         }
     }
 
-    fn send(&mut self, message: robot_udp::wire::Message) -> u32 {
+    /// Sends without waiting for an answer (for datagrams the controller does not answer).
+    fn send(&mut self, message: Message) -> u32 {
         self.sequence += 1;
         let bytes = robot_udp::wire::encode(&robot_udp::wire::Datagram {
             session: 5,
@@ -150,7 +164,7 @@ impl RawHost {
         self.sequence
     }
 
-    fn ask(&mut self, message: robot_udp::wire::Message) -> robot_udp::wire::Message {
+    fn ask(&mut self, message: Message) -> Message {
         let sequence = self.send(message);
         let mut buf = vec![0u8; robot_udp::wire::MAX_DATAGRAM];
         let n = self.socket.recv(&mut buf).expect("a reply");
@@ -159,56 +173,75 @@ impl RawHost {
         d.message
     }
 
-    fn poll(&mut self, command: u32) -> robot_udp::wire::PollReply {
-        match self.ask(robot_udp::wire::Message::Poll {
-            samples: 20,
-            command,
-        }) {
-            robot_udp::wire::Message::PollReply(r) => r,
+    /// A command, and what the controller did with it: (sequence, status, effective cycle).
+    fn command(&mut self, c: protocol::Command) -> (u32, CommandStatus, u64) {
+        match self.ask(Message::Command(c)) {
+            Message::CommandReply {
+                status,
+                effective_cycle,
+                ..
+            } => (self.sequence, status, effective_cycle),
             other => panic!("{other:?}"),
         }
+    }
+
+    fn poll(&mut self, command: u32, from_cycle: u64) -> PollReply {
+        match self.ask(Message::Poll {
+            samples: 20,
+            command,
+            from_cycle,
+        }) {
+            Message::PollReply(r) => r,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    fn start(&mut self, scenario: Scenario) {
+        assert!(matches!(
+            self.ask(Message::Hello {
+                min_version: 1,
+                max_version: 1
+            }),
+            Message::HelloReply(_)
+        ));
+        assert!(matches!(
+            self.ask(Message::Reset(scenario)),
+            Message::ResetReply {
+                status: robot_udp::wire::ResetStatus::Done,
+                ..
+            }
+        ));
     }
 }
 
 #[test]
 fn the_emulator_refuses_bad_commands_and_holds_the_cell_when_commands_stop() {
     use protocol::Command;
-    use robot_udp::wire::{CommandStatus, ControllerState, Message};
     let emulator = Emulator::start(Faults::default());
     let mut host = RawHost::new(emulator.addr);
-    assert!(matches!(
-        host.ask(Message::Hello {
-            min_version: 1,
-            max_version: 1
-        }),
-        Message::HelloReply(_)
-    ));
-    let sc = Scenario::search(PegPreset::S1, 1e-3, 0, 1);
-    assert!(matches!(
-        host.ask(Message::Reset(sc)),
-        Message::ResetReply { .. }
-    ));
-    // A lateral push, polled: applied.
-    let push = host.send(Message::Command(Command::new([20.0, 0.0, -20.0], [0.0; 2])));
-    let r = host.poll(push);
+    host.start(Scenario::search(PegPreset::S1, 1e-3, 0, 1));
+    // A lateral push: applied from the next cycle, and polled.
+    let (push, status, e) = host.command(Command::new([20.0, 0.0, -20.0], [0.0; 2]));
+    assert_eq!((status, e), (CommandStatus::Applied, 1));
+    let r = host.poll(push, 0);
     assert_eq!(
-        (r.command_status, r.state),
-        (CommandStatus::Applied, ControllerState::Running)
+        (
+            r.command_status,
+            r.state,
+            r.samples[0].cycle,
+            r.latest_cycle
+        ),
+        (CommandStatus::Applied, ControllerState::Running, e, e + 19)
     );
-    // Beyond the rated force or rotation step: refused with the reason, the push stays in
-    // force (two steps of 20 cycles since it: 40).
+    // Beyond the rated force or rotation step: refused at once, and the push stays in force.
     let mut last = push;
     for bad in [
         Command::new([0.0, 0.0, -500.0], [0.0; 2]),
         Command::new([0.0, 0.0, -20.0], [0.2, 0.0]),
     ] {
-        last = host.send(Message::Command(bad));
-        let r = host.poll(last);
-        assert_eq!(
-            (r.last_command, r.command_status),
-            (last, CommandStatus::OutOfBounds)
-        );
-        assert_eq!(r.state, ControllerState::Running);
+        let (s, status, effective) = host.command(bad);
+        assert_eq!((status, effective), (CommandStatus::OutOfBounds, 0));
+        last = s;
     }
     // Not finite: the datagram itself is refused (and counted), so the command never arrived,
     // and a lockstep poll naming it runs nothing.
@@ -216,37 +249,135 @@ fn the_emulator_refuses_bad_commands_and_holds_the_cell_when_commands_stop() {
         [f64::NAN, 0.0, -20.0],
         [0.0; 2],
     )));
-    let r = host.poll(nan);
+    let r = host.poll(nan, e + 20);
     assert_eq!(
-        (r.command_status, r.samples.len()),
-        (CommandStatus::Missing, 0)
+        (r.command_status, r.samples.len(), r.latest_cycle),
+        (CommandStatus::Missing, 0, e + 19)
     );
-    // A command older than the last one seen is stale and ignored.
+    // A command older than the last one seen is stale: ignored, unanswered.
     let bytes = robot_udp::wire::encode(&robot_udp::wire::Datagram {
         session: 5,
         sequence: push,
         message: Message::Command(Command::new([-20.0, 0.0, -20.0], [0.0; 2])),
     });
     host.socket.send(&bytes).expect("send");
-    // The third step since the last valid command passes 100 ms (50 cycles): the watchdog
-    // holds the cell at zero force.
-    let r = host.poll(last);
-    assert_eq!(r.state, ControllerState::Holding, "{r:?}");
+    // 50 cycles (100 ms) of the push run; the watchdog holds the cell from the 51st.
+    let r = host.poll(last, e + 20);
+    assert_eq!(
+        (r.last_command, r.command_status, r.state),
+        (last, CommandStatus::OutOfBounds, ControllerState::Running)
+    );
+    let r = host.poll(last, e + 30);
+    assert_eq!(
+        (r.latest_cycle, r.state),
+        (e + 49, ControllerState::Running)
+    );
+    let r = host.poll(last, e + 31);
+    assert_eq!(
+        (r.latest_cycle, r.state),
+        (e + 50, ControllerState::Holding)
+    );
     // Holding: the peg stops sliding (the lateral force command is gone).
-    let before = host.poll(last).samples[19].sample.tip_position_m[0];
-    let after = host.poll(last).samples[19].sample.tip_position_m[0];
+    let before = host.poll(last, e + 51).samples[19].sample.tip_position_m[0];
+    let after = host.poll(last, e + 71).samples[19].sample.tip_position_m[0];
     assert!(
         (after - before).abs() < 2e-6,
         "still sliding: {before} → {after}"
     );
     // A valid command ends the hold.
-    let s = host.send(Message::Command(Command::new([0.0, 0.0, -20.0], [0.0; 2])));
-    assert_eq!(host.poll(s).state, ControllerState::Running);
+    let (s, status, _) = host.command(Command::new([0.0, 0.0, -20.0], [0.0; 2]));
+    assert_eq!(status, CommandStatus::Applied);
+    assert_eq!(host.poll(s, 0).state, ControllerState::Running);
     let stats = emulator.stop();
     assert_eq!(stats.watchdog_holds, 1, "{stats:?}");
     assert_eq!(stats.commands_refused, 2, "{stats:?}");
     assert_eq!(stats.rejected.get("stale"), Some(&1), "{stats:?}");
     assert_eq!(stats.rejected.get("not_finite"), Some(&1), "{stats:?}");
+}
+
+#[test]
+fn in_real_time_the_watchdog_holds_the_cell_within_100_ms_of_the_last_command() {
+    use protocol::Command;
+    let emulator = Emulator::start_with(EmulatorConfig {
+        pace: Pace::RealTime,
+        ..EmulatorConfig::default()
+    });
+    let mut host = RawHost::new(emulator.addr);
+    host.start(Scenario::search(PegPreset::S1, 1e-3, 0, 1));
+    let (c, status, e) = host.command(Command::new([10.0, 0.0, -20.0], [0.0; 2]));
+    assert_eq!(status, CommandStatus::Applied);
+    // Poll the controller's latest cycles every 2 ms for 200 ms: the last cycle seen running
+    // and the first seen holding.
+    let (mut running, mut holding) = (0, u64::MAX);
+    let until = std::time::Instant::now() + std::time::Duration::from_millis(200);
+    while std::time::Instant::now() < until {
+        let r = host.poll(c, 0);
+        match r.state {
+            ControllerState::Running => running = running.max(r.latest_cycle),
+            ControllerState::Holding => holding = holding.min(r.latest_cycle),
+            s => panic!("{s:?}"),
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    let stats = emulator.stop();
+    // The command was in force from cycle e; its 50 cycles end at e + 49.
+    assert!(
+        running < e + 50,
+        "running at cycle {running}, command at {e}"
+    );
+    assert!(holding >= e + 50 && holding < u64::MAX, "{holding}, {e}");
+    assert_eq!(stats.watchdog_holds, 1, "{stats:?}");
+    assert!(stats.cycles >= 60, "{stats:?}");
+}
+
+#[test]
+fn the_bridge_reports_a_refused_command_and_a_protective_stop_with_their_reasons() {
+    use protocol::{Command, Robot, RobotError};
+    let emulator = Emulator::start_with(EmulatorConfig {
+        max_force_n: 10.0,
+        boundary_m: 0.5e-3,
+        ..EmulatorConfig::default()
+    });
+    let mut robot = UdpRobot::connect(emulator.addr, 4, Patience::default()).expect("hello");
+    assert_eq!(robot.hello.max_force_n, 10.0);
+    robot
+        .reset(&Scenario::search(PegPreset::S1, 1e-3, 0, 1))
+        .expect("reset");
+    match robot.send(&Command::new([0.0, 0.0, -20.0], [0.0; 2])) {
+        Err(RobotError::BadCommand(why)) => assert!(why.contains("10 N"), "{why}"),
+        other => panic!("{other:?}"),
+    }
+    // Pushed sideways at the largest force allowed: the tip leaves the 0.5 mm boundary.
+    let mut stopped = None;
+    for _ in 0..100 {
+        robot
+            .send(&Command::new([10.0, 0.0, -10.0], [0.0; 2]))
+            .expect("within bounds");
+        if let Err(e) = robot.poll() {
+            stopped = Some(e);
+            break;
+        }
+    }
+    match stopped {
+        Some(RobotError::NotReady(why)) => assert!(why.contains("protective stop"), "{why}"),
+        other => panic!("{other:?}"),
+    }
+    match robot.send(&Command::new([0.0, 0.0, -5.0], [0.0; 2])) {
+        Err(RobotError::NotReady(why)) => assert!(why.contains("protective stop"), "{why}"),
+        other => panic!("{other:?}"),
+    }
+    // A reset clears it.
+    robot
+        .reset(&Scenario::search(PegPreset::S1, 1e-3, 0, 2))
+        .expect("reset");
+    robot
+        .send(&Command::new([0.0, 0.0, -5.0], [0.0; 2]))
+        .expect("after the reset");
+    robot.poll().expect("a step");
+    drop(robot);
+    let stats = emulator.stop();
+    assert_eq!(stats.protective_stops, 1, "{stats:?}");
+    assert_eq!(stats.commands_refused, 2, "{stats:?}");
 }
 
 #[test]
@@ -261,6 +392,7 @@ fn a_hundred_thousand_garbage_datagrams_are_refused_by_reason_and_the_emulator_s
         message: robot_udp::wire::Message::Poll {
             samples: 20,
             command: 0,
+            from_cycle: 0,
         },
     });
     let n = 100_000;
@@ -302,4 +434,277 @@ fn a_hundred_thousand_garbage_datagrams_are_refused_by_reason_and_the_emulator_s
             "{r}: {stats:?}"
         );
     }
+}
+
+/// Passes a robot's samples on and checks them as the controller's clock made them: each
+/// 2 ms after the last since the reset, so none was skipped, repeated or passed on twice.
+struct Checked<'a> {
+    robot: &'a mut UdpRobot,
+    last_time: Option<f64>,
+    samples: u64,
+}
+
+impl protocol::Robot for Checked<'_> {
+    fn reset(&mut self, scenario: &Scenario) -> Result<(), protocol::RobotError> {
+        self.last_time = None;
+        self.robot.reset(scenario)
+    }
+
+    fn send(&mut self, command: &protocol::Command) -> Result<(), protocol::RobotError> {
+        self.robot.send(command)
+    }
+
+    fn poll(
+        &mut self,
+    ) -> Result<[protocol::SensorSample; protocol::SAMPLES_PER_STEP], protocol::RobotError> {
+        let batch = self.robot.poll()?;
+        for s in &batch {
+            if let Some(t) = self.last_time {
+                assert!(
+                    (s.time_s - t - protocol::SAMPLE_PERIOD_S).abs() < 1e-9,
+                    "sample at {} s after one at {t} s",
+                    s.time_s
+                );
+            }
+            self.last_time = Some(s.time_s);
+            self.samples += 1;
+        }
+        Ok(batch)
+    }
+}
+
+/// The flat plate's search from 1 mm, then the insertion from where it left the peg.
+fn flat_episode(robot: &mut dyn protocol::Robot, seed: u64) -> Result<usize, String> {
+    let search = SkillSpec {
+        moment_reference_m: cell().sensor_height_mm * 1e-3,
+        ..SkillSpec::search(1e-3)
+    };
+    let sc = Scenario::search(PegPreset::S2, 1e-3, (seed % 16) as u8, seed);
+    let found = run_episode(robot, &search, &mut FollowMoment, &sc).map_err(|e| e.to_string())?;
+    let mut comply = ComplyWithMoment { threshold: 0.5 };
+    let inserted = continue_episode(robot, &SkillSpec::insertion(), &mut comply, &found)
+        .map_err(|e| e.to_string())?;
+    Ok(found.steps.len() + inserted.steps.len())
+}
+
+#[test]
+fn in_real_time_the_bridge_holds_the_step_on_the_controllers_clock() {
+    let emulator = Emulator::start_with(EmulatorConfig {
+        pace: Pace::RealTime,
+        ..EmulatorConfig::default()
+    });
+    let mut remote = UdpRobot::connect(emulator.addr, 21, Patience::default()).expect("hello");
+    assert!(remote.is_realtime());
+    let t = std::time::Instant::now();
+    let mut checked = Checked {
+        robot: &mut remote,
+        last_time: None,
+        samples: 0,
+    };
+    let steps = flat_episode(&mut checked, 5).expect("an episode in real time");
+    let samples = checked.samples;
+    let elapsed = t.elapsed().as_secs_f64();
+    drop(remote);
+    let stats = emulator.stop();
+    // (An episode's first poll is its start's observation, before any step.)
+    assert!(
+        samples >= 20 * steps as u64,
+        "{samples} samples, {steps} steps"
+    );
+    // 40 ms a step, on the controller's clock (less than a step's slack for the resets).
+    let paced = steps as f64 * protocol::STEP_PERIOD_S;
+    assert!(elapsed > paced - 0.04, "{steps} steps in {elapsed} s");
+    assert!(
+        stats.cycles as f64 >= paced / protocol::SAMPLE_PERIOD_S,
+        "{stats:?}"
+    );
+}
+
+#[test]
+fn through_loss_jitter_duplicates_and_reordering_in_real_time_every_step_is_whole_or_failed() {
+    let emulator = Emulator::start_with(EmulatorConfig {
+        pace: Pace::RealTime,
+        faults: Faults {
+            loss: 0.2,
+            jitter_ms: 10.0,
+            duplicate: 0.2,
+            reorder: 0.2,
+            corrupt: 0.02,
+            seed: 5,
+            ..Faults::default()
+        },
+        ..EmulatorConfig::default()
+    });
+    let mut remote = UdpRobot::connect(emulator.addr, 22, Patience::default()).expect("hello");
+    let (mut completed, mut failed) = (0, 0);
+    let mut checked = Checked {
+        robot: &mut remote,
+        last_time: None,
+        samples: 0,
+    };
+    for seed in 0..3 {
+        match flat_episode(&mut checked, seed) {
+            Ok(_) => completed += 1,
+            // A step not had within a step of its due time fails the episode, by name.
+            Err(e) if e.contains("failed cycle") => failed += 1,
+            Err(e) => panic!("episode {seed}: {e}"),
+        }
+    }
+    let samples = checked.samples;
+    let bridge = remote.stats.clone();
+    drop(remote);
+    let stats = emulator.stop();
+    assert_eq!(completed + failed, 3);
+    assert!(completed >= 1, "{failed} failed: {bridge:?}");
+    assert!(samples >= 20 * 20, "{samples} samples");
+    assert!(bridge.retries > 0, "{bridge:?}");
+    // Retries and duplicates answered twice: the later copies are dropped as stale.
+    assert!(
+        bridge.dropped.get("stale").copied().unwrap_or(0) > 0,
+        "{bridge:?}"
+    );
+    for f in [
+        "inbound_lost",
+        "outbound_lost",
+        "duplicated",
+        "reordered",
+        "delayed",
+    ] {
+        assert!(
+            stats.faults.get(f).copied().unwrap_or(0) > 0,
+            "{f}: {stats:?}"
+        );
+    }
+}
+
+/// A controller that answers every request rightly, but sends `garbage` datagrams first:
+/// noise, its reply with a byte changed, and its reply under an earlier sequence.
+fn noisy_controller(socket: UdpSocket, garbage: usize, stop: Arc<AtomicBool>) -> u64 {
+    use protocol::rng::SplitMix64;
+    use robot_udp::wire::{Datagram, HelloReply, StampedSample, capability, decode, encode};
+    socket
+        .set_read_timeout(Some(std::time::Duration::from_millis(20)))
+        .expect("timeout");
+    let mut rng = SplitMix64::new(77, 1);
+    let mut buf = vec![0u8; robot_udp::wire::MAX_DATAGRAM];
+    let mut cycle = 0u64;
+    let mut sent = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        let Ok((n, from)) = socket.recv_from(&mut buf) else {
+            continue;
+        };
+        let d = decode(&buf[..n]).expect("the bridge sends valid datagrams");
+        let message = match d.message {
+            Message::Hello { .. } => Message::HelloReply(HelloReply {
+                version: 1,
+                capabilities: capability::RESET | capability::LOCKSTEP,
+                cycle_us: 2_000,
+                samples_per_poll: 20,
+                watchdog_ms: 100,
+                max_force_n: 200.0,
+                max_rotation_rad: 0.087,
+                name: "noisy".into(),
+            }),
+            Message::Reset(_) => Message::ResetReply {
+                status: robot_udp::wire::ResetStatus::Done,
+                reason: String::new(),
+            },
+            Message::Command(_) => Message::CommandReply {
+                status: CommandStatus::Applied,
+                state: ControllerState::Running,
+                effective_cycle: cycle + 1,
+            },
+            Message::Poll { .. } => {
+                let samples = (0..20)
+                    .map(|_| {
+                        cycle += 1;
+                        StampedSample {
+                            cycle,
+                            sample: protocol::SensorSample {
+                                time_s: cycle as f64 * 0.002,
+                                ..Default::default()
+                            },
+                        }
+                    })
+                    .collect();
+                Message::PollReply(PollReply {
+                    last_command: 0,
+                    command_status: CommandStatus::Applied,
+                    state: ControllerState::Running,
+                    latest_cycle: cycle,
+                    samples,
+                })
+            }
+            other => panic!("{other:?}"),
+        };
+        let reply = encode(&Datagram {
+            session: d.session,
+            sequence: d.sequence,
+            message,
+        });
+        let earlier = encode(&Datagram {
+            session: d.session,
+            sequence: d.sequence.saturating_sub(1 + rng.below(5) as u32),
+            message: Message::Stop,
+        });
+        for _ in 0..garbage {
+            let bytes: Vec<u8> = match rng.below(10) {
+                0..5 => (0..rng.below(300)).map(|_| rng.below(256) as u8).collect(),
+                5..9 => {
+                    let mut b = reply.clone();
+                    let at = rng.below(b.len());
+                    b[at] ^= 1 + rng.below(255) as u8;
+                    b
+                }
+                _ => earlier.clone(),
+            };
+            socket.send_to(&bytes, from).expect("send");
+            sent += 1;
+        }
+        socket.send_to(&reply, from).expect("send");
+    }
+    sent
+}
+
+#[test]
+fn a_hundred_thousand_garbage_datagrams_at_the_bridge_are_dropped_by_reason() {
+    use protocol::{Command, Robot};
+    let socket = UdpSocket::bind("127.0.0.1:0").expect("a loopback port");
+    let addr = socket.local_addr().expect("its address");
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let controller = std::thread::spawn(move || noisy_controller(socket, 50, flag));
+    let mut robot = UdpRobot::connect(addr, 3, Patience::default()).expect("hello");
+    robot
+        .reset(&Scenario::search(PegPreset::S1, 1e-3, 0, 1))
+        .expect("reset");
+    // Two requests a step, 50 garbage datagrams before each answer: 100,100 in 1,000 steps
+    // (with the hello and the reset).
+    let mut last = 0.0;
+    for _ in 0..1_000 {
+        robot
+            .send(&Command::new([0.0, 0.0, -20.0], [0.0; 2]))
+            .expect("a command through the noise");
+        let batch = robot.poll().expect("a step through the noise");
+        assert!(batch[0].time_s > last);
+        last = batch[19].time_s;
+    }
+    stop.store(true, Ordering::Relaxed);
+    let sent = controller.join().expect("the controller's thread");
+    let dropped: u64 = robot.stats.dropped.values().sum();
+    println!("{sent} sent, dropped by reason {:?}", robot.stats.dropped);
+    assert!(sent >= 100_000, "{sent}");
+    // Every one that arrived was dropped, by reason (loopback may lose a few of a burst).
+    assert!(
+        dropped <= sent && dropped * 100 >= sent * 99,
+        "{dropped} of {sent}"
+    );
+    for r in ["bad_crc", "bad_magic", "too_short", "stale"] {
+        assert!(
+            robot.stats.dropped.get(r).copied().unwrap_or(0) > 0,
+            "{r}: {:?}",
+            robot.stats.dropped
+        );
+    }
+    assert_eq!(robot.stats.steps, 1_000);
 }

@@ -77,22 +77,35 @@ fn messages() -> Vec<Message> {
         Message::Poll {
             samples: 20,
             command: 41,
+            from_cycle: 1_000,
         },
         Message::PollReply(PollReply {
             last_command: 41,
             command_status: CommandStatus::Stale,
             state: ControllerState::Holding,
+            latest_cycle: 1_021,
             samples: (0..20).map(sample).collect(),
         }),
         Message::PollReply(PollReply {
             last_command: 0,
             command_status: CommandStatus::Applied,
             state: ControllerState::NotReady,
+            latest_cycle: 0,
             samples: vec![],
         }),
         Message::Stop,
         Message::StopReply {
             state: ControllerState::ProtectiveStop,
+        },
+        Message::CommandReply {
+            status: CommandStatus::OutOfBounds,
+            state: ControllerState::Running,
+            effective_cycle: 0,
+        },
+        Message::CommandReply {
+            status: CommandStatus::Applied,
+            state: ControllerState::Holding,
+            effective_cycle: u64::MAX - 1,
         },
     ]
 }
@@ -134,7 +147,7 @@ fn the_sizes_are_the_documented_ones() {
     assert_eq!(
         sizes,
         [
-            28, 72, 100, 100, 100, 100, 88, 88, 64, 32, 2_272, 32, 28, 28
+            28, 72, 100, 100, 100, 100, 88, 88, 64, 40, 2_280, 40, 28, 28, 36, 36
         ]
     );
     assert_eq!(&datagrams()[0][..4], b"TNRU");

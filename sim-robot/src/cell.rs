@@ -839,3 +839,12 @@ impl Robot for SimRobot {
         Ok(out)
     }
 }
+
+impl protocol::CycleRobot for SimRobot {
+    fn cycle(&mut self) -> Result<SensorSample, RobotError> {
+        if !self.ready {
+            return Err(RobotError::NotReady("reset the cell first".into()));
+        }
+        self.cycle_once()
+    }
+}
