@@ -65,7 +65,8 @@ enum Command {
         connect: String,
         /// The robot: `sim`, the simulated cell in this process; or `udp://HOST:PORT`, a
         /// controller speaking tenon's robot protocol (docs/robot-udp.md), such as `tenon
-        /// sim-robot --bind HOST:PORT`, driven in lockstep through the bridge.
+        /// sim-robot --bind HOST:PORT`, driven through the bridge: step by step in lockstep,
+        /// or holding the 40 ms step on a real-time controller's clock.
         #[arg(long, default_value = "sim")]
         robot: String,
         /// Run name: all keys live under tenon/<run>/.
