@@ -23,6 +23,13 @@ fn cell() -> SimConfig {
     }
 }
 
+/// Asserts that each of `keys` was counted at least once in `counts`.
+fn assert_counted(counts: &std::collections::BTreeMap<&'static str, u64>, keys: &[&str]) {
+    for k in keys {
+        assert!(counts.get(k).copied().unwrap_or(0) > 0, "{k}: {counts:?}");
+    }
+}
+
 struct Emulator {
     addr: std::net::SocketAddr,
     stop: Arc<AtomicBool>,
@@ -110,26 +117,18 @@ fn through_loss_duplicates_and_corruption_the_bridge_passes_on_the_same_samples(
     // repeated or corrupted reply was never passed on.
     assert_eq!(got, expected);
     assert!(remote.stats.retries > 10, "{:?}", remote.stats);
-    for r in ["stale", "bad_crc"] {
-        assert!(
-            remote.stats.dropped.get(r).copied().unwrap_or(0) > 0,
-            "{r}: {:?}",
-            remote.stats
-        );
-    }
-    for f in [
-        "inbound_lost",
-        "outbound_lost",
-        "duplicated",
-        "corrupted",
-        "delayed",
-        "reordered",
-    ] {
-        assert!(
-            stats.faults.get(f).copied().unwrap_or(0) > 0,
-            "{f}: {stats:?}"
-        );
-    }
+    assert_counted(&remote.stats.dropped, &["stale", "bad_crc"]);
+    assert_counted(
+        &stats.faults,
+        &[
+            "inbound_lost",
+            "outbound_lost",
+            "duplicated",
+            "corrupted",
+            "delayed",
+            "reordered",
+        ],
+    );
 }
 
 /// A host speaking the wire format by hand, to see what the controller does with what the
@@ -428,12 +427,7 @@ fn a_hundred_thousand_garbage_datagrams_are_refused_by_reason_and_the_emulator_s
         "{accepted} accepted: {stats:?}"
     );
     assert!(stats.received > n / 2, "{stats:?}");
-    for r in ["bad_crc", "bad_magic", "too_short"] {
-        assert!(
-            stats.rejected.get(r).copied().unwrap_or(0) > 0,
-            "{r}: {stats:?}"
-        );
-    }
+    assert_counted(&stats.rejected, &["bad_crc", "bad_magic", "too_short"]);
 }
 
 /// Passes a robot's samples on and checks them as the controller's clock made them: each
@@ -559,22 +553,17 @@ fn through_loss_jitter_duplicates_and_reordering_in_real_time_every_step_is_whol
     assert!(samples >= 20 * 20, "{samples} samples");
     assert!(bridge.retries > 0, "{bridge:?}");
     // Retries and duplicates answered twice: the later copies are dropped as stale.
-    assert!(
-        bridge.dropped.get("stale").copied().unwrap_or(0) > 0,
-        "{bridge:?}"
+    assert_counted(&bridge.dropped, &["stale"]);
+    assert_counted(
+        &stats.faults,
+        &[
+            "inbound_lost",
+            "outbound_lost",
+            "duplicated",
+            "reordered",
+            "delayed",
+        ],
     );
-    for f in [
-        "inbound_lost",
-        "outbound_lost",
-        "duplicated",
-        "reordered",
-        "delayed",
-    ] {
-        assert!(
-            stats.faults.get(f).copied().unwrap_or(0) > 0,
-            "{f}: {stats:?}"
-        );
-    }
 }
 
 /// A controller that answers every request rightly, but sends `garbage` datagrams first:
@@ -699,12 +688,9 @@ fn a_hundred_thousand_garbage_datagrams_at_the_bridge_are_dropped_by_reason() {
         dropped <= sent && dropped * 100 >= sent * 99,
         "{dropped} of {sent}"
     );
-    for r in ["bad_crc", "bad_magic", "too_short", "stale"] {
-        assert!(
-            robot.stats.dropped.get(r).copied().unwrap_or(0) > 0,
-            "{r}: {:?}",
-            robot.stats.dropped
-        );
-    }
+    assert_counted(
+        &robot.stats.dropped,
+        &["bad_crc", "bad_magic", "too_short", "stale"],
+    );
     assert_eq!(robot.stats.steps, 1_000);
 }
