@@ -20,13 +20,17 @@ const CASES: [PaperCaseArg; 3] = [
     PaperCaseArg::PaperB,
 ];
 
-/// The network of the last stage of `skill` that drew case `i` (for paper-A the search from
-/// 3 mm), as `results.md` chooses.
+/// The network case `i` is measured with: the last stage of `skill` among the stages that
+/// serve it (its own with `--per-configuration`, else the shared curriculum's). That is the
+/// skill the curriculum ends with: the search from 3 mm, which continues the one from 1 mm as
+/// the paper's did, serves every case, and is the search the insertion stage trained beside.
+/// (`results.md`'s table is the per-stage evaluations': there each case is the stage that drew
+/// it.)
 fn last_of(trained: &[(Stage, QNetwork)], skill: Skill, i: usize) -> Option<QNetwork> {
     trained
         .iter()
         .rev()
-        .find(|(s, _)| s.spec.skill == skill && s.cases.contains(&i))
+        .find(|(s, _)| s.spec.skill == skill && s.case.is_none_or(|c| c == CASE_NAMES[i]))
         .map(|(_, n)| n.clone())
 }
 
@@ -84,7 +88,8 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
         "# Table II, end to end\n\n\
          {trials} trials per case (seed {seed}, scenarios no stage trained or evaluated on): the \
          greedy search from the case's start, then the greedy insertion from wherever it left \
-         the peg, as `tenon eval` runs them; beside them the moment-following baseline \
+         the peg, as `tenon eval` runs them, with the skills the curriculum ends with (one \
+         search skill, the last search stage's, for every case); beside them the moment-following baseline \
          (`tenon baseline --search moment`). Found / entered / straddled: searches that met the \
          search's rule, and of those the ones the simulator says were in the bore or only on \
          its mouth. Times: means of the successful trials, the paper's beside. Details per case \
@@ -101,4 +106,57 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
     let path = opts.out.join("report.md");
     std::fs::write(&path, &text).with_context(|| format!("writing {}", path.display()))?;
     Ok(text)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::wire::NetworkShape;
+
+    fn net(skill: Skill, seed: u64) -> QNetwork {
+        QNetwork::random(NetworkShape::paper(skill), seed).expect("a network")
+    }
+
+    #[test]
+    fn every_case_is_measured_with_the_skills_the_curriculum_ends_with() {
+        let params = actor::curriculum::SkillParams::default();
+        let trained: Vec<(Stage, QNetwork)> = actor::curriculum::curriculum(&params)
+            .into_iter()
+            .zip(1..)
+            .map(|(s, seed)| {
+                let n = net(s.spec.skill, seed);
+                (s, n)
+            })
+            .collect();
+        let last_search = trained
+            .iter()
+            .rev()
+            .find(|(s, _)| s.spec.skill == Skill::Search)
+            .map(|(_, n)| n.to_flat());
+        for (i, name) in CASE_NAMES.iter().enumerate() {
+            let search = last_of(&trained, Skill::Search, i).map(|n| n.to_flat());
+            assert_eq!(search, last_search, "{name}");
+        }
+        // One skill per configuration: each case's own stages only.
+        let per: Vec<(Stage, QNetwork)> = actor::curriculum::per_configuration(&params)
+            .into_iter()
+            .zip(1..)
+            .map(|(s, seed)| {
+                let n = net(s.spec.skill, seed);
+                (s, n)
+            })
+            .collect();
+        for (i, want) in [
+            (0, "paper-1_search-1mm"),
+            (1, "paper-A_search-3mm"),
+            (2, "paper-B_search-1mm"),
+        ] {
+            let (_, n) = per.iter().find(|(s, _)| s.name == want).expect("the stage");
+            assert_eq!(
+                last_of(&per, Skill::Search, i).map(|n| n.to_flat()),
+                Some(n.to_flat()),
+                "{want}"
+            );
+        }
+    }
 }
