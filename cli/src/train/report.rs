@@ -20,17 +20,24 @@ const CASES: [PaperCaseArg; 3] = [
     PaperCaseArg::PaperB,
 ];
 
-/// The network case `i` is measured with: the last stage of `skill` among the stages that
-/// serve it (its own with `--per-configuration`, else the shared curriculum's). That is the
-/// skill the curriculum ends with: the search from 3 mm, which continues the one from 1 mm as
-/// the paper's did, serves every case, and is the search the insertion stage trained beside.
-/// (`results.md`'s table is the per-stage evaluations': there each case is the stage that drew
-/// it.)
+/// The network case `i` is measured with, if a stage of `skill` trained on it: the last stage
+/// of `skill` among the stages that serve the case (its own with `--per-configuration`, else
+/// the shared curriculum's). That is the skill the curriculum ends with: the search from 3 mm,
+/// which continues the one from 1 mm as the paper's did, serves every case, and is the search
+/// the insertion stage trained beside. (`results.md`'s table is the per-stage evaluations':
+/// there each case is the stage that drew it.)
 fn last_of(trained: &[(Stage, QNetwork)], skill: Skill, i: usize) -> Option<QNetwork> {
+    let serves = |s: &Stage| s.spec.skill == skill && s.case.is_none_or(|c| c == CASE_NAMES[i]);
+    if !trained
+        .iter()
+        .any(|(s, _)| serves(s) && s.cases.contains(&i))
+    {
+        return None;
+    }
     trained
         .iter()
         .rev()
-        .find(|(s, _)| s.spec.skill == skill && s.case.is_none_or(|c| c == CASE_NAMES[i]))
+        .find(|(s, _)| serves(s))
         .map(|(_, n)| n.clone())
 }
 
@@ -137,6 +144,17 @@ mod tests {
             let search = last_of(&trained, Skill::Search, i).map(|n| n.to_flat());
             assert_eq!(search, last_search, "{name}");
         }
+        // Without the search from 3 mm no stage trained on paper-A: it is not measured.
+        let short: Vec<(Stage, QNetwork)> = trained
+            .iter()
+            .filter(|(s, _)| s.name != "search-3mm")
+            .cloned()
+            .collect();
+        assert!(last_of(&short, Skill::Search, 1).is_none());
+        assert_eq!(
+            last_of(&short, Skill::Search, 0).map(|n| n.to_flat()),
+            Some(short[0].1.to_flat())
+        );
         // One skill per configuration: each case's own stages only.
         let per: Vec<(Stage, QNetwork)> = actor::curriculum::per_configuration(&params)
             .into_iter()
