@@ -120,21 +120,23 @@ mod tests {
     use super::*;
     use protocol::wire::NetworkShape;
 
-    fn net(skill: Skill, seed: u64) -> QNetwork {
-        QNetwork::random(NetworkShape::paper(skill), seed).expect("a network")
+    /// Each stage with a random network of its own.
+    fn with_nets(stages: Vec<Stage>) -> Vec<(Stage, QNetwork)> {
+        stages
+            .into_iter()
+            .zip(1..)
+            .map(|(s, seed)| {
+                let n =
+                    QNetwork::random(NetworkShape::paper(s.spec.skill), seed).expect("a network");
+                (s, n)
+            })
+            .collect()
     }
 
     #[test]
     fn every_case_is_measured_with_the_skills_the_curriculum_ends_with() {
         let params = actor::curriculum::SkillParams::default();
-        let trained: Vec<(Stage, QNetwork)> = actor::curriculum::curriculum(&params)
-            .into_iter()
-            .zip(1..)
-            .map(|(s, seed)| {
-                let n = net(s.spec.skill, seed);
-                (s, n)
-            })
-            .collect();
+        let trained = with_nets(actor::curriculum::curriculum(&params));
         let last_search = trained
             .iter()
             .rev()
@@ -156,14 +158,7 @@ mod tests {
             Some(short[0].1.to_flat())
         );
         // One skill per configuration: each case's own stages only.
-        let per: Vec<(Stage, QNetwork)> = actor::curriculum::per_configuration(&params)
-            .into_iter()
-            .zip(1..)
-            .map(|(s, seed)| {
-                let n = net(s.spec.skill, seed);
-                (s, n)
-            })
-            .collect();
+        let per = with_nets(actor::curriculum::per_configuration(&params));
         for (i, want) in [
             (0, "paper-1_search-1mm"),
             (1, "paper-A_search-3mm"),
