@@ -5,7 +5,8 @@
 
 use protocol::rng::SplitMix64;
 use protocol::{PegPreset, Robot, Scenario, Skill};
-use skills::network::{GreedyPolicy, QNetwork};
+use skills::network::QNetwork;
+use skills::symmetry::Greedy;
 use skills::{
     EpisodeError, EpisodeOutcome, EpisodeRecord, EpsilonSchedule, Policy, SkillSpec,
     continue_episode, run_episode,
@@ -216,6 +217,10 @@ pub struct SearchInPlace {
     /// The search as trained (its d0 sets the start: the paper's 1 mm).
     pub spec: SkillSpec,
     pub net: QNetwork,
+    /// Act on Q averaged over the cell's symmetric frames
+    /// (`skills::symmetry::SymmetricGreedy`), as the skill is deployed; else the paper's
+    /// plain greedy.
+    pub symmetric: bool,
 }
 
 /// One episode of a stage, as [`Stage::run`] ran it.
@@ -272,7 +277,7 @@ impl Stage {
     ) -> Result<(EpisodeRecord, bool), EpisodeError> {
         let start = Scenario::search(d.peg, search.spec.d0_m, d.direction, d.seed)
             .with_tilt(d.plate_tilt_rad, d.tilt_axis_rad);
-        let mut greedy = GreedyPolicy::new(search.net.clone());
+        let mut greedy = Greedy::new(search.net.clone(), Skill::Search, search.symmetric);
         let found = run_episode(robot, &search.spec, &mut greedy, &start)?;
         if found.outcome == EpisodeOutcome::Success {
             Ok((continue_episode(robot, &self.spec, policy, &found)?, true))
@@ -286,6 +291,7 @@ impl Stage {
 #[cfg(test)]
 mod per_configuration_tests {
     use super::*;
+    use skills::network::GreedyPolicy;
 
     #[test]
     fn one_skill_per_configuration_draws_its_case_only() {
@@ -354,6 +360,7 @@ mod per_configuration_tests {
         let in_place = SearchInPlace {
             spec: search.spec.clone(),
             net: net(Skill::Search, 1),
+            symmetric: true,
         };
         let mut robot = sim_robot::SimRobot::new(sim_robot::SimConfig::default()).unwrap();
         let mut policy = GreedyPolicy::new(net(Skill::Insertion, 2));

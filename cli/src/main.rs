@@ -85,6 +85,9 @@ enum Command {
         /// run greedily, leaves the peg, as in the paper.
         #[arg(long)]
         search_weights: Option<PathBuf>,
+        /// How that search acts on its network (as `tenon train --policy`).
+        #[arg(long, value_enum, default_value_t = eval::GreedyKind::Symmetric)]
+        search_policy: eval::GreedyKind,
         /// Search with the paper's vertical peg, without the orientation calibration on the
         /// plate before each search (as `tenon train --no-calibration`).
         #[arg(long)]
@@ -212,6 +215,13 @@ struct TrainArgs {
     /// straddling it (docs/RESULTS.md, "the orientation calibration").
     #[arg(long)]
     no_calibration: bool,
+    /// How the trained skills act in the evaluations, in the search an insertion stage
+    /// starts from, and in report.md: `symmetric` (beyond the paper) takes the action of the
+    /// largest Q averaged over the cell's eight symmetric frames, the frames training
+    /// augments with, so no start direction is learned worse than its mirror images;
+    /// `plain` is the paper's argmax of Q (docs/RESULTS.md, "the symmetric policy").
+    #[arg(long, value_enum, default_value_t = eval::GreedyKind::Symmetric)]
+    policy: eval::GreedyKind,
     /// Learner preset in TOML: any of the learner's knobs (the flags under "Learner" name
     /// them, with '_' for '-'), over the embedded defaults (presets/train.toml, themselves
     /// over the paper's); the flags override it.
@@ -471,6 +481,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         rotation_step_deg,
         search_drop_mm,
         no_calibration,
+        policy,
         learner_config,
         knobs,
         config,
@@ -496,6 +507,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         full_evaluations,
         per_configuration,
         keep,
+        policy,
     };
     let summary = train::run(&opts)?;
     println!(
@@ -621,6 +633,7 @@ fn run() -> Result<()> {
             seed,
             episodes,
             search_weights,
+            search_policy,
             no_calibration,
             config,
         } => {
@@ -634,6 +647,7 @@ fn run() -> Result<()> {
                 seed,
                 episodes,
                 search_weights,
+                search_symmetric: search_policy.symmetric(),
                 calibrate_orientation: !no_calibration,
                 sim,
             })?

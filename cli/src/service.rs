@@ -239,6 +239,8 @@ pub struct ActorArgs {
     pub seed: u64,
     pub episodes: Option<u64>,
     pub search_weights: Option<std::path::PathBuf>,
+    /// That search acts symmetrically (`skills::symmetry::SymmetricGreedy`).
+    pub search_symmetric: bool,
     /// Calibrate the peg's orientation on the plate before each search.
     pub calibrate_orientation: bool,
     pub sim: SimConfig,
@@ -279,7 +281,11 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         let spec = stage("search-1mm", &cfg.skill_params)
             .context("the curriculum has no search-1mm stage")?
             .spec;
-        cfg.search_in_place = Some(actor::curriculum::SearchInPlace { spec, net });
+        cfg.search_in_place = Some(actor::curriculum::SearchInPlace {
+            spec,
+            net,
+            symmetric: args.search_symmetric,
+        });
     }
     tracing::info!(endpoint = %args.connect, actor = %args.id, "actor started");
     let report = run_actor(&session, robot.as_mut(), &cfg, &stop)?;

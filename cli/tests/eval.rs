@@ -37,7 +37,7 @@ fn eval(dir: &Path, extra: &[&str]) -> Output {
 #[test]
 fn the_report_is_the_same_whatever_the_jobs() {
     let dir = skills_dir("jobs");
-    let (mut reports, mut figures) = (Vec::new(), Vec::new());
+    let (mut reports, mut figures, mut traces) = (Vec::new(), Vec::new(), Vec::new());
     for jobs in ["1", "2"] {
         let out = dir.join(format!("out-{jobs}"));
         let out_s = out.to_str().expect("path");
@@ -51,6 +51,29 @@ fn the_report_is_the_same_whatever_the_jobs() {
         reports.push(std::fs::read(out.join("eval-paper-B.json")).expect("the report"));
         assert!(out.join("eval-paper-B.md").exists());
         figures.push(std::fs::read(out.join("hist-paper-B.png")).expect("Fig. 10"));
+        traces
+            .push(std::fs::read_to_string(out.join("eval-paper-B-trials.jsonl")).expect("trials"));
+    }
+    assert_eq!(traces[0], traces[1], "the trials of --jobs 1 and 2 differ");
+    let trials: Vec<serde_json::Value> = traces[0]
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    assert_eq!(trials.len(), 6, "one line per trial");
+    for (j, t) in trials.iter().enumerate() {
+        assert_eq!(t["trial"], j);
+        let actions = t["trace"]["search_actions"].as_str().expect("actions");
+        // Four search actions; a trial's search time is its steps at 40 ms.
+        assert!(
+            actions.chars().all(|c| ('0'..='3').contains(&c)),
+            "{actions}"
+        );
+        let search_s = t["search_s"].as_f64().expect("search_s");
+        assert!((search_s - 0.04 * actions.len() as f64).abs() < 1e-9);
+        assert!(t["trace"]["direction"].as_u64().expect("direction") < 16);
+        // The insertion ran exactly when the search found the hole.
+        let ran = t["trace"]["insertion_actions"].is_string();
+        assert_eq!(ran, t["insertion_s"].is_number());
     }
     assert_eq!(reports[0], reports[1], "--jobs 1 and --jobs 2 differ");
     assert_eq!(&figures[0][..8], b"\x89PNG\r\n\x1a\n");

@@ -17,6 +17,7 @@
 //! assert_eq!(o, [0.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.0]);
 //! ```
 
+use crate::network::{GreedyPolicy, LstmState, QNetwork, argmax};
 use crate::observation::Observation;
 use crate::spec::Skill;
 
@@ -83,6 +84,107 @@ pub fn transform_action(skill: Skill, g: usize, a: usize) -> Option<usize> {
             }
             _ => None,
         },
+    }
+}
+
+/// The greedy policy of the Q-function averaged over the group (beyond the paper, which acts
+/// on the network's Q alone): Q̄(s, a) = 1/8 · Σ_g Q(g·s, g·a), each frame with its own LSTM
+/// state fed the transformed observations of the episode. A network trained with symmetry
+/// augmentation approximates an equivariant Q; Q̄ is exactly equivariant, so the greedy
+/// action from a start in one direction is the image of the one from its mirror images, and a
+/// direction the network learned worse than its images borrows their answer (docs/RESULTS.md:
+/// seed 2's search, all four starts from +x timed out). It uses only the state the skill
+/// reads, eq. (1) or (11), as the plain greedy policy does; eight steps of the network a step.
+#[derive(Clone, Debug)]
+pub struct SymmetricGreedy {
+    net: QNetwork,
+    skill: Skill,
+    states: Vec<LstmState>,
+    /// `images[g][a]`: action a's image in frame g.
+    images: Vec<Vec<usize>>,
+}
+
+impl SymmetricGreedy {
+    /// The skill's symmetric policy on `net`; an action index the skill does not have (a
+    /// network wider than the skill) is its own image in every frame.
+    pub fn new(net: QNetwork, skill: Skill) -> Self {
+        let n = net.shape().actions as usize;
+        let images = (0..SYMMETRIES)
+            .map(|g| {
+                (0..n)
+                    .map(|a| transform_action(skill, g, a).unwrap_or(a))
+                    .collect()
+            })
+            .collect();
+        Self {
+            states: vec![LstmState::zeros(&net.shape()); SYMMETRIES],
+            net,
+            skill,
+            images,
+        }
+    }
+
+    /// Q̄(s, ·) for this step (advances every frame's state), into `q_bar`.
+    pub fn q_values(&mut self, observation: &Observation, q_bar: &mut [f32]) {
+        let n = self.images[0].len();
+        let mut q = [0.0f32; 64];
+        q_bar[..n].fill(0.0);
+        for (g, state) in self.states.iter_mut().enumerate() {
+            let o = transform_observation(self.skill, g, observation);
+            self.net.step(state, &o, &mut q[..n]);
+            for (a, qa) in q_bar[..n].iter_mut().enumerate() {
+                *qa += q[self.images[g][a]] / SYMMETRIES as f32;
+            }
+        }
+    }
+}
+
+impl crate::Policy for SymmetricGreedy {
+    fn begin_episode(&mut self) {
+        let shape = self.net.shape();
+        for s in &mut self.states {
+            *s = LstmState::zeros(&shape);
+        }
+    }
+
+    fn act(&mut self, observation: &Observation) -> usize {
+        let n = self.images[0].len();
+        let mut q = [0.0f32; 64];
+        self.q_values(observation, &mut q[..n]);
+        argmax(&q[..n])
+    }
+}
+
+/// A trained skill's greedy policy: the paper's (plain) or the symmetric one.
+#[derive(Clone, Debug)]
+pub enum Greedy {
+    Plain(GreedyPolicy),
+    Symmetric(SymmetricGreedy),
+}
+
+impl Greedy {
+    pub fn new(net: QNetwork, skill: Skill, symmetric: bool) -> Self {
+        if symmetric {
+            Self::Symmetric(SymmetricGreedy::new(net, skill))
+        } else {
+            Self::Plain(GreedyPolicy::new(net))
+        }
+    }
+}
+
+impl crate::Policy for Greedy {
+    fn begin_episode(&mut self) {
+        match self {
+            Self::Plain(p) => p.begin_episode(),
+            Self::Symmetric(p) => p.begin_episode(),
+        }
+    }
+
+    fn act(&mut self, observation: &Observation) -> usize {
+        match self {
+            Self::Plain(p) => p.act(observation),
+            Self::Symmetric(p) => p.act(observation),
+        }
     }
 }
 
@@ -168,5 +270,101 @@ mod tests {
                 );
             }
         }
+    }
+
+    fn random_net(skill: Skill, seed: u64) -> QNetwork {
+        QNetwork::random(protocol::wire::NetworkShape::paper(skill), seed).unwrap()
+    }
+
+    fn random_episode(rng: &mut protocol::rng::SplitMix64, steps: usize) -> Vec<Observation> {
+        (0..steps)
+            .map(|_| std::array::from_fn(|_| rng.symmetric(1.5) as f32))
+            .collect()
+    }
+
+    /// Q̄ is the mean over the frames of the network's Q of the transformed state at the
+    /// transformed action, each frame's LSTM fed its own transformed history.
+    #[test]
+    fn the_symmetric_q_is_the_mean_over_the_frames() {
+        let mut rng = protocol::rng::SplitMix64::new(7, 1);
+        for skill in [Skill::Search, Skill::Insertion] {
+            let net = random_net(skill, 11);
+            let n = net.shape().actions as usize;
+            let mut policy = SymmetricGreedy::new(net.clone(), skill);
+            policy.begin_episode();
+            let mut states = vec![LstmState::zeros(&net.shape()); SYMMETRIES];
+            for o in random_episode(&mut rng, 12) {
+                let mut q_bar = vec![0.0; n];
+                policy.q_values(&o, &mut q_bar);
+                let mut expected = vec![0.0f32; n];
+                for (g, state) in states.iter_mut().enumerate() {
+                    let mut q = vec![0.0; n];
+                    net.step(state, &transform_observation(skill, g, &o), &mut q);
+                    for (a, e) in expected.iter_mut().enumerate() {
+                        *e += q[transform_action(skill, g, a).unwrap()] / 8.0;
+                    }
+                }
+                for (a, (got, want)) in q_bar.iter().zip(&expected).enumerate() {
+                    assert!(
+                        (got - want).abs() < 1e-6,
+                        "{skill:?} action {a}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// Exact equivariance, which the plain greedy policy of a network does not have: an
+    /// episode seen in any transformed frame gets the transformed actions, step by step.
+    #[test]
+    fn the_symmetric_policy_acts_the_same_in_every_frame() {
+        let mut rng = protocol::rng::SplitMix64::new(9, 2);
+        let mut plain_differs = 0;
+        for skill in [Skill::Search, Skill::Insertion] {
+            let net = random_net(skill, 5);
+            for _ in 0..20 {
+                let episode = random_episode(&mut rng, 15);
+                let mut sym = SymmetricGreedy::new(net.clone(), skill);
+                sym.begin_episode();
+                let actions: Vec<usize> = episode.iter().map(|o| sym.act(o)).collect();
+                let mut plain = GreedyPolicy::new(net.clone());
+                let plain_actions: Vec<usize> = episode.iter().map(|o| plain.act(o)).collect();
+                for g in 1..SYMMETRIES {
+                    sym.begin_episode();
+                    plain.begin_episode();
+                    for (o, a) in episode.iter().zip(&actions) {
+                        let og = transform_observation(skill, g, o);
+                        let image = transform_action(skill, g, *a).unwrap();
+                        assert_eq!(sym.act(&og), image, "{skill:?}, element {g}");
+                    }
+                    for (o, a) in episode.iter().zip(&plain_actions) {
+                        let og = transform_observation(skill, g, o);
+                        plain_differs +=
+                            usize::from(plain.act(&og) != transform_action(skill, g, *a).unwrap());
+                    }
+                }
+            }
+        }
+        assert!(
+            plain_differs > 0,
+            "a random network is not equivariant by itself"
+        );
+    }
+
+    #[test]
+    fn the_plain_choice_is_the_paper_s_greedy_policy() {
+        let mut rng = protocol::rng::SplitMix64::new(3, 3);
+        let net = random_net(Skill::Search, 2);
+        let mut greedy = Greedy::new(net.clone(), Skill::Search, false);
+        let mut plain = GreedyPolicy::new(net);
+        greedy.begin_episode();
+        plain.begin_episode();
+        for o in random_episode(&mut rng, 30) {
+            assert_eq!(greedy.act(&o), plain.act(&o));
+        }
+        assert!(matches!(
+            Greedy::new(random_net(Skill::Insertion, 1), Skill::Insertion, true),
+            Greedy::Symmetric(_)
+        ));
     }
 }

@@ -30,8 +30,30 @@ pub struct EvalArgs {
     /// The trained insertion skill.
     #[arg(long)]
     pub insertion: PathBuf,
+    /// How the skills act on their networks' Q-values.
+    #[arg(long, value_enum, default_value_t = GreedyKind::Symmetric)]
+    pub policy: GreedyKind,
     #[command(flatten)]
     pub run: CaseArgs,
+}
+
+/// How a trained skill picks its action from its network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GreedyKind {
+    /// The paper's: the action of the largest Q(s, a).
+    Plain,
+    /// The largest Q averaged over the cell's eight symmetric frames (rotations and
+    /// reflections in the plate's plane, the frames training augments with): exactly
+    /// equivariant, so no start direction is learned worse than its mirror images
+    /// (`skills::symmetry::SymmetricGreedy`).
+    Symmetric,
+}
+
+impl GreedyKind {
+    pub fn symmetric(self) -> bool {
+        self == Self::Symmetric
+    }
 }
 
 /// The hand-written search programs `tenon baseline` runs.

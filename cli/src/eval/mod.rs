@@ -3,8 +3,9 @@
 //! learning has to beat. A trial is the deployed sequence (`trial.rs`); trials run in parallel
 //! over `--jobs` cells, each seeded by its index, so the report is the same whatever `--jobs`
 //! is. Writes `DIR/eval-<case>.json` (or `baseline-<program>-<case>.json`), the `.md` with
-//! the Table II row beside the paper's and the histograms of the times (Fig. 10,
-//! `hist-<case>.png` or `hist-baseline-<program>-<case>.png`), and prints the table.
+//! the Table II row beside the paper's, the histograms of the times (Fig. 10,
+//! `hist-<case>.png` or `hist-baseline-<program>-<case>.png`) and one line per trial
+//! (`<name>-trials.jsonl`: its start, outcome and each skill's actions), and prints the table.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -23,11 +24,11 @@ mod stats;
 mod trial;
 
 use skills::baseline::{ComplyWithMoment, FollowTipMoment, SquareSpiral};
-use skills::network::GreedyPolicy;
+use skills::symmetry::Greedy;
 use skills::{Policy, SkillSpec};
-use trial::{Case, Trial};
+use trial::{Case, Trace, Trial};
 
-pub use args::{BaselineArgs, CaseArgs, EvalArgs, PaperCaseArg};
+pub use args::{BaselineArgs, CaseArgs, EvalArgs, GreedyKind, PaperCaseArg};
 use args::{MAX_TRIALS, Program};
 
 /// A network of `skill` from a .safetensors file: its shape must be the skill's.
@@ -50,7 +51,12 @@ type Pair = (Box<dyn Policy>, Box<dyn Policy>);
 type Policies<'a> = &'a (dyn Fn() -> Pair + Sync);
 
 /// Runs the trials over `jobs` cells, each cell with its own policies; results in trial order.
-fn run_trials(setup: &Setup, policies: Policies, trials: usize, seed: u64) -> Result<Vec<Trial>> {
+fn run_trials(
+    setup: &Setup,
+    policies: Policies,
+    trials: usize,
+    seed: u64,
+) -> Result<Vec<(Trial, Trace)>> {
     let (sim, case, specs, jobs) = (
         &setup.sim,
         &setup.case,
@@ -59,10 +65,11 @@ fn run_trials(setup: &Setup, policies: Policies, trials: usize, seed: u64) -> Re
     );
     let jobs = jobs.clamp(1, trials);
     let bore_m = sim.bore_diameter_mm * 1e-3;
-    let shares: Vec<Result<Vec<(usize, Trial)>>> = std::thread::scope(|scope| {
+    type Share = Result<Vec<(usize, (Trial, Trace))>>;
+    let shares: Vec<Share> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..jobs)
             .map(|t| {
-                scope.spawn(move || -> Result<Vec<(usize, Trial)>> {
+                scope.spawn(move || -> Share {
                     let mut robot = SimRobot::new(sim.clone())?;
                     let (mut search, mut insertion) = policies();
                     let mut done = Vec::new();
@@ -89,6 +96,20 @@ fn run_trials(setup: &Setup, policies: Policies, trials: usize, seed: u64) -> Re
     }
     all.sort_by_key(|(j, _)| *j);
     Ok(all.into_iter().map(|(_, t)| t).collect())
+}
+
+/// `DIR/<name>-trials.jsonl`: one line per trial, in trial order (the trial's index `j` picks
+/// its start, `trial::scenario`), with its outcome and its [`Trace`].
+fn write_trials(path: &Path, trials: &[Trial], traces: &[Trace]) -> Result<()> {
+    let mut out = String::new();
+    for (j, (t, tr)) in trials.iter().zip(traces).enumerate() {
+        let mut line = serde_json::to_value(t)?;
+        line["trial"] = j.into();
+        line["trace"] = serde_json::to_value(tr)?;
+        out.push_str(&serde_json::to_string(&line)?);
+        out.push('\n');
+    }
+    std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
 }
 
 /// A checked case on its cell, with the skills' specifications and the cells to run.
@@ -144,11 +165,19 @@ impl CaseArgs {
         prefix: &str,
         program: serde_json::Value,
     ) -> Result<(report::Report, PathBuf)> {
-        let trials = run_trials(&setup, policies, self.trials, self.seed)?;
+        let (trials, traces): (Vec<Trial>, Vec<Trace>) =
+            run_trials(&setup, policies, self.trials, self.seed)?
+                .into_iter()
+                .unzip();
         let name = format!("{prefix}-{}", setup.case.name);
         let settings = (self.seed, self.search_drop_mm, self.rotation_step_deg);
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating the output folder {}", self.out.display()))?;
+        write_trials(
+            &self.out.join(format!("{name}-trials.jsonl")),
+            &trials,
+            &traces,
+        )?;
         report::histogram(&self.out, prefix, &setup.case, &trials)?;
         let r = report::Report::of(setup.case, setup.sim, &trials, settings, program);
         let json = self.out.join(format!("{name}.json"));
@@ -179,11 +208,15 @@ impl CaseArgs {
 }
 
 /// Both skills acting greedily, a new pair per cell.
-fn greedy(search: QNetwork, insertion: QNetwork) -> impl Fn() -> Pair + Sync {
+fn greedy(search: QNetwork, insertion: QNetwork, kind: GreedyKind) -> impl Fn() -> Pair + Sync {
     move || -> Pair {
         (
-            Box::new(GreedyPolicy::new(search.clone())),
-            Box::new(GreedyPolicy::new(insertion.clone())),
+            Box::new(Greedy::new(search.clone(), Skill::Search, kind.symmetric())),
+            Box::new(Greedy::new(
+                insertion.clone(),
+                Skill::Insertion,
+                kind.symmetric(),
+            )),
         )
     }
 }
@@ -232,7 +265,7 @@ pub fn after_training(
     case: PaperCaseArg,
     (search, insertion): (QNetwork, QNetwork),
     (trials, seed): (usize, u64),
-    (search_drop_mm, rotation_step_deg, calibrate): (f64, f64, bool),
+    (search_drop_mm, rotation_step_deg, calibrate, policy): (f64, f64, bool, GreedyKind),
 ) -> Result<[String; 2]> {
     let args = CaseArgs {
         case: Some(case),
@@ -250,10 +283,14 @@ pub fn after_training(
         rotation_step_deg,
         config: None,
     };
-    let program = serde_json::json!({"search": "the run's search skill", "insertion": "the run's insertion skill"});
+    let program = serde_json::json!({
+        "search": "the run's search skill",
+        "insertion": "the run's insertion skill",
+        "policy": policy,
+    });
     let (learned, _) = args.measured(
         args.setup(sim.clone())?,
-        &greedy(search, insertion),
+        &greedy(search, insertion, policy),
         "eval",
         program,
     )?;
@@ -280,9 +317,10 @@ pub fn eval(args: &EvalArgs, sim: SimConfig) -> Result<()> {
     let program = serde_json::json!({
         "search": args.search.display().to_string(),
         "insertion": args.insertion.display().to_string(),
+        "policy": args.policy,
     });
     args.run
-        .measure(setup, &greedy(nets.0, nets.1), "eval", program)
+        .measure(setup, &greedy(nets.0, nets.1, args.policy), "eval", program)
 }
 
 /// Runs `tenon baseline`: a hand-written search program, then force-guided insertion.

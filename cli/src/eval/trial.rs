@@ -50,6 +50,29 @@ pub struct Trial {
     pub insertion_s: Option<f64>,
 }
 
+/// How a trial went, step by step, for `DIR/<name>-trials.jsonl`: each skill's actions as
+/// digits (the indices of the skill's action set, `SkillSpec::command`), and where the search
+/// left the tip, from the bore's axis in the plate's frame (the simulator's ground truth).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Trace {
+    /// The start's direction from the hole (one of 16, × 22.5° from +x) and the plate's tilt
+    /// axis, degrees from +x.
+    pub direction: u8,
+    pub tilt_axis_deg: f64,
+    pub search_actions: String,
+    pub insertion_actions: Option<String>,
+    pub search_end_mm: [f64; 3],
+}
+
+/// A skill's actions as digits (both skills have fewer than ten).
+fn digits(record: &skills::EpisodeRecord) -> String {
+    record
+        .steps
+        .iter()
+        .map(|s| char::from_digit(s.action as u32, 36).unwrap_or('?'))
+        .collect()
+}
+
 /// The case a trial runs: the peg, the plate's tilt, the search's start offset.
 #[derive(Clone, Debug, Serialize)]
 pub struct Case {
@@ -112,31 +135,49 @@ pub fn run<R: GroundTruth>(
     (search, insertion): (&mut dyn Policy, &mut dyn Policy),
     sc: &Scenario,
     bore_m: f64,
-) -> Result<Trial> {
+) -> Result<(Trial, Trace)> {
     let found = run_episode(robot, search_spec, search, sc)?;
     let search_s = found.duration_s;
+    let truth = robot.truth();
+    let direction = match sc.kind {
+        ScenarioKind::Search { direction, .. } => direction,
+        _ => 0,
+    };
+    let mut trace = Trace {
+        direction,
+        tilt_axis_deg: sc.tilt_axis_rad.to_degrees(),
+        search_actions: digits(&found),
+        insertion_actions: None,
+        search_end_mm: [
+            truth.tip_in_plate.x * 1e3,
+            truth.tip_in_plate.y * 1e3,
+            truth.tip_in_plate.z * 1e3,
+        ],
+    };
     let failure = match found.outcome {
         EpisodeOutcome::Success => None,
         EpisodeOutcome::Timeout => Some(Failure::SearchTimeout),
         EpisodeOutcome::OutOfBounds => Some(Failure::LeftSafeBoundary),
     };
     if failure.is_some() {
-        return Ok(Trial {
+        let trial = Trial {
             success: false,
             handover: Handover::None,
             failure,
             search_s,
             calibration_s: found.calibration_s,
             insertion_s: None,
-        });
+        };
+        return Ok((trial, trace));
     }
     let clearance = (bore_m - sc.peg_diameter_m) / 2.0;
-    let handover = if in_bore(&robot.truth(), clearance, IN_BORE_SLACK_M) {
+    let handover = if in_bore(&truth, clearance, IN_BORE_SLACK_M) {
         Handover::Entered
     } else {
         Handover::Straddled
     };
     let ins = continue_episode(robot, insertion_spec, insertion, &found)?;
+    trace.insertion_actions = Some(digits(&ins));
     let success = ins.outcome == EpisodeOutcome::Success;
     let failure = match (success, handover) {
         (true, _) => None,
@@ -144,14 +185,15 @@ pub fn run<R: GroundTruth>(
         (false, _) if ins.reward <= -1.0 => Some(Failure::InsertionStuck),
         (false, _) => Some(Failure::InsertionTimeout),
     };
-    Ok(Trial {
+    let trial = Trial {
         success,
         handover,
         failure,
         search_s,
         calibration_s: found.calibration_s,
         insertion_s: Some(ins.duration_s),
-    })
+    };
+    Ok((trial, trace))
 }
 
 #[cfg(test)]
@@ -267,7 +309,7 @@ mod tests {
             sensor_height_m: 0.0,
         };
         let mut push = skills::baseline::ComplyWithMoment { threshold: 0.2 };
-        let t = run(
+        let (t, trace) = run(
             &mut robot,
             (&search_spec, &insertion_spec),
             (&mut follow, &mut push),
@@ -277,6 +319,17 @@ mod tests {
         .unwrap();
         assert_eq!(t.handover, Handover::Entered, "{t:?}");
         assert!(t.insertion_s.is_some());
+        // The trace holds the steps the times count: 40 ms each.
+        assert_eq!(0.04 * trace.search_actions.len() as f64, t.search_s);
+        let ins = trace
+            .insertion_actions
+            .as_ref()
+            .expect("the insertion's actions");
+        assert!((0.04 * ins.len() as f64 - t.insertion_s.unwrap()).abs() < 1e-9);
+        assert!(
+            trace.search_end_mm[2] < 0.0,
+            "the tip below the mouth: {trace:?}"
+        );
         assert_eq!(robot.resets, 1, "no reset between search and insertion");
         let (search_end, insertion_start) = robot.handover.expect("an insertion command");
         assert_eq!(

@@ -9,7 +9,8 @@ use anyhow::{Context, Result, anyhow};
 use protocol::rng::SplitMix64;
 use sim_robot::{SimConfig, SimRobot};
 use skills::EpisodeOutcome;
-use skills::network::{GreedyPolicy, QNetwork};
+use skills::network::QNetwork;
+use skills::symmetry::Greedy;
 
 /// What an evaluation runs on: the cells, the stage, how many episodes from which seed, over
 /// how many threads, and the search skill an insertion starts from.
@@ -21,6 +22,8 @@ pub struct EvalSetup {
     pub seed: u64,
     pub threads: usize,
     pub search: Option<SearchInPlace>,
+    /// Act as `tenon eval --policy symmetric` does (else the paper's plain greedy).
+    pub symmetric: bool,
 }
 
 /// Episodes run, successes and their summed time (s) of one Table II case.
@@ -140,7 +143,7 @@ fn evaluate_share(
 ) -> Result<()> {
     super::priority::yield_to_learner();
     let mut robot = SimRobot::new(setup.sim.clone())?;
-    let mut policy = GreedyPolicy::new(net.clone());
+    let mut policy = Greedy::new(net.clone(), setup.stage.spec.skill, setup.symmetric);
     let lock = || {
         outcomes
             .lock()

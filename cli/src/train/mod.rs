@@ -79,6 +79,9 @@ pub struct TrainOptions {
     pub per_configuration: bool,
     /// Which weights a stage ends with.
     pub keep: Keep,
+    /// How the skills act greedily: in the periodic and final evaluations, in the search
+    /// an insertion stage starts from, and in `report.md`.
+    pub policy: crate::eval::GreedyKind,
 }
 
 /// Which weights a stage ends with, saves and hands on.

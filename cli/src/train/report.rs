@@ -11,7 +11,7 @@ use protocol::rng::SplitMix64;
 use skills::network::QNetwork;
 
 use super::TrainOptions;
-use crate::eval::{PaperCaseArg, TABLE_HEADER, after_training, histogram_name};
+use crate::eval::{GreedyKind, PaperCaseArg, TABLE_HEADER, after_training, histogram_name};
 
 /// The Table II cases in `CASE_NAMES` order.
 const CASES: [PaperCaseArg; 3] = [
@@ -63,6 +63,7 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
             opts.search_drop_mm,
             opts.rotation_step_deg,
             opts.calibrate_orientation,
+            opts.policy,
         );
         let measured = after_training(
             &opts.out,
@@ -91,6 +92,12 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
     } else {
         "The searches ran with the paper's vertical peg (`--no-calibration`)."
     };
+    let policy = match opts.policy {
+        GreedyKind::Symmetric => {
+            "Each skill acted on its Q-values averaged over the cell's eight symmetric frames              (`--policy symmetric`, beyond the paper; `--policy plain` is the paper's argmax)."
+        }
+        GreedyKind::Plain => "Each skill acted on the argmax of its Q-values, as the paper's.",
+    };
     let text = format!(
         "# Table II, end to end\n\n\
          {trials} trials per case (seed {seed}, scenarios no stage trained or evaluated on): the \
@@ -100,7 +107,7 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
          (`tenon baseline --search moment`). Found / entered / straddled: searches that met the \
          search's rule, and of those the ones the simulator says were in the bore or only on \
          its mouth. Times: means of the successful trials, the paper's beside. Details per case \
-         in `eval-<case>.json` and `baseline-moment-<case>.json`. {calibration}\n\n\
+         in `eval-<case>.json` and `baseline-moment-<case>.json`. {calibration} {policy}\n\n\
          {TABLE_HEADER}{rows}\n\
          ## Times (Fig. 10)\n\n\
          Per case, the learned skills and then the moment baseline: histograms of the search, \
