@@ -222,6 +222,12 @@ struct TrainArgs {
     /// `plain` is the paper's argmax of Q (docs/RESULTS.md, "the symmetric policy").
     #[arg(long, value_enum, default_value_t = eval::GreedyKind::Symmetric)]
     policy: eval::GreedyKind,
+    /// Domain randomisation (beyond the paper): each training episode's cell draws its
+    /// friction coefficient uniformly from the cell's ± this, so the skills learn across
+    /// cells that differ from the nominal one; the evaluations and report.md stay on the
+    /// nominal cell. 0: every episode at the cell's friction, as the paper's one robot.
+    #[arg(long, default_value_t = 0.0)]
+    friction_spread: f64,
     /// Learner preset in TOML: any of the learner's knobs (the flags under "Learner" name
     /// them, with '_' for '-'), over the embedded defaults (presets/train.toml, themselves
     /// over the paper's); the flags override it.
@@ -437,27 +443,34 @@ fn training_cell() -> SimConfig {
     }
 }
 
-/// Times greedy steps of the acting network on changing inputs.
+/// Times greedy steps of the acting network on changing inputs: the paper's plain argmax
+/// (`act_us`) and the symmetric policy, eight steps of the network a step (`act_us_symmetric`).
 fn bench_policy(steps: u64) -> Result<serde_json::Value> {
     use protocol::wire::{NetworkShape, Skill};
-    use skills::network::{LstmState, QNetwork};
+    use skills::Policy;
+    use skills::network::{GreedyPolicy, QNetwork};
+    use skills::symmetry::SymmetricGreedy;
     let shape = NetworkShape::paper(Skill::Insertion);
     let net = QNetwork::random(shape, 1)?;
-    let mut state = LstmState::zeros(&shape);
-    let mut x = [0.1f32, -0.2, -1.0, 0.3, -0.4, 0.0, 0.0];
-    let mut checksum = 0usize;
-    let start = std::time::Instant::now();
-    for k in 0..steps {
-        x[3] = (k % 17) as f32 * 0.05 - 0.4;
-        checksum += net.greedy(&mut state, std::hint::black_box(&x));
-        if k % 300 == 299 {
-            state = LstmState::zeros(&shape); // an episode's end
+    let time = |policy: &mut dyn Policy| {
+        let mut x = [0.1f32, -0.2, -1.0, 0.3, -0.4, 0.0, 0.0];
+        let mut checksum = 0usize;
+        let start = std::time::Instant::now();
+        for k in 0..steps {
+            if k % 300 == 0 {
+                policy.begin_episode(); // an episode of kmax steps
+            }
+            x[3] = (k % 17) as f32 * 0.05 - 0.4;
+            checksum += policy.act(std::hint::black_box(&x));
         }
-    }
-    let wall = start.elapsed().as_secs_f64();
+        (start.elapsed().as_secs_f64() * 1e6 / steps as f64, checksum)
+    };
+    let (act_us, checksum) = time(&mut GreedyPolicy::new(net.clone()));
+    let (act_us_symmetric, _) = time(&mut SymmetricGreedy::new(net, Skill::Insertion));
     Ok(serde_json::json!({
         "bench": "policy",
-        "act_us": wall * 1e6 / steps as f64,
+        "act_us": act_us,
+        "act_us_symmetric": act_us_symmetric,
         "steps": steps,
         "network": {"inputs": shape.inputs, "h1": shape.h1, "h2": shape.h2, "actions": shape.actions},
         "action_sum": checksum,
@@ -482,6 +495,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         search_drop_mm,
         no_calibration,
         policy,
+        friction_spread,
         learner_config,
         knobs,
         config,
@@ -508,6 +522,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         per_configuration,
         keep,
         policy,
+        friction_spread,
     };
     let summary = train::run(&opts)?;
     println!(

@@ -181,6 +181,9 @@ fn bad_arguments_are_clear_errors() {
     let o = run(&["train", "--actors", "0"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--actors 0"));
+    let o = run(&["train", "--friction-spread", "0.3"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--friction-spread 0.3"));
     let o = run(&["train", "--stages", "dance"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no stage selected"));

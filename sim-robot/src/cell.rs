@@ -29,6 +29,7 @@ const MAX_ENTRY_SPLIT: usize = 8;
 /// Random streams of one scenario seed.
 const STREAM_ROBOT_ERROR: u64 = 1;
 const STREAM_SENSOR: u64 = 2;
+const STREAM_FRICTION: u64 = 3;
 
 /// The true physical state of the cell, for tests and studies (a real robot has none).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -85,6 +86,9 @@ pub struct SimRobot {
     flange_prev: Pose,
     /// Constant error of this episode: true flange position minus believed.
     robot_error: Vector,
+    /// This episode's Coulomb coefficient (`SimConfig::friction`, spread by
+    /// `friction_spread` per reset).
+    friction: f64,
     active: Command,
     pending: Option<Command>,
     rotation_cycles_left: usize,
@@ -116,6 +120,7 @@ impl SimRobot {
             hold: Vector::ZERO,
             flange_prev: Pose::IDENTITY,
             robot_error: Vector::ZERO,
+            friction: config.friction,
             active: Command::new([0.0; 3], [0.0; 2]),
             pending: None,
             rotation_cycles_left: 0,
@@ -319,7 +324,7 @@ impl SimRobot {
         let plate_body = world.insert_body(RigidBodyBuilder::fixed().pose(self.plate_pose));
         world.insert_collider(
             ColliderBuilder::new(SharedShape::new(BoredPlate::new(g)))
-                .friction(c.friction)
+                .friction(self.friction)
                 .contact_skin(0.0),
             Some(plate_body),
         );
@@ -328,7 +333,7 @@ impl SimRobot {
         let peg_collider = ColliderBuilder::cylinder(half, g.peg_radius)
             .position(tip_from_cylinder(half))
             .density(c.steel_density_kg_m3)
-            .friction(c.friction)
+            .friction(self.friction)
             .contact_skin(0.0);
         let peg = world.insert_body(RigidBodyBuilder::dynamic().pose(peg_tip).can_sleep(false));
         world.insert_collider(peg_collider, Some(peg));
@@ -649,6 +654,11 @@ impl SimRobot {
     }
 
     /// The true physical state (tests and studies only).
+    /// The Coulomb coefficient of the current episode.
+    pub fn friction(&self) -> f64 {
+        self.friction
+    }
+
     pub fn true_state(&self) -> TrueState {
         let peg_pose = *self.world.bodies[self.peg].position();
         let tip = peg_pose.translation;
@@ -789,6 +799,12 @@ impl Robot for SimRobot {
         self.robot_error = Vector::new(err_rng.symmetric(acc), err_rng.symmetric(acc), 0.0);
         self.noise = SplitMix64::new(scenario.seed, STREAM_SENSOR);
         let tip = self.start_pose(scenario)?;
+        let spread = self.config.friction_spread;
+        self.friction = if spread > 0.0 {
+            self.config.friction + SplitMix64::new(scenario.seed, STREAM_FRICTION).symmetric(spread)
+        } else {
+            self.config.friction
+        };
         self.build_world(scenario, tip);
         self.pending = None;
         self.rotation_cycles_left = 0;

@@ -28,6 +28,10 @@ pub struct SimConfig {
     pub steel_density_kg_m3: f64,
     /// Coulomb friction coefficient of steel on steel, lightly oiled.
     pub friction: f64,
+    /// Domain randomisation of friction: each reset draws the coefficient uniformly from
+    /// `friction ± friction_spread` (from the scenario's seed, so an episode stays
+    /// reproducible); 0 (the default) keeps every episode at `friction`.
+    pub friction_spread: f64,
 
     // --- the wrist: flange → F/T sensor → gripper → peg, as a 6-DoF spring-damper ---
     /// Translational stiffness, N/m. The grip on the peg is the softest link (~1e5 N/m,
@@ -135,6 +139,7 @@ impl Default for SimConfig {
             plate_side_mm: 100.0,
             steel_density_kg_m3: 7850.0,
             friction: 0.2,
+            friction_spread: 0.0,
             wrist_stiffness_n_m: 2.0e5,
             wrist_damping_n_s_m: 400.0,
             wrist_rot_stiffness_nm_rad: 8.0e3,
@@ -230,10 +235,11 @@ impl SimConfig {
                 });
             }
         }
-        let non_negative: [(&'static str, f64); 12] = [
+        let non_negative: [(&'static str, f64); 13] = [
             ("bore_chamfer_mm", self.bore_chamfer_mm),
             ("peg_chamfer_mm", self.peg_chamfer_mm),
             ("friction", self.friction),
+            ("friction_spread", self.friction_spread),
             ("wrist_damping_n_s_m", self.wrist_damping_n_s_m),
             (
                 "wrist_rot_damping_nm_s_rad",
@@ -277,6 +283,12 @@ impl SimConfig {
                 Err(ConfigError { field, value, why })
             }
         };
+        check(
+            self.friction_spread <= self.friction,
+            "friction_spread",
+            self.friction_spread.to_string(),
+            "must not exceed friction (no negative coefficient)",
+        )?;
         check(
             (1..=64).contains(&self.physics_steps_per_cycle),
             "physics_steps_per_cycle",
@@ -349,9 +361,52 @@ mod tests {
         };
         assert_eq!(bad.validate().unwrap_err().field, "friction");
         let bad = SimConfig {
+            friction_spread: 0.25,
+            ..SimConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().field, "friction_spread");
+        let bad = SimConfig {
             substeps: 0,
             ..SimConfig::default()
         };
         assert_eq!(bad.validate().unwrap_err().field, "substeps");
+    }
+}
+
+#[cfg(test)]
+mod friction_tests {
+    use super::*;
+    use crate::SimRobot;
+    use protocol::{PegPreset, Robot, Scenario};
+
+    /// Each reset draws its coefficient from the scenario's seed within the spread; without a
+    /// spread every episode has the configured one.
+    #[test]
+    fn friction_is_drawn_per_reset_from_the_scenario_s_seed() {
+        let spread = SimConfig {
+            friction_spread: 0.1,
+            ..SimConfig::default()
+        };
+        let mut robot = SimRobot::new(spread).unwrap();
+        let mut plain = SimRobot::new(SimConfig::default()).unwrap();
+        let mut drawn = Vec::new();
+        for seed in 0..6 {
+            let sc = Scenario::search(PegPreset::S1, 1e-3, 0, seed);
+            robot.reset(&sc).unwrap();
+            let mu = robot.friction();
+            assert!((0.1..=0.3).contains(&mu), "{mu}");
+            drawn.push(mu);
+            robot.reset(&sc).unwrap();
+            assert_eq!(robot.friction(), mu, "the same seed, the same cell");
+            plain.reset(&sc).unwrap();
+            assert_eq!(plain.friction(), 0.2);
+        }
+        drawn.sort_by(f64::total_cmp);
+        drawn.dedup();
+        assert_eq!(
+            drawn.len(),
+            6,
+            "different seeds, different cells: {drawn:?}"
+        );
     }
 }

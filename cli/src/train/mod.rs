@@ -82,6 +82,9 @@ pub struct TrainOptions {
     /// How the skills act greedily: in the periodic and final evaluations, in the search
     /// an insertion stage starts from, and in `report.md`.
     pub policy: crate::eval::GreedyKind,
+    /// The actors' cells draw friction from `sim.friction ± this` per episode (domain
+    /// randomisation); evaluations and the report stay on `sim`.
+    pub friction_spread: f64,
 }
 
 /// Which weights a stage ends with, saves and hands on.
@@ -124,6 +127,18 @@ impl TrainOptions {
             bail!("--actors {}: choose 1 to 64 simulated robots", self.actors);
         }
         self.sim.validate()?;
+        SimConfig {
+            friction_spread: self.friction_spread,
+            ..self.sim.clone()
+        }
+        .validate()
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "--friction-spread {}: {e} (the cell's friction is {})",
+                self.friction_spread,
+                self.sim.friction
+            )
+        })?;
         Ok(())
     }
 
