@@ -85,8 +85,9 @@ enum Command {
         /// run greedily, leaves the peg, as in the paper.
         #[arg(long)]
         search_weights: Option<PathBuf>,
-        /// How that search acts on its network (as `tenon train --policy`).
-        #[arg(long, value_enum, default_value_t = eval::GreedyKind::Symmetric)]
+        /// How that search acts on its network (`plain`: as `tenon train`'s insertion stage
+        /// runs it).
+        #[arg(long, value_enum, default_value_t = eval::GreedyKind::Plain)]
         search_policy: eval::GreedyKind,
         /// Search with the paper's vertical peg, without the orientation calibration on the
         /// plate before each search (as `tenon train --no-calibration`).
@@ -215,11 +216,13 @@ struct TrainArgs {
     /// straddling it (docs/RESULTS.md, "the orientation calibration").
     #[arg(long)]
     no_calibration: bool,
-    /// How the trained skills act in the evaluations, in the search an insertion stage
-    /// starts from, and in report.md: `symmetric` (beyond the paper) takes the action of the
-    /// largest Q averaged over the cell's eight symmetric frames, the frames training
-    /// augments with, so no start direction is learned worse than its mirror images;
-    /// `plain` is the paper's argmax of Q (docs/RESULTS.md, "the symmetric policy").
+    /// How the trained skills act in report.md, as deployed (`tenon eval --policy`):
+    /// `symmetric` (beyond the paper) takes the action of the largest Q averaged over the
+    /// cell's eight symmetric frames, the frames training augments with, so no start
+    /// direction is learned worse than its mirror images; `plain` is the paper's argmax of Q.
+    /// Training itself (its evaluations, which choose the kept weights, and the search an
+    /// insertion stage starts from) acts on the network's own argmax either way
+    /// (docs/RESULTS.md, "the symmetric policy").
     #[arg(long, value_enum, default_value_t = eval::GreedyKind::Symmetric)]
     policy: eval::GreedyKind,
     /// Domain randomisation (beyond the paper): each training episode's cell draws its

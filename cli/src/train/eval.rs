@@ -9,8 +9,7 @@ use anyhow::{Context, Result, anyhow};
 use protocol::rng::SplitMix64;
 use sim_robot::{SimConfig, SimRobot};
 use skills::EpisodeOutcome;
-use skills::network::QNetwork;
-use skills::symmetry::Greedy;
+use skills::network::{GreedyPolicy, QNetwork};
 
 /// What an evaluation runs on: the cells, the stage, how many episodes from which seed, over
 /// how many threads, and the search skill an insertion starts from.
@@ -22,8 +21,6 @@ pub struct EvalSetup {
     pub seed: u64,
     pub threads: usize,
     pub search: Option<SearchInPlace>,
-    /// Act as `tenon eval --policy symmetric` does (else the paper's plain greedy).
-    pub symmetric: bool,
 }
 
 /// Episodes run, successes and their summed time (s) of one Table II case.
@@ -143,7 +140,10 @@ fn evaluate_share(
 ) -> Result<()> {
     super::priority::yield_to_learner();
     let mut robot = SimRobot::new(setup.sim.clone())?;
-    let mut policy = Greedy::new(net.clone(), setup.stage.spec.skill, setup.symmetric);
+    // The network's own argmax: weights are chosen on what the network learned; the
+    // symmetric policy averages over frames at deployment only (`tenon eval --policy`), as
+    // test-time augmentation does (docs/RESULTS.md, "the symmetric policy").
+    let mut policy = GreedyPolicy::new(net.clone());
     let lock = || {
         outcomes
             .lock()

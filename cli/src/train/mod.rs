@@ -79,8 +79,9 @@ pub struct TrainOptions {
     pub per_configuration: bool,
     /// Which weights a stage ends with.
     pub keep: Keep,
-    /// How the skills act greedily: in the periodic and final evaluations, in the search
-    /// an insertion stage starts from, and in `report.md`.
+    /// How the trained skills act in `report.md` (as `tenon eval --policy`); the periodic
+    /// and final evaluations and the search an insertion stage starts from act on the
+    /// network's own argmax.
     pub policy: crate::eval::GreedyKind,
     /// The actors' cells draw friction from `sim.friction ± this` per episode (domain
     /// randomisation); evaluations and the report stay on `sim`.

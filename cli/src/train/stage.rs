@@ -87,7 +87,6 @@ impl<'a> Run<'a> {
             seed: self.rng.next_u64(),
             threads: self.eval_threads,
             search,
-            symmetric: opts.policy.symmetric(),
         };
         let give_up = (!opts.full_evaluations)
             .then(|| opts.eval_episodes - (opts.eval_episodes * 95).div_ceil(100));
@@ -176,7 +175,9 @@ impl<'a> Run<'a> {
         Ok(Some(SearchInPlace {
             net: QNetwork::from_flat(NetworkShape::paper(Skill::Search), w)?,
             spec: search.spec,
-            symmetric: self.opts.policy.symmetric(),
+            // The network's own argmax, as Q-learning trains it (the target's max); the
+            // symmetric policy is how the trained skills are deployed (`--policy`).
+            symmetric: false,
         }))
     }
 
