@@ -110,6 +110,15 @@ impl TrainOptions {
         }
     }
 
+    /// The actors' cell: the training cell with `friction_spread` (experience from cells of
+    /// randomised friction; evaluations stay on `sim` itself).
+    fn actor_cell(&self) -> SimConfig {
+        SimConfig {
+            friction_spread: self.friction_spread,
+            ..self.sim.clone()
+        }
+    }
+
     /// Refuses options no run can use, before anything starts.
     fn check(&self) -> Result<()> {
         if self.episodes == 0 || self.eval_every == 0 || self.eval_episodes == 0 {
@@ -128,12 +137,7 @@ impl TrainOptions {
             bail!("--actors {}: choose 1 to 64 simulated robots", self.actors);
         }
         self.sim.validate()?;
-        SimConfig {
-            friction_spread: self.friction_spread,
-            ..self.sim.clone()
-        }
-        .validate()
-        .map_err(|e| {
+        self.actor_cell().validate().map_err(|e| {
             anyhow::anyhow!(
                 "--friction-spread {}: {e} (the cell's friction is {})",
                 self.friction_spread,

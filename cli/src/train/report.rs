@@ -94,7 +94,8 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
     };
     let policy = match opts.policy {
         GreedyKind::Symmetric => {
-            "Each skill acted on its Q-values averaged over the cell's eight symmetric frames              (`--policy symmetric`, beyond the paper; `--policy plain` is the paper's argmax)."
+            "Each skill acted on its Q-values averaged over the cell's eight symmetric frames \
+             (`--policy symmetric`, beyond the paper; `--policy plain` is the paper's argmax)."
         }
         GreedyKind::Plain => "Each skill acted on the argmax of its Q-values, as the paper's.",
     };

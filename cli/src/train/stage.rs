@@ -15,7 +15,7 @@ use learner::service::{LearnerService, ServiceConfig};
 use protocol::Skill;
 use protocol::rng::SplitMix64;
 use protocol::wire::{Keys, NetworkShape};
-use sim_robot::{SimConfig, SimRobot};
+use sim_robot::SimRobot;
 use skills::network::QNetwork;
 
 use super::eval::{EvalSetup, Evaluator};
@@ -192,11 +192,7 @@ impl<'a> Run<'a> {
         let several = opts.actors > 1;
         let spawn = |(i, s): (usize, &bus::Session)| {
             let (s, stop) = (s.clone(), stop.clone());
-            // Experience from cells of randomised friction; evaluations on the cell itself.
-            let sim = SimConfig {
-                friction_spread: opts.friction_spread,
-                ..opts.sim.clone()
-            };
+            let sim = opts.actor_cell();
             let mut cfg = NodeConfig::new(RUN, &format!("sim-{i}"), actor_seed ^ (i as u64 + 1));
             cfg.skill_params = opts.skill_params();
             cfg.lockstep = !several;
