@@ -53,6 +53,24 @@ enum Command {
     /// the moment about the tip), then force-guided insertion with tilt compensation; writes
     /// DIR/baseline-<program>-<case>.json and .md.
     Baseline(Box<eval::BaselineArgs>),
+    /// Run trained skills as a cell would, with no learner: per trial the greedy search from
+    /// the case's start, then the greedy insertion from wherever it left the peg, on the
+    /// simulated cell (`--robot sim`: the same trials as `tenon eval --seed` gives) or on a
+    /// controller behind tenon's UDP protocol (`--robot udp://HOST:PORT`, e.g. `tenon
+    /// sim-robot --bind`); prints a line per trial and the summary, writes
+    /// DIR/deploy-<case>.json and DIR/deploy-<case>-trials.jsonl. `tenon-edge run` is the same
+    /// on a small computer, without the training stack.
+    Deploy {
+        /// The robot: `sim`, the simulated cell in this process (the cell `tenon train`
+        /// learns on), or `udp://HOST:PORT`, a controller speaking tenon's robot protocol.
+        #[arg(long, default_value = "sim")]
+        robot: String,
+        #[command(flatten)]
+        deploy: deploy::DeployArgs,
+        /// sim-robot configuration in TOML, over the training cell (`--robot sim` only).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Run the learner service (Algorithm 2): take experience from actors over Zenoh, train,
     /// publish weights (and serve the newest to late joiners), control and metrics.
     Learner(Box<service::LearnerArgs>),
@@ -189,10 +207,10 @@ struct TrainArgs {
     #[arg(long)]
     per_configuration: bool,
     /// Which weights a stage ends with (saves, hands on to the next stages and reports):
-    /// best, those of its best evaluation run whole (≥ 95 %, or any with
-    /// --full-evaluations: the most successes, then the quickest, then the later), or the last
-    /// where none qualifies; judged afterwards on scenarios no periodic evaluation ran. last:
-    /// the paper's.
+    /// best, those of its best evaluation run whole (≥ 95 %, or any with --full-evaluations:
+    /// the quickest of those within one standard error of the most successes, then the
+    /// later), or the last where none qualifies; judged afterwards on scenarios no periodic
+    /// evaluation ran. most-successes: the most successes first. last: the paper's.
     #[arg(long, value_enum, default_value_t = train::Keep::Best)]
     keep: train::Keep,
     /// Only these stages (comma-separated: search-1mm, search-3mm, insertion; with
@@ -446,40 +464,6 @@ fn training_cell() -> SimConfig {
     }
 }
 
-/// Times greedy steps of the acting network on changing inputs: the paper's plain argmax
-/// (`act_us`) and the symmetric policy, eight steps of the network a step (`act_us_symmetric`).
-fn bench_policy(steps: u64) -> Result<serde_json::Value> {
-    use protocol::wire::{NetworkShape, Skill};
-    use skills::Policy;
-    use skills::network::{GreedyPolicy, QNetwork};
-    use skills::symmetry::SymmetricGreedy;
-    let shape = NetworkShape::paper(Skill::Insertion);
-    let net = QNetwork::random(shape, 1)?;
-    let time = |policy: &mut dyn Policy| {
-        let mut x = [0.1f32, -0.2, -1.0, 0.3, -0.4, 0.0, 0.0];
-        let mut checksum = 0usize;
-        let start = std::time::Instant::now();
-        for k in 0..steps {
-            if k % 300 == 0 {
-                policy.begin_episode(); // an episode of kmax steps
-            }
-            x[3] = (k % 17) as f32 * 0.05 - 0.4;
-            checksum += policy.act(std::hint::black_box(&x));
-        }
-        (start.elapsed().as_secs_f64() * 1e6 / steps as f64, checksum)
-    };
-    let (act_us, checksum) = time(&mut GreedyPolicy::new(net.clone()));
-    let (act_us_symmetric, _) = time(&mut SymmetricGreedy::new(net, Skill::Insertion));
-    Ok(serde_json::json!({
-        "bench": "policy",
-        "act_us": act_us,
-        "act_us_symmetric": act_us_symmetric,
-        "steps": steps,
-        "network": {"inputs": shape.inputs, "h1": shape.h1, "h2": shape.h2, "actions": shape.actions},
-        "action_sum": checksum,
-    }))
-}
-
 /// `tenon train`: the embedded learner defaults, a preset file over them, the flags over
 /// both; the training cell with a sim-robot file over it.
 fn train_command(args: TrainArgs) -> Result<()> {
@@ -597,7 +581,7 @@ fn bench(what: Bench) -> Result<()> {
             if steps == 0 {
                 bail!("--steps must be at least 1");
             }
-            println!("{}", serde_json::to_string(&bench_policy(steps)?)?);
+            println!("{}", deploy::bench::policy(steps, None)?);
         }
     }
     Ok(())
@@ -641,6 +625,15 @@ fn run() -> Result<()> {
         Command::Baseline(args) => {
             let sim = load_sim_config_over(training_cell(), args.run.config.as_ref())?;
             eval::baseline(&args, sim)?
+        }
+        Command::Deploy {
+            robot,
+            deploy,
+            config,
+        } => {
+            let robot = service::RobotChoice::parse(&robot)?;
+            let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+            service::deploy(&deploy, robot, sim)?
         }
         Command::Learner(args) => service::learner(*args)?,
         Command::Actor {

@@ -182,15 +182,8 @@ impl RobotChoice {
         if s == "sim" {
             return Ok(RobotChoice::Sim);
         }
-        let Some(addr) = s.strip_prefix("udp://") else {
-            bail!("--robot {s}: `sim` or `udp://HOST:PORT`");
-        };
-        use std::net::ToSocketAddrs;
-        let addr = addr
-            .to_socket_addrs()
-            .with_context(|| format!("--robot {s}: not a HOST:PORT"))?
-            .next()
-            .with_context(|| format!("--robot {s}: the host has no address"))?;
+        let addr = robot_udp::client::parse_address(s)
+            .map_err(|e| anyhow::anyhow!("--robot {e}, or `sim`"))?;
         Ok(RobotChoice::Udp(addr))
     }
 }
@@ -230,6 +223,41 @@ pub fn sim_robot(
     Ok(())
 }
 
+/// `tenon deploy`: the trained skills on the simulated cell or a UDP controller, trial by
+/// trial, no learner (`deploy::Deployment`).
+pub fn deploy(args: &deploy::DeployArgs, robot: RobotChoice, sim: SimConfig) -> Result<()> {
+    // The state's moment about the peg's tip: the simulated cell's sensor height, or the
+    // training cell's for a controller (`--sensor-height-mm` says otherwise).
+    let height = match robot {
+        RobotChoice::Sim => sim.sensor_height_mm,
+        RobotChoice::Udp(_) => deploy::SENSOR_HEIGHT_MM,
+    };
+    let mut d = args.prepare(height)?;
+    let out = &mut std::io::stdout();
+    match robot {
+        RobotChoice::Sim => {
+            let mut r = SimRobot::new(sim)?;
+            d.run_and_report(&mut r, "sim", out)?;
+        }
+        RobotChoice::Udp(addr) => {
+            let mut r = robot_udp::client::UdpRobot::connect(
+                addr,
+                robot_udp::client::process_session(),
+                robot_udp::client::Patience::default(),
+            )
+            .with_context(|| format!("connecting to the robot at udp://{addr}"))?;
+            tracing::info!(controller = %r.hello.name, %addr, "robot connected");
+            let result = d.run_and_report(&mut r, &format!("udp://{addr}"), out);
+            // Leave the controller holding position at zero force, whatever happened.
+            if let Err(e) = r.stop() {
+                tracing::warn!(error = %e, "stopping the controller");
+            }
+            result?;
+        }
+    }
+    Ok(())
+}
+
 /// What `tenon actor` was asked.
 pub struct ActorArgs {
     pub robot: RobotChoice,
@@ -247,6 +275,23 @@ pub struct ActorArgs {
 }
 
 pub fn actor(args: ActorArgs) -> Result<()> {
+    let mut cfg = NodeConfig::new(&args.run, &args.id, args.seed);
+    cfg.max_episodes = args.episodes;
+    // The state's moment about the peg tip, as `tenon train` learns it.
+    cfg.skill_params.moment_reference_m = args.sim.sensor_height_mm * 1e-3;
+    cfg.skill_params.calibrate_orientation = args.calibrate_orientation;
+    // The skill first: a bad file is refused before anything connects.
+    if let Some(p) = &args.search_weights {
+        let net = deploy::load_skill(p, Skill::Search)?;
+        let spec = stage("search-1mm", &cfg.skill_params)
+            .context("the curriculum has no search-1mm stage")?
+            .spec;
+        cfg.search_in_place = Some(actor::curriculum::SearchInPlace {
+            spec,
+            net,
+            symmetric: args.search_symmetric,
+        });
+    }
     let stop = stop_flag()?;
     let session = bus::open(&Endpoints::connect(&args.connect))
         .with_context(|| format!("connecting to {}", args.connect))?;
@@ -255,10 +300,7 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         RobotChoice::Udp(addr) => {
             // A session of its own per process start, so that a restarted actor's replies
             // never mix with its predecessor's.
-            let nanos = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.subsec_nanos());
-            let session = std::process::id().rotate_left(16) ^ nanos;
+            let session = robot_udp::client::process_session();
             let r = robot_udp::client::UdpRobot::connect(
                 addr,
                 session,
@@ -269,24 +311,6 @@ pub fn actor(args: ActorArgs) -> Result<()> {
             Box::new(r)
         }
     };
-    let mut cfg = NodeConfig::new(&args.run, &args.id, args.seed);
-    cfg.max_episodes = args.episodes;
-    // The state's moment about the peg tip, as `tenon train` learns it.
-    cfg.skill_params.moment_reference_m = args.sim.sensor_height_mm * 1e-3;
-    cfg.skill_params.calibrate_orientation = args.calibrate_orientation;
-    if let Some(p) = &args.search_weights {
-        let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
-        let net = QNetwork::from_safetensors(NetworkShape::paper(Skill::Search), &bytes)
-            .with_context(|| format!("loading the search skill from {}", p.display()))?;
-        let spec = stage("search-1mm", &cfg.skill_params)
-            .context("the curriculum has no search-1mm stage")?
-            .spec;
-        cfg.search_in_place = Some(actor::curriculum::SearchInPlace {
-            spec,
-            net,
-            symmetric: args.search_symmetric,
-        });
-    }
     tracing::info!(endpoint = %args.connect, actor = %args.id, "actor started");
     let report = run_actor(&session, robot.as_mut(), &cfg, &stop)?;
     tracing::info!(

@@ -123,6 +123,27 @@ fn recv_until(
     }
 }
 
+/// The controller's address from `udp://HOST:PORT` (the `--robot` option's form).
+pub fn parse_address(s: &str) -> Result<SocketAddr, String> {
+    use std::net::ToSocketAddrs;
+    let Some(addr) = s.strip_prefix("udp://") else {
+        return Err(format!("{s}: expected udp://HOST:PORT"));
+    };
+    addr.to_socket_addrs()
+        .map_err(|e| format!("{s}: not a HOST:PORT ({e})"))?
+        .next()
+        .ok_or_else(|| format!("{s}: the host has no address"))
+}
+
+/// A session id of this process's own, so that a restarted host's replies never mix with its
+/// predecessor's: the process id and the clock's nanoseconds.
+pub fn process_session() -> u32 {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    std::process::id().rotate_left(16) ^ nanos
+}
+
 impl UdpRobot {
     /// Says hello to the controller at `addr` from an ephemeral port; `session` tells this
     /// host's datagrams from any earlier one's (a restarted host picks another).

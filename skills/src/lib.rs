@@ -38,4 +38,6 @@ pub use episode::{
 pub use observation::{
     FORCE_SCALE_N, MOMENT_SCALE_NM, OBSERVATION_DIM, Observation, grid_round, observe,
 };
-pub use spec::{EpsilonSchedule, Skill, SkillError, SkillSpec};
+pub use spec::{
+    EpsilonSchedule, Skill, SkillError, SkillParams, SkillSpec, insertion_spec, search_spec,
+};

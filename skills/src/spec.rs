@@ -208,3 +208,50 @@ impl EpsilonSchedule {
         (self.start - self.decay_per_episode * episodes as f64).max(self.floor)
     }
 }
+
+/// What the paper leaves open in the skills, set per run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SkillParams {
+    /// The insertion's rotation step Rd, radians.
+    pub rotation_step_rad: f64,
+    /// Where the state's moment is taken (`SkillSpec::moment_reference_m`), metres below the
+    /// sensor's origin.
+    pub moment_reference_m: f64,
+    /// The search's success drop Δzs (`skills::SkillSpec::search_drop_m`), metres.
+    pub search_drop_m: f64,
+    /// Calibrate the peg's orientation on the plate before each search
+    /// (`skills::SkillSpec::calibrate_orientation`).
+    pub calibrate_orientation: bool,
+}
+
+impl Default for SkillParams {
+    /// Rd = 0.1° (`skills::SkillSpec::rotation_rad`), moments about the sensor's origin, the
+    /// paper's Δzs = 0.5 mm.
+    fn default() -> Self {
+        Self {
+            rotation_step_rad: 0.1f64.to_radians(),
+            moment_reference_m: 0.0,
+            search_drop_m: 0.5e-3,
+            calibrate_orientation: false,
+        }
+    }
+}
+
+/// The search from d0 with the run's parameters (the moment's reference point, Δzs).
+pub fn search_spec(params: &SkillParams, d0_m: f64) -> SkillSpec {
+    SkillSpec {
+        moment_reference_m: params.moment_reference_m,
+        search_drop_m: params.search_drop_m,
+        calibrate_orientation: params.calibrate_orientation,
+        ..SkillSpec::search(d0_m)
+    }
+}
+
+/// The insertion with the run's parameters (Rd, the moment's reference point).
+pub fn insertion_spec(params: &SkillParams) -> SkillSpec {
+    SkillSpec {
+        rotation_rad: params.rotation_step_rad,
+        moment_reference_m: params.moment_reference_m,
+        ..SkillSpec::insertion()
+    }
+}

@@ -7,19 +7,9 @@ use sim_robot::SimConfig;
 
 use super::trial::Case;
 
-/// The paper's Table II cases.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum PaperCaseArg {
-    /// 10 µm clearance (S1), flat plate, from 1 mm.
-    #[value(name = "paper-1")]
-    Paper1,
-    /// 10 µm clearance (S1), flat plate, from 3 mm.
-    #[value(name = "paper-A")]
-    PaperA,
-    /// 20 µm clearance (S2), plate tilted 1.6° about a random axis, from 1 mm.
-    #[value(name = "paper-B")]
-    PaperB,
-}
+/// The paper's Table II cases (`deploy::case::PaperCase`).
+pub use deploy::case::PaperCase as PaperCaseArg;
+pub use deploy::{GreedyKind, MAX_TRIALS};
 
 /// What `tenon eval` was asked.
 #[derive(clap::Args)]
@@ -35,25 +25,6 @@ pub struct EvalArgs {
     pub policy: GreedyKind,
     #[command(flatten)]
     pub run: CaseArgs,
-}
-
-/// How a trained skill picks its action from its network.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum GreedyKind {
-    /// The paper's: the action of the largest Q(s, a).
-    Plain,
-    /// The largest Q averaged over the cell's eight symmetric frames (rotations and
-    /// reflections in the plate's plane, the frames training augments with): exactly
-    /// equivariant, so no start direction is learned worse than its mirror images
-    /// (`skills::symmetry::SymmetricGreedy`).
-    Symmetric,
-}
-
-impl GreedyKind {
-    pub fn symmetric(self) -> bool {
-        self == Self::Symmetric
-    }
 }
 
 /// The hand-written search programs `tenon baseline` runs.
@@ -136,18 +107,12 @@ pub struct CaseArgs {
     pub config: Option<PathBuf>,
 }
 
-/// The largest number of trials one command runs.
-pub const MAX_TRIALS: usize = 100_000;
-
 impl CaseArgs {
     /// The case the options describe, checked.
     pub fn case(&self, sim: &SimConfig) -> Result<Case> {
-        let (name, clearance_um, tilt_deg, offset_mm) = match self.case {
-            Some(PaperCaseArg::Paper1) => ("paper-1", 10.0, 0.0, 1.0),
-            Some(PaperCaseArg::PaperA) => ("paper-A", 10.0, 0.0, 3.0),
-            Some(PaperCaseArg::PaperB) => ("paper-B", 20.0, 1.6, 1.0),
-            None => ("custom", 10.0, 0.0, 1.0),
-        };
+        let (name, clearance_um, tilt_deg, offset_mm) = self
+            .case
+            .map_or(("custom", 10.0, 0.0, 1.0), PaperCaseArg::geometry);
         let clearance_um = self.clearance_um.unwrap_or(clearance_um);
         let tilt_deg = self.tilt_deg.unwrap_or(tilt_deg);
         let offset_mm = self.offset_mm.unwrap_or(offset_mm);

@@ -13,7 +13,6 @@ use std::path::{Path, PathBuf};
 use actor::curriculum::{SkillParams, insertion_spec, search_spec};
 use anyhow::{Context, Result, bail};
 use protocol::Skill;
-use protocol::wire::NetworkShape;
 use sim_robot::{SimConfig, SimRobot};
 use skills::network::QNetwork;
 
@@ -33,15 +32,7 @@ use args::{MAX_TRIALS, Program};
 
 /// A network of `skill` from a .safetensors file: its shape must be the skill's.
 fn load(path: &Path, skill: Skill) -> Result<QNetwork> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let shape = NetworkShape::paper(skill);
-    QNetwork::from_safetensors(shape, &bytes).with_context(|| {
-        format!(
-            "loading the {skill} skill from {} (the {skill} network has {} actions)",
-            path.display(),
-            shape.actions
-        )
-    })
+    Ok(deploy::load_skill(path, skill)?)
 }
 
 /// A search and an insertion policy.

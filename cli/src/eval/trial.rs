@@ -3,12 +3,13 @@
 //! with the paper's kmax and success rules. The simulator's ground truth says, for the report
 //! only, whether the search left the peg in the bore or straddling the mouth; no rule reads it.
 
-use anyhow::Result;
-use protocol::rng::SplitMix64;
-use protocol::{Robot, Scenario, ScenarioKind};
+use anyhow::{Context, Result};
+pub use deploy::case::{Case, scenario};
+use deploy::trial::Failure as DeployFailure;
+use protocol::{Robot, Scenario};
 use serde::Serialize;
 use sim_robot::{SimRobot, TrueState};
-use skills::{EpisodeOutcome, Policy, SkillSpec, continue_episode, run_episode};
+use skills::{Policy, SkillSpec};
 
 /// Where a search left the peg, by the simulator's ground truth.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -64,47 +65,6 @@ pub struct Trace {
     pub search_end_mm: [f64; 3],
 }
 
-/// A skill's actions as digits (both skills have fewer than ten).
-fn digits(record: &skills::EpisodeRecord) -> String {
-    record
-        .steps
-        .iter()
-        .map(|s| char::from_digit(s.action as u32, 36).unwrap_or('?'))
-        .collect()
-}
-
-/// The case a trial runs: the peg, the plate's tilt, the search's start offset.
-#[derive(Clone, Debug, Serialize)]
-pub struct Case {
-    pub name: String,
-    pub peg_diameter_mm: f64,
-    pub tilt_deg: f64,
-    /// The tilt's axis, degrees from +x; `None`: a random axis per trial.
-    pub tilt_axis_deg: Option<f64>,
-    pub offset_mm: f64,
-}
-
-/// Trial `j`'s start: its own stream gives the offset's direction (one of 16), the tilt axis
-/// where the case leaves it open, and the cell's seed, so a trial is the same whatever runs it.
-pub fn scenario(case: &Case, seed: u64, j: usize) -> Scenario {
-    let mut rng = SplitMix64::new(seed, 0xe7a1_5000 + j as u64);
-    let direction = rng.below(16) as u8;
-    let axis = case
-        .tilt_axis_deg
-        .map_or_else(|| rng.uniform() * std::f64::consts::TAU, f64::to_radians);
-    Scenario {
-        kind: ScenarioKind::Search {
-            offset_m: case.offset_mm * 1e-3,
-            direction,
-            peg_tilt_rad: [0.0, 0.0],
-        },
-        peg_diameter_m: case.peg_diameter_mm * 1e-3,
-        plate_tilt_rad: case.tilt_deg.to_radians(),
-        tilt_axis_rad: axis,
-        seed: rng.next_u64(),
-    }
-}
-
 /// Whether the peg is in the bore: its tip below the mouth and off the bore's axis by no more
 /// than the radial clearance plus `slack_m` (the wrist's and the contacts' give).
 pub fn in_bore(t: &TrueState, radial_clearance_m: f64, slack_m: f64) -> bool {
@@ -127,71 +87,53 @@ impl GroundTruth for SimRobot {
     }
 }
 
-/// One trial with any search and insertion policies: the search from `sc`, then the insertion
-/// from wherever it left the peg (no reset between).
+/// One trial with any search and insertion policies, as a deployment runs it
+/// (`deploy::trial::run`): the search from `sc`, then the insertion from wherever it left the
+/// peg (no reset between); the ground truth read in between says where the search left it.
 pub fn run<R: GroundTruth>(
     robot: &mut R,
-    (search_spec, insertion_spec): (&SkillSpec, &SkillSpec),
-    (search, insertion): (&mut dyn Policy, &mut dyn Policy),
+    specs: (&SkillSpec, &SkillSpec),
+    policies: (&mut dyn Policy, &mut dyn Policy),
     sc: &Scenario,
     bore_m: f64,
 ) -> Result<(Trial, Trace)> {
-    let found = run_episode(robot, search_spec, search, sc)?;
-    let search_s = found.duration_s;
-    let truth = robot.truth();
-    let direction = match sc.kind {
-        ScenarioKind::Search { direction, .. } => direction,
-        _ => 0,
-    };
-    let mut trace = Trace {
-        direction,
-        tilt_axis_deg: sc.tilt_axis_rad.to_degrees(),
-        search_actions: digits(&found),
-        insertion_actions: None,
+    let mut truth = None;
+    let t = deploy::trial::run(robot, specs, policies, sc, &mut |r: &R, _| {
+        truth = Some(r.truth());
+    })?;
+    let truth = truth.context("no ground truth was read after the search")?;
+    let trace = Trace {
+        direction: t.direction,
+        tilt_axis_deg: t.tilt_axis_deg,
+        search_actions: t.search_actions,
+        insertion_actions: t.insertion_actions,
         search_end_mm: [
             truth.tip_in_plate.x * 1e3,
             truth.tip_in_plate.y * 1e3,
             truth.tip_in_plate.z * 1e3,
         ],
     };
-    let failure = match found.outcome {
-        EpisodeOutcome::Success => None,
-        EpisodeOutcome::Timeout => Some(Failure::SearchTimeout),
-        EpisodeOutcome::OutOfBounds => Some(Failure::LeftSafeBoundary),
-    };
-    if failure.is_some() {
-        let trial = Trial {
-            success: false,
-            handover: Handover::None,
-            failure,
-            search_s,
-            calibration_s: found.calibration_s,
-            insertion_s: None,
-        };
-        return Ok((trial, trace));
-    }
     let clearance = (bore_m - sc.peg_diameter_m) / 2.0;
-    let handover = if in_bore(&truth, clearance, IN_BORE_SLACK_M) {
-        Handover::Entered
-    } else {
-        Handover::Straddled
+    let handover = match t.failure {
+        Some(DeployFailure::SearchTimeout | DeployFailure::LeftSafeBoundary) => Handover::None,
+        _ if in_bore(&truth, clearance, IN_BORE_SLACK_M) => Handover::Entered,
+        _ => Handover::Straddled,
     };
-    let ins = continue_episode(robot, insertion_spec, insertion, &found)?;
-    trace.insertion_actions = Some(digits(&ins));
-    let success = ins.outcome == EpisodeOutcome::Success;
-    let failure = match (success, handover) {
-        (true, _) => None,
-        (false, Handover::Straddled) => Some(Failure::HandoverNotInBore),
-        (false, _) if ins.reward <= -1.0 => Some(Failure::InsertionStuck),
-        (false, _) => Some(Failure::InsertionTimeout),
+    let failure = match (t.failure, handover) {
+        (None, _) => None,
+        (Some(DeployFailure::SearchTimeout), _) => Some(Failure::SearchTimeout),
+        (Some(DeployFailure::LeftSafeBoundary), _) => Some(Failure::LeftSafeBoundary),
+        (Some(_), Handover::Straddled) => Some(Failure::HandoverNotInBore),
+        (Some(DeployFailure::InsertionStuck), _) => Some(Failure::InsertionStuck),
+        (Some(DeployFailure::InsertionTimeout), _) => Some(Failure::InsertionTimeout),
     };
     let trial = Trial {
-        success,
+        success: t.success,
         handover,
         failure,
-        search_s,
-        calibration_s: found.calibration_s,
-        insertion_s: Some(ins.duration_s),
+        search_s: t.search_s,
+        calibration_s: t.calibration_s,
+        insertion_s: t.insertion_s,
     };
     Ok((trial, trace))
 }
@@ -199,7 +141,7 @@ pub fn run<R: GroundTruth>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use protocol::{Command, PegPreset, Robot};
+    use protocol::{Command, PegPreset, Robot, ScenarioKind};
     use sim_robot::SimConfig;
 
     /// The S2 peg on the 1.6° plate, pressed with 20 N for 1 s from `kind`'s start.

@@ -1,0 +1,322 @@
+//! `tenon deploy`: trained skills run as a cell runs them, with no learner. On the simulated
+//! cell and over UDP to `tenon sim-robot` it gives, trial for trial, what `tenon eval` gives for
+//! the same seed; bad checkpoints are one-line errors with exit status 2 on every command that
+//! loads one.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+
+use protocol::Skill;
+use protocol::wire::NetworkShape;
+use skills::network::QNetwork;
+
+/// The trained skills the tests run (testdata/skills/README.md).
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../testdata/skills")
+        .join(format!("{name}.safetensors"))
+}
+
+fn temp(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tenon-deploy-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+fn tenon(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(args)
+        .output()
+        .expect("run tenon")
+}
+
+/// Kills its process when dropped, so a failing test leaves nothing behind.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `tenon sim-robot` on a free loopback port, and the address it printed.
+fn emulator() -> (Proc, String) {
+    let mut emulator = Proc(
+        Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args(["sim-robot", "--bind", "127.0.0.1:0"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start tenon sim-robot"),
+    );
+    let stdout = emulator.0.stdout.take().expect("its stdout");
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(stdout), &mut line).expect("a line");
+    let addr = line
+        .trim()
+        .strip_prefix("sim-robot listening on ")
+        .unwrap_or_else(|| panic!("{line:?}"))
+        .to_string();
+    (emulator, addr)
+}
+
+fn lines(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
+}
+
+const TRIALS: &str = "6";
+const SEED: &str = "11";
+
+fn deploy(robot: &str, out: &Path) -> Output {
+    let (s, i) = (fixture("search"), fixture("insertion"));
+    tenon(&[
+        "deploy",
+        "--robot",
+        robot,
+        "--search",
+        s.to_str().expect("path"),
+        "--insertion",
+        i.to_str().expect("path"),
+        "--case",
+        "paper-1",
+        "--trials",
+        TRIALS,
+        "--seed",
+        SEED,
+        "--out",
+        out.to_str().expect("path"),
+    ])
+}
+
+#[test]
+fn deploy_on_the_sim_and_over_udp_gives_eval_s_trials() {
+    let dir = temp("agree");
+    let (s, i) = (fixture("search"), fixture("insertion"));
+    let eval_out = dir.join("eval");
+    let o = tenon(&[
+        "eval",
+        "--search",
+        s.to_str().expect("path"),
+        "--insertion",
+        i.to_str().expect("path"),
+        "--case",
+        "paper-1",
+        "--trials",
+        TRIALS,
+        "--seed",
+        SEED,
+        "--out",
+        eval_out.to_str().expect("path"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let evaluated = lines(&eval_out.join("eval-paper-1-trials.jsonl"));
+
+    let sim_out = dir.join("sim");
+    let o = deploy("sim", &sim_out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("trial 0: "), "a line per trial: {stdout}");
+    assert!(stdout.contains("of 6 trials succeeded"), "{stdout}");
+    let deployed = lines(&sim_out.join("deploy-paper-1-trials.jsonl"));
+    assert_eq!(deployed.len(), evaluated.len());
+    let mut inserted = 0;
+    for (d, e) in deployed.iter().zip(&evaluated) {
+        for k in [
+            "success",
+            "search_s",
+            "insertion_s",
+            "calibration_s",
+            "failure",
+        ] {
+            assert_eq!(d[k], e[k], "{k}: deploy {d} against eval {e}");
+        }
+        for k in ["search_actions", "insertion_actions", "direction"] {
+            assert_eq!(d[k], e["trace"][k], "{k}: deploy {d} against eval {e}");
+        }
+        inserted += usize::from(d["success"] == true);
+    }
+    assert!(
+        inserted > 0,
+        "the trained skills inserted in none of the trials"
+    );
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(sim_out.join("deploy-paper-1.json")).expect("the summary"),
+    )
+    .expect("JSON");
+    assert_eq!(summary["successes"], inserted);
+    assert_eq!(summary["robot"], "sim");
+
+    // The same trials through the UDP bridge, step for step.
+    let (_emulator, addr) = emulator();
+    let udp_out = dir.join("udp");
+    let o = deploy(&addr, &udp_out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        std::fs::read_to_string(udp_out.join("deploy-paper-1-trials.jsonl")).expect("trials"),
+        std::fs::read_to_string(sim_out.join("deploy-paper-1-trials.jsonl")).expect("trials"),
+        "over UDP the trials differ from the in-process cell's"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A safetensors file by hand: (name, dtype, shape, bytes) per tensor.
+fn safetensors(tensors: &[(&str, &str, Vec<usize>, Vec<u8>)]) -> Vec<u8> {
+    let mut header = serde_json::Map::new();
+    let mut data = Vec::new();
+    for (name, dtype, shape, bytes) in tensors {
+        let start = data.len();
+        data.extend_from_slice(bytes);
+        header.insert(
+            (*name).to_string(),
+            serde_json::json!({"dtype": dtype, "shape": shape, "data_offsets": [start, data.len()]}),
+        );
+    }
+    let header = serde_json::to_string(&header).expect("JSON");
+    let mut out = (header.len() as u64).to_le_bytes().to_vec();
+    out.extend_from_slice(header.as_bytes());
+    out.extend_from_slice(&data);
+    out
+}
+
+/// The insertion network's tensors, `edit` applied to them, as a file.
+fn edited_insertion(edit: impl Fn(&mut Vec<(&str, &str, Vec<usize>, Vec<u8>)>)) -> Vec<u8> {
+    let net = QNetwork::random(NetworkShape::paper(Skill::Insertion), 5).expect("network");
+    let named = net.named_tensors();
+    let mut tensors: Vec<(&str, &str, Vec<usize>, Vec<u8>)> = named
+        .iter()
+        .map(|(n, s, v)| {
+            let bytes = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+            (n.as_str(), "F32", s.clone(), bytes)
+        })
+        .collect();
+    edit(&mut tensors);
+    safetensors(&tensors)
+}
+
+/// `tenon actor` with a search skill to start insertions from; the endpoint is never reached
+/// (nothing listens on the discard port) when the skill is refused first.
+fn actor_with(search: &str) -> Vec<&str> {
+    vec![
+        "actor",
+        "--connect",
+        "tcp/127.0.0.1:9",
+        "--search-weights",
+        search,
+        "--episodes",
+        "1",
+    ]
+}
+
+#[test]
+fn bad_checkpoints_are_one_line_errors_with_status_2_on_every_command_that_loads_one() {
+    let dir = temp("bad");
+    let good = edited_insertion(|_| {});
+    let bad: Vec<(&str, Vec<u8>)> = vec![
+        ("truncated", good[..good.len() / 2].to_vec()),
+        ("empty", Vec::new()),
+        (
+            "garbage",
+            b"\xff\xff\xff\xff\xff\xff\xff\x7fnot a checkpoint".to_vec(),
+        ),
+        (
+            "missing-tensor",
+            edited_insertion(|t| {
+                t.retain(|(n, ..)| *n != "head.bias");
+            }),
+        ),
+        (
+            "wrong-dtype",
+            edited_insertion(|t| {
+                let (_, dtype, _, bytes) = &mut t[0];
+                *dtype = "F64";
+                let doubled: Vec<u8> = bytes
+                    .chunks_exact(4)
+                    .flat_map(|b| {
+                        f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])).to_le_bytes()
+                    })
+                    .collect();
+                *bytes = doubled;
+            }),
+        ),
+        (
+            "nan",
+            edited_insertion(|t| {
+                let (_, _, _, bytes) = &mut t[1];
+                bytes[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+            }),
+        ),
+        // A search network given as the insertion: the head has 4 actions, not 5.
+        (
+            "wrong-shape",
+            std::fs::read(fixture("search")).expect("the search fixture"),
+        ),
+    ];
+    let search = fixture("search");
+    let search = search.to_str().expect("path");
+    for (what, bytes) in &bad {
+        let path = dir.join(format!("{what}.safetensors"));
+        std::fs::write(&path, bytes).expect("write");
+        let p = path.to_str().expect("path");
+        let out = dir.join("out");
+        let out = out.to_str().expect("path");
+        let insertion = fixture("insertion");
+        let insertion = insertion.to_str().expect("path");
+        // (the command, the bad file it loads)
+        let mut runs: Vec<(Vec<&str>, &str)> = vec![
+            (
+                vec![
+                    "deploy",
+                    "--search",
+                    search,
+                    "--insertion",
+                    p,
+                    "--trials",
+                    "1",
+                    "--out",
+                    out,
+                ],
+                p,
+            ),
+            (
+                vec![
+                    "eval",
+                    "--search",
+                    search,
+                    "--insertion",
+                    p,
+                    "--trials",
+                    "1",
+                    "--out",
+                    out,
+                ],
+                p,
+            ),
+        ];
+        // The actor loads a search skill: the search fixture is one, so its wrong shape is an
+        // insertion skill.
+        runs.push(if *what == "wrong-shape" {
+            (actor_with(insertion), insertion)
+        } else {
+            (actor_with(p), p)
+        });
+        for (args, file) in &runs {
+            let o = tenon(args);
+            let stderr = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{what}, {args:?}: {stderr}");
+            assert!(!stderr.contains("panicked"), "{what}, {args:?}: {stderr}");
+            let text: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error")).collect();
+            assert_eq!(text.len(), 1, "{what}, {args:?}: one error line: {stderr}");
+            assert!(
+                text[0].contains(file),
+                "{what}: the error names the file: {stderr}"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

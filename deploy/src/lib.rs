@@ -1,0 +1,398 @@
+//! Trained skills beside a robot, with nothing of the training stack: no learner, no Zenoh, no
+//! candle, no simulator (rapier is used only by the tests of the crates above this one). A
+//! deployment loads the two skills' safetensors, runs the greedy search and then the greedy
+//! insertion from wherever the search left the peg on any [`protocol::Robot`] (a controller
+//! behind tenon's UDP protocol, `robot_udp::client::UdpRobot`, or a simulated cell), and
+//! reports each phase's time and the outcome, trial by trial.
+//!
+//! The same trial machinery ([`trial::run`]) and starts ([`case::scenario`]) serve `tenon
+//! eval`, so `tenon deploy --robot sim` and `tenon eval` agree trial for trial for one seed;
+//! `tenon-edge` (`src/bin/tenon-edge.rs`) is this crate alone, for the cell's own computer.
+//!
+//! Invariant: `cargo tree -p deploy` holds neither candle nor zenoh nor rapier; every rule a
+//! trial applies reads only what the robot reports.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use protocol::wire::NetworkShape;
+use protocol::{Robot, Skill};
+use serde::Serialize;
+use skills::network::{NetworkError, QNetwork};
+use skills::symmetry::Greedy;
+use skills::{EpisodeError, SkillError, SkillParams, SkillSpec, insertion_spec, search_spec};
+
+pub mod bench;
+pub mod case;
+pub mod trial;
+
+use case::{BORE_DIAMETER_MM, Case, PaperCase};
+use trial::{Failure, Trial};
+
+/// The sensor's height above the peg's tip, mm, in the cell tenon trains on
+/// (`sim_robot::SimConfig::sensor_height_mm`): the state's moment is taken about the tip.
+pub const SENSOR_HEIGHT_MM: f64 = 100.0;
+
+/// The largest number of trials one command runs.
+pub const MAX_TRIALS: usize = 100_000;
+
+/// How a trained skill picks its action from its network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GreedyKind {
+    /// The paper's: the action of the largest Q(s, a).
+    Plain,
+    /// The largest Q averaged over the cell's eight symmetric frames (rotations and
+    /// reflections in the plate's plane, the frames training augments with): exactly
+    /// equivariant, so no start direction is learned worse than its mirror images
+    /// (`skills::symmetry::SymmetricGreedy`).
+    Symmetric,
+}
+
+impl GreedyKind {
+    pub fn symmetric(self) -> bool {
+        self == Self::Symmetric
+    }
+}
+
+/// What can stop a deployment.
+#[derive(Debug, thiserror::Error)]
+pub enum DeployError {
+    #[error("reading {path}: {why}")]
+    Read { path: PathBuf, why: std::io::Error },
+    /// A checkpoint that is not the skill's network: wrong shape, missing tensor, wrong dtype,
+    /// non-finite weights, truncated file.
+    #[error(
+        "{path}: not a trained {skill} skill (the {skill} network has {actions} actions): {why}"
+    )]
+    Checkpoint {
+        path: PathBuf,
+        skill: Skill,
+        actions: usize,
+        why: NetworkError,
+    },
+    #[error("{0}")]
+    Config(String),
+    #[error(transparent)]
+    Skill(#[from] SkillError),
+    #[error("connecting to the robot at {robot}: {why}")]
+    Connect {
+        robot: String,
+        why: protocol::RobotError,
+    },
+    #[error("trial {trial}: {why}")]
+    Trial { trial: usize, why: EpisodeError },
+    #[error("writing {path}: {why}")]
+    Write { path: PathBuf, why: std::io::Error },
+}
+
+impl DeployError {
+    /// The process's exit status for this error: 2 for bad input (a checkpoint or a setting),
+    /// 1 for anything that went wrong while running.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Self::Read { .. } | Self::Checkpoint { .. } | Self::Config(_) | Self::Skill(_) => 2,
+            Self::Connect { .. } | Self::Trial { .. } | Self::Write { .. } => 1,
+        }
+    }
+}
+
+/// A trained network of `skill` from a .safetensors file `tenon train` wrote; its shape must be
+/// the skill's (the paper's network, `NetworkShape::paper`).
+pub fn load_skill(path: &Path, skill: Skill) -> Result<QNetwork, DeployError> {
+    let bytes = std::fs::read(path).map_err(|why| DeployError::Read {
+        path: path.to_path_buf(),
+        why,
+    })?;
+    let shape = NetworkShape::paper(skill);
+    QNetwork::from_safetensors(shape, &bytes).map_err(|why| DeployError::Checkpoint {
+        path: path.to_path_buf(),
+        skill,
+        actions: usize::from(shape.actions),
+        why,
+    })
+}
+
+/// What a deployment runs: `tenon deploy`'s and `tenon-edge run`'s options.
+#[derive(clap::Args, Clone, Debug)]
+pub struct DeployArgs {
+    /// The trained search skill (a .safetensors file `tenon train` wrote).
+    #[arg(long)]
+    pub search: PathBuf,
+    /// The trained insertion skill.
+    #[arg(long)]
+    pub insertion: PathBuf,
+    /// The Table II case: the peg's clearance and the plate's tilt a simulated cell is reset
+    /// to, and the search's start offset d0 (its reward's and timeout's distance).
+    #[arg(long, value_enum, default_value_t = PaperCase::Paper1)]
+    pub case: PaperCase,
+    /// Trials, one after the other on the one robot.
+    #[arg(long, default_value_t = 10)]
+    pub trials: usize,
+    /// Seed of the trials' starts (direction, tilt axis, a simulated cell's noise): the same
+    /// seed as `tenon eval --seed` gives the same trials.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// How the skills act on their networks' Q-values.
+    #[arg(long, value_enum, default_value_t = GreedyKind::Symmetric)]
+    pub policy: GreedyKind,
+    /// Height of the F/T sensor's origin above the peg's tip, mm: the state's moment is taken
+    /// about the tip, as `tenon train` learned it [default: the simulated cell's; on a UDP
+    /// controller, the training cell's 100 mm].
+    #[arg(long)]
+    pub sensor_height_mm: Option<f64>,
+    /// The search's success drop Δzs, mm (the paper's 0.5), as the skill was trained.
+    #[arg(long, default_value_t = 0.5)]
+    pub search_drop_mm: f64,
+    /// Rotation step Rd of the insertion, degrees, as the skill was trained.
+    #[arg(long, default_value_t = 0.1)]
+    pub rotation_step_deg: f64,
+    /// Search with the paper's vertical peg, without the orientation calibration on the
+    /// plate before each search (as `tenon train --no-calibration` trained it).
+    #[arg(long)]
+    pub no_calibration: bool,
+    /// Output folder: `deploy-<case>.json` (the summary) and `deploy-<case>-trials.jsonl`
+    /// (one line per trial: outcome, times, each skill's actions).
+    #[arg(long, default_value = "runs/deploy")]
+    pub out: PathBuf,
+}
+
+/// A checked deployment: the case, the skills' specifications and their greedy policies.
+pub struct Deployment {
+    pub case: Case,
+    pub specs: (SkillSpec, SkillSpec),
+    policies: (Greedy, Greedy),
+    seed: u64,
+    trials: usize,
+    policy: GreedyKind,
+    out: PathBuf,
+}
+
+/// The skills' specifications for a case: the search from the case's d0, the insertion, with
+/// the settings the skills were trained with.
+pub fn specs(
+    offset_m: f64,
+    (sensor_height_mm, search_drop_mm, rotation_step_deg, calibrate): (f64, f64, f64, bool),
+) -> Result<(SkillSpec, SkillSpec), SkillError> {
+    let params = SkillParams {
+        rotation_step_rad: rotation_step_deg.to_radians(),
+        moment_reference_m: sensor_height_mm * 1e-3,
+        search_drop_m: search_drop_mm * 1e-3,
+        calibrate_orientation: calibrate,
+    };
+    let specs = (search_spec(&params, offset_m), insertion_spec(&params));
+    specs.0.validate()?;
+    specs.1.validate()?;
+    Ok(specs)
+}
+
+impl DeployArgs {
+    /// Checks the settings and loads both skills; `sensor_height_mm` is the robot's sensor
+    /// height above the tip where `--sensor-height-mm` does not say.
+    pub fn prepare(&self, sensor_height_mm: f64) -> Result<Deployment, DeployError> {
+        let sensor_height_mm = self.sensor_height_mm.unwrap_or(sensor_height_mm);
+        if self.trials == 0 || self.trials > MAX_TRIALS {
+            return Err(DeployError::Config(format!(
+                "--trials {}: choose 1 to {MAX_TRIALS}",
+                self.trials
+            )));
+        }
+        if !(sensor_height_mm.is_finite() && (0.0..=1000.0).contains(&sensor_height_mm)) {
+            return Err(DeployError::Config(format!(
+                "--sensor-height-mm {sensor_height_mm}: must lie in [0, 1000]"
+            )));
+        }
+        let case = self.case.case(BORE_DIAMETER_MM);
+        let specs = specs(
+            case.offset_mm * 1e-3,
+            (
+                sensor_height_mm,
+                self.search_drop_mm,
+                self.rotation_step_deg,
+                !self.no_calibration,
+            ),
+        )?;
+        let search = load_skill(&self.search, Skill::Search)?;
+        let insertion = load_skill(&self.insertion, Skill::Insertion)?;
+        let symmetric = self.policy.symmetric();
+        Ok(Deployment {
+            case,
+            specs,
+            policies: (
+                Greedy::new(search, Skill::Search, symmetric),
+                Greedy::new(insertion, Skill::Insertion, symmetric),
+            ),
+            seed: self.seed,
+            trials: self.trials,
+            policy: self.policy,
+            out: self.out.clone(),
+        })
+    }
+}
+
+/// A deployment's outcome: success and the failures by cause, and the mean times of the
+/// successful trials.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Summary {
+    pub case: Case,
+    pub robot: String,
+    pub policy: GreedyKind,
+    pub seed: u64,
+    pub trials: usize,
+    pub successes: usize,
+    pub failures: Vec<(Failure, usize)>,
+    /// Means over the successful trials, seconds (`None` when none succeeded).
+    pub search_s: Option<f64>,
+    pub insertion_s: Option<f64>,
+    pub total_s: Option<f64>,
+}
+
+impl Summary {
+    pub fn of(
+        case: &Case,
+        robot: &str,
+        (policy, seed): (GreedyKind, u64),
+        trials: &[Trial],
+    ) -> Self {
+        let ok: Vec<&Trial> = trials.iter().filter(|t| t.success).collect();
+        let mean = |f: &dyn Fn(&Trial) -> f64| {
+            (!ok.is_empty()).then(|| ok.iter().map(|t| f(t)).sum::<f64>() / ok.len() as f64)
+        };
+        let mut failures: Vec<(Failure, usize)> = Vec::new();
+        for f in trials.iter().filter_map(|t| t.failure) {
+            match failures.iter_mut().find(|(g, _)| *g == f) {
+                Some((_, n)) => *n += 1,
+                None => failures.push((f, 1)),
+            }
+        }
+        Self {
+            case: case.clone(),
+            robot: robot.to_string(),
+            policy,
+            seed,
+            trials: trials.len(),
+            successes: ok.len(),
+            failures,
+            search_s: mean(&|t| t.search_s),
+            insertion_s: mean(&|t| t.insertion_s.unwrap_or(0.0)),
+            total_s: mean(&|t| t.search_s + t.insertion_s.unwrap_or(0.0)),
+        }
+    }
+
+    /// One line for a terminal.
+    pub fn line(&self) -> String {
+        let s = |x: Option<f64>| x.map_or("–".to_string(), |x| format!("{x:.2} s"));
+        format!(
+            "{}: {} of {} trials succeeded ({:.0} %); search {}, insertion {}, total {} (means of the successful trials){}",
+            self.case.name,
+            self.successes,
+            self.trials,
+            100.0 * self.successes as f64 / self.trials.max(1) as f64,
+            s(self.search_s),
+            s(self.insertion_s),
+            s(self.total_s),
+            if self.failures.is_empty() {
+                String::new()
+            } else {
+                let f: Vec<String> = self
+                    .failures
+                    .iter()
+                    .map(|(f, n)| {
+                        format!(
+                            "{n} {}",
+                            serde_json::to_value(f).map_or_else(
+                                |_| format!("{f:?}"),
+                                |v| v.as_str().unwrap_or("?").to_string()
+                            )
+                        )
+                    })
+                    .collect();
+                format!("; failed: {}", f.join(", "))
+            }
+        )
+    }
+}
+
+/// One trial as a line of `deploy-<case>-trials.jsonl`.
+fn trial_line(j: usize, t: &Trial) -> String {
+    let mut v = serde_json::to_value(t).unwrap_or_default();
+    v["trial"] = j.into();
+    v.to_string()
+}
+
+impl Deployment {
+    /// Runs the trials one after the other on `robot`, calling `on_trial` after each (for
+    /// progress); trial `j` starts from `case::scenario(case, seed, j)`.
+    pub fn run<R: Robot + ?Sized>(
+        &mut self,
+        robot: &mut R,
+        on_trial: &mut dyn FnMut(usize, &Trial),
+    ) -> Result<Vec<Trial>, DeployError> {
+        let mut done = Vec::with_capacity(self.trials);
+        for j in 0..self.trials {
+            let sc = case::scenario(&self.case, self.seed, j);
+            let (s, i) = &mut self.policies;
+            let t = trial::run(
+                robot,
+                (&self.specs.0, &self.specs.1),
+                (s, i),
+                &sc,
+                &mut |_, _| {},
+            )
+            .map_err(|why| DeployError::Trial { trial: j, why })?;
+            on_trial(j, &t);
+            done.push(t);
+        }
+        Ok(done)
+    }
+
+    /// Runs the deployment on `robot` (named `robot_name` in the summary), printing a line
+    /// per trial and the summary to `log`, and writing the summary and the trials to the
+    /// output folder.
+    pub fn run_and_report<R: Robot + ?Sized>(
+        &mut self,
+        robot: &mut R,
+        robot_name: &str,
+        log: &mut dyn Write,
+    ) -> Result<Summary, DeployError> {
+        let out = self.out.clone();
+        std::fs::create_dir_all(&out).map_err(|why| DeployError::Write {
+            path: out.clone(),
+            why,
+        })?;
+        let name = format!("deploy-{}", self.case.name);
+        let lines_path = out.join(format!("{name}-trials.jsonl"));
+        let mut lines = String::new();
+        let trials = self.run(robot, &mut |j, t| {
+            // A closed pipe (`… | head`) is not an error of the deployment.
+            let _ = writeln!(
+                log,
+                "trial {j}: {} search {:.2} s, insertion {}",
+                if t.success { "ok," } else { "FAILED," },
+                t.search_s,
+                t.insertion_s
+                    .map_or("–".to_string(), |s| format!("{s:.2} s")),
+            );
+            lines.push_str(&trial_line(j, t));
+            lines.push('\n');
+        })?;
+        let write = |path: PathBuf, text: &str| {
+            std::fs::write(&path, text).map_err(|why| DeployError::Write { path, why })
+        };
+        write(lines_path.clone(), &lines)?;
+        let summary = Summary::of(&self.case, robot_name, (self.policy, self.seed), &trials);
+        let json = out.join(format!("{name}.json"));
+        write(
+            json.clone(),
+            &serde_json::to_string_pretty(&summary).unwrap_or_default(),
+        )?;
+        let _ = writeln!(
+            log,
+            "{}\nreport: {} and {}",
+            summary.line(),
+            json.display(),
+            lines_path.display()
+        );
+        Ok(summary)
+    }
+}
