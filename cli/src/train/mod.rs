@@ -92,13 +92,9 @@ pub struct TrainOptions {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Keep {
     /// Those of the best periodic evaluation run whole (≥ 95 % unless every evaluation runs
-    /// whole), as Stable-Baselines3's EvalCallback keeps its best model: the quickest of those
-    /// whose successes lie within one standard error of the most (the one-standard-error
-    /// rule), then the later. The last weights where no evaluation qualifies.
+    /// whole): the most successes, then the quickest, then the later; as Stable-Baselines3's
+    /// EvalCallback keeps its best model. The last weights where no evaluation qualifies.
     Best,
-    /// As `best`, but the most successes first, then the quickest, then the later (tenon's
-    /// rule before the one-standard-error rule).
-    MostSuccesses,
     /// The last, as the paper's learner ends.
     Last,
 }

@@ -25,55 +25,12 @@ pub struct StageDone {
     pub net: skills::network::QNetwork,
 }
 
-/// A periodic evaluation that can be kept: one run whole (≥ 95 %; one given up saw too few
-/// episodes to rank weights by), with its weights.
-struct Candidate {
-    at: usize,
-    successes: usize,
-    episodes: usize,
-    /// Mean time of the successful episodes, s.
-    time: f64,
-    net: skills::network::QNetwork,
-}
-
-/// The mean time of an evaluation that can be kept: run whole, with a success.
-fn whole_time(e: &EvalResult) -> Option<f64> {
-    e.rate.and(e.mean_time_s)
-}
-
-/// The candidate a stage keeps, by index: for `Keep::Best` the one-standard-error rule
-/// (Breiman et al. 1984, "Classification and Regression Trees", §3.4.3: of the models within
-/// one standard error of the best, the simplest; here, of the evaluations whose successes lie
-/// within one binomial standard error of the most, the quickest), the standard error
-/// √(n p̃ (1 − p̃)) taken at Laplace's p̃ = (s + 1)/(n + 2) so that a perfect score has one too;
-/// for `Keep::MostSuccesses` the most successes, then the quickest. Ties go to the later
-/// weights (as good here, and trained longer).
-fn choose(c: &[(usize, usize, usize, f64)], keep: Keep) -> Option<usize> {
-    let (_, best, n, _) = *c.iter().max_by_key(|(_, s, _, _)| *s)?;
-    let floor = match keep {
-        Keep::Best => {
-            let p = (best as f64 + 1.0) / (n as f64 + 2.0);
-            best as f64 - (n as f64 * p * (1.0 - p)).sqrt()
-        }
-        Keep::MostSuccesses | Keep::Last => best as f64,
-    };
-    let mut pick: Option<usize> = None;
-    for (i, &(_, s, _, t)) in c.iter().enumerate() {
-        if (s as f64) < floor {
-            continue;
-        }
-        let better = pick.is_none_or(|p| {
-            let (_, ps, _, pt) = c[p];
-            match keep {
-                Keep::Best => t <= pt,
-                _ => s > ps || (s == ps && t <= pt),
-            }
-        });
-        if better {
-            pick = Some(i);
-        }
-    }
-    pick
+/// How an evaluation ranks the weights it evaluated for `--keep best`: more successes, then
+/// the quicker. Only one run whole (≥ 95 %) ranks: one given up saw too few episodes to rank
+/// weights by.
+fn rank(e: &EvalResult) -> Option<(usize, f64)> {
+    let time = e.rate.and(e.mean_time_s)?;
+    Some((e.successes(), -time))
 }
 
 /// A stage while it runs.
@@ -86,8 +43,9 @@ pub struct StageLoop<'r> {
     log: &'r mut Log,
     episodes: &'r bus::Inbox,
     episodes_to_95: Option<usize>,
-    /// The periodic evaluations run whole, with their weights, in the order they were taken.
-    candidates: Vec<Candidate>,
+    /// The best periodic evaluation run whole so far: its episode count, (successes, minus
+    /// the mean time of the successful episodes) and weights.
+    best: Option<(usize, (usize, f64), skills::network::QNetwork)>,
     /// The training episode count of the next periodic evaluation.
     next_eval: usize,
     started: Instant,
@@ -112,7 +70,7 @@ impl<'r> StageLoop<'r> {
             log,
             episodes,
             episodes_to_95: None,
-            candidates: Vec::new(),
+            best: None,
             // The stage's starting weights are evaluated too: what it learned is measured
             // against them, and a stage that only lost (a search going on from another's
             // weights) can keep them.
@@ -205,14 +163,11 @@ impl<'r> StageLoop<'r> {
             }
             None => format!("<95% @{at} ({} failed of {})", e.failures, e.episodes_run),
         };
-        if let Some(time) = whole_time(&e) {
-            self.candidates.push(Candidate {
-                at,
-                successes: e.successes(),
-                episodes: e.episodes_run,
-                time,
-                net,
-            });
+        if let Some(score) = rank(&e)
+            && self.best.as_ref().is_none_or(|b| score >= b.1)
+        {
+            // `>=`: a tie goes to the later weights (as good here, and trained longer).
+            self.best = Some((at, score, net));
         }
         self.progress.set_greedy(greedy);
         self.log.eval(self.stage.name, at, &e)
@@ -246,19 +201,9 @@ impl<'r> StageLoop<'r> {
         self.log.plot(&opts.out, name)?;
         // The weights the stage keeps: its best periodic evaluation's (chosen on those
         // scenarios; the final evaluation is on others), or the last.
-        let mut candidates = self.candidates;
-        // In the order taken, which is the order of the episodes evaluated at.
-        candidates.sort_by_key(|c| c.at);
-        let scores: Vec<_> = candidates
-            .iter()
-            .map(|c| (c.at, c.successes, c.episodes, c.time))
-            .collect();
-        let (kept_from, net) = match (opts.keep, choose(&scores, opts.keep)) {
-            (Keep::Last, _) | (_, None) => (None, self.svc.network()?),
-            (_, Some(i)) => {
-                let c = candidates.swap_remove(i);
-                (Some(c.at), c.net)
-            }
+        let (kept_from, net) = match (opts.keep, self.best) {
+            (Keep::Best, Some((at, _, net))) => (Some(at), net),
+            _ => (None, self.svc.network()?),
         };
         let final_eval = evaluate(&last, &net, None)?;
         let rate = final_eval.rate.unwrap_or(0.0);
@@ -317,37 +262,17 @@ mod tests {
     }
 
     #[test]
-    fn only_evaluations_run_whole_with_a_success_are_candidates() {
-        assert_eq!(whole_time(&result(Some(0.97), 100, 3, 2.0)), Some(2.0));
+    fn weights_rank_by_successes_then_speed_and_only_when_evaluated_whole() {
+        let whole = |failures, time| rank(&result(Some(0.97), 100, failures, time));
+        assert!(whole(3, 2.0) > whole(4, 1.0), "successes first");
+        assert!(whole(3, 1.0) > whole(3, 2.0), "then the quicker");
+        assert_eq!(whole(3, 2.0), whole(3, 2.0));
         // Given up (6 failures in 40): not ranked, however many successes it saw.
-        assert_eq!(whole_time(&result(None, 40, 6, 1.0)), None);
+        assert_eq!(rank(&result(None, 40, 6, 1.0)), None);
         let no_success = EvalResult {
             mean_time_s: None,
             ..result(Some(0.0), 2, 2, 0.0)
         };
-        assert_eq!(whole_time(&no_success), None);
-    }
-
-    #[test]
-    fn the_one_standard_error_rule_keeps_the_quickest_within_one_error_of_the_most_successes() {
-        // Seed 1's insertion stage (docs/RESULTS.md): 99 successes at 3.04 s, 98 at 2.34 s.
-        let c = [
-            (170, 99, 100, 3.30),
-            (210, 99, 100, 3.04),
-            (220, 98, 100, 2.47),
-            (230, 98, 100, 2.34),
-            (240, 96, 100, 1.90),
-        ];
-        // p̃ = 100/102: one error is 1.39 successes, so 98 ties with 99 and 96 does not.
-        assert_eq!(choose(&c, Keep::Best), Some(3));
-        assert_eq!(choose(&c, Keep::MostSuccesses), Some(1));
-        // A perfect score has an error too, under one success: 99 does not tie with 100.
-        let perfect = [(10, 100, 100, 2.3), (20, 99, 100, 2.0), (30, 100, 100, 2.4)];
-        assert_eq!(choose(&perfect, Keep::Best), Some(0));
-        // Equal on both: the later.
-        let tie = [(10, 97, 100, 2.0), (20, 97, 100, 2.0)];
-        assert_eq!(choose(&tie, Keep::Best), Some(1));
-        assert_eq!(choose(&tie, Keep::MostSuccesses), Some(1));
-        assert_eq!(choose(&[], Keep::Best), None);
+        assert_eq!(rank(&no_success), None);
     }
 }
