@@ -71,6 +71,16 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Export a trained skill for other runtimes: `--onnx CKPT OUT.onnx` writes the
+    /// Q-network as an ONNX model (opset 14: two LSTM operators and a Gemm head) that a host
+    /// steps once per 40 ms, the LSTM states explicit inputs (`h1`, `c1`, `h2`, `c2`, zeros at
+    /// an episode's start) and outputs (`h1_out`, …) beside `observation` [1, 1, 7] and
+    /// `q` [1, actions]. The skill (search or insertion) is told by the checkpoint's shape.
+    Export {
+        /// The checkpoint and the ONNX file to write.
+        #[arg(long, num_args = 2, value_names = ["CKPT", "OUT"], required = true)]
+        onnx: Vec<PathBuf>,
+    },
     /// Run the learner service (Algorithm 2): take experience from actors over Zenoh, train,
     /// publish weights (and serve the newest to late joiners), control and metrics.
     Learner(Box<service::LearnerArgs>),
@@ -207,10 +217,10 @@ struct TrainArgs {
     #[arg(long)]
     per_configuration: bool,
     /// Which weights a stage ends with (saves, hands on to the next stages and reports):
-    /// best, those of its best evaluation run whole (≥ 95 %, or any with --full-evaluations:
-    /// the quickest of those within one standard error of the most successes, then the
-    /// later), or the last where none qualifies; judged afterwards on scenarios no periodic
-    /// evaluation ran. most-successes: the most successes first. last: the paper's.
+    /// best, those of its best evaluation run whole (≥ 95 %, or any with
+    /// --full-evaluations: the most successes, then the quickest, then the later), or the last
+    /// where none qualifies; judged afterwards on scenarios no periodic evaluation ran. last:
+    /// the paper's.
     #[arg(long, value_enum, default_value_t = train::Keep::Best)]
     keep: train::Keep,
     /// Only these stages (comma-separated: search-1mm, search-3mm, insertion; with
@@ -634,6 +644,24 @@ fn run() -> Result<()> {
             let robot = service::RobotChoice::parse(&robot)?;
             let sim = load_sim_config_over(training_cell(), config.as_ref())?;
             service::deploy(&deploy, robot, sim)?
+        }
+        Command::Export { onnx } => {
+            let [ckpt, out] = &onnx[..] else {
+                bail!("--onnx takes the checkpoint and the ONNX file to write");
+            };
+            let (skill, net) = deploy::load_any_skill(ckpt)?;
+            let bytes = deploy::onnx::export(&net);
+            std::fs::write(out, &bytes).with_context(|| format!("writing {}", out.display()))?;
+            let s = net.shape();
+            println!(
+                "wrote {} ({} bytes): the {skill} skill, LSTM {} and {}, {} actions, ONNX opset {}",
+                out.display(),
+                bytes.len(),
+                s.h1,
+                s.h2,
+                s.actions,
+                deploy::onnx::OPSET
+            );
         }
         Command::Learner(args) => service::learner(*args)?,
         Command::Actor {

@@ -1,7 +1,7 @@
 //! `tenon deploy`: trained skills run as a cell runs them, with no learner. On the simulated
 //! cell and over UDP to `tenon sim-robot` it gives, trial for trial, what `tenon eval` gives for
 //! the same seed; bad checkpoints are one-line errors with exit status 2 on every command that
-//! loads one.
+//! loads one (`deploy`, `eval`, `actor --search-weights`, `export --onnx`).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -165,6 +165,35 @@ fn deploy_on_the_sim_and_over_udp_gives_eval_s_trials() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+#[test]
+fn export_writes_an_onnx_model_of_either_skill() {
+    let dir = temp("export");
+    for (name, actions) in [("search", "4 actions"), ("insertion", "5 actions")] {
+        let out = dir.join(format!("{name}.onnx"));
+        let ckpt = fixture(name);
+        let o = tenon(&[
+            "export",
+            "--onnx",
+            ckpt.to_str().expect("path"),
+            out.to_str().expect("path"),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let said = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            said.contains(&format!("the {name} skill")) && said.contains(actions),
+            "{said}"
+        );
+        // A ModelProto: field 1 (ir_version) first, the graph's names inside.
+        let bytes = std::fs::read(&out).expect("the model");
+        assert_eq!(&bytes[..2], &[0x08, 0x07], "ir_version 7 first");
+        let text = String::from_utf8_lossy(&bytes);
+        for n in ["LSTM", "Gemm", "observation", "h2_out", "tenon_q_network"] {
+            assert!(text.contains(n), "{n} missing from the model");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A safetensors file by hand: (name, dtype, shape, bytes) per tensor.
 fn safetensors(tensors: &[(&str, &str, Vec<usize>, Vec<u8>)]) -> Vec<u8> {
     let mut header = serde_json::Map::new();
@@ -251,6 +280,21 @@ fn bad_checkpoints_are_one_line_errors_with_status_2_on_every_command_that_loads
                 bytes[..4].copy_from_slice(&f32::NAN.to_le_bytes());
             }),
         ),
+        // A network of another size than the paper's: LSTM 32 and 24.
+        (
+            "wrong-size",
+            QNetwork::random(
+                NetworkShape {
+                    h1: 32,
+                    h2: 24,
+                    ..NetworkShape::paper(Skill::Insertion)
+                },
+                5,
+            )
+            .expect("network")
+            .to_safetensors()
+            .expect("bytes"),
+        ),
         // A search network given as the insertion: the head has 4 actions, not 5.
         (
             "wrong-shape",
@@ -298,6 +342,12 @@ fn bad_checkpoints_are_one_line_errors_with_status_2_on_every_command_that_loads
                 p,
             ),
         ];
+        // `tenon export` takes either skill: a search network is no bad input there.
+        let onnx = dir.join("out.onnx");
+        let onnx = onnx.to_str().expect("path");
+        if *what != "wrong-shape" {
+            runs.push((vec!["export", "--onnx", p, onnx], p));
+        }
         // The actor loads a search skill: the search fixture is one, so its wrong shape is an
         // insertion skill.
         runs.push(if *what == "wrong-shape" {

@@ -24,6 +24,7 @@ use skills::{EpisodeError, SkillError, SkillParams, SkillSpec, insertion_spec, s
 
 pub mod bench;
 pub mod case;
+pub mod onnx;
 pub mod trial;
 
 use case::{BORE_DIAMETER_MM, Case, PaperCase};
@@ -111,6 +112,26 @@ pub fn load_skill(path: &Path, skill: Skill) -> Result<QNetwork, DeployError> {
         actions: usize::from(shape.actions),
         why,
     })
+}
+
+/// A trained network of either skill, told apart by its shape (the search's head has four
+/// actions, the insertion's five); refused, with both reasons, when it is neither.
+pub fn load_any_skill(path: &Path) -> Result<(Skill, QNetwork), DeployError> {
+    match load_skill(path, Skill::Search) {
+        Ok(net) => Ok((Skill::Search, net)),
+        Err(DeployError::Checkpoint { why: as_search, .. }) => {
+            load_skill(path, Skill::Insertion)
+                .map(|net| (Skill::Insertion, net))
+                .map_err(|e| match e {
+                    DeployError::Checkpoint { why, .. } => DeployError::Config(format!(
+                        "{}: neither a trained search skill ({as_search}) nor an insertion skill ({why})",
+                        path.display()
+                    )),
+                    other => other,
+                })
+        }
+        Err(other) => Err(other),
+    }
 }
 
 /// What a deployment runs: `tenon deploy`'s and `tenon-edge run`'s options.
