@@ -4,7 +4,7 @@
 //! loads one (`deploy`, `eval`, `actor --search-weights`, `export --onnx`).
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output};
 
 use protocol::Skill;
 use protocol::wire::NetworkShape;
@@ -31,36 +31,8 @@ fn tenon(args: &[&str]) -> Output {
         .expect("run tenon")
 }
 
-/// Kills its process when dropped, so a failing test leaves nothing behind.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// `tenon sim-robot` on a free loopback port, and the address it printed.
-fn emulator() -> (Proc, String) {
-    let mut emulator = Proc(
-        Command::new(env!("CARGO_BIN_EXE_tenon"))
-            .args(["sim-robot", "--bind", "127.0.0.1:0"])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start tenon sim-robot"),
-    );
-    let stdout = emulator.0.stdout.take().expect("its stdout");
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut std::io::BufReader::new(stdout), &mut line).expect("a line");
-    let addr = line
-        .trim()
-        .strip_prefix("sim-robot listening on ")
-        .unwrap_or_else(|| panic!("{line:?}"))
-        .to_string();
-    (emulator, addr)
-}
+mod common;
+use common::emulator;
 
 fn lines(path: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path)
@@ -73,12 +45,11 @@ fn lines(path: &Path) -> Vec<serde_json::Value> {
 const TRIALS: &str = "6";
 const SEED: &str = "11";
 
-fn deploy(robot: &str, out: &Path) -> Output {
+/// `tenon <command>` on the trained fixtures, paper-1, the tests' trials and seed.
+fn on_fixtures(command: &[&str], out: &Path) -> Output {
     let (s, i) = (fixture("search"), fixture("insertion"));
-    tenon(&[
-        "deploy",
-        "--robot",
-        robot,
+    let mut args = command.to_vec();
+    args.extend([
         "--search",
         s.to_str().expect("path"),
         "--insertion",
@@ -91,34 +62,20 @@ fn deploy(robot: &str, out: &Path) -> Output {
         SEED,
         "--out",
         out.to_str().expect("path"),
-    ])
+    ]);
+    tenon(&args)
 }
 
 #[test]
 fn deploy_on_the_sim_and_over_udp_gives_eval_s_trials() {
     let dir = temp("agree");
-    let (s, i) = (fixture("search"), fixture("insertion"));
     let eval_out = dir.join("eval");
-    let o = tenon(&[
-        "eval",
-        "--search",
-        s.to_str().expect("path"),
-        "--insertion",
-        i.to_str().expect("path"),
-        "--case",
-        "paper-1",
-        "--trials",
-        TRIALS,
-        "--seed",
-        SEED,
-        "--out",
-        eval_out.to_str().expect("path"),
-    ]);
+    let o = on_fixtures(&["eval"], &eval_out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let evaluated = lines(&eval_out.join("eval-paper-1-trials.jsonl"));
 
     let sim_out = dir.join("sim");
-    let o = deploy("sim", &sim_out);
+    let o = on_fixtures(&["deploy", "--robot", "sim"], &sim_out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("trial 0: "), "a line per trial: {stdout}");
@@ -153,9 +110,9 @@ fn deploy_on_the_sim_and_over_udp_gives_eval_s_trials() {
     assert_eq!(summary["robot"], "sim");
 
     // The same trials through the UDP bridge, step for step.
-    let (_emulator, addr) = emulator();
+    let (_emulator, addr) = emulator(&[]);
     let udp_out = dir.join("udp");
-    let o = deploy(&addr, &udp_out);
+    let o = on_fixtures(&["deploy", "--robot", &addr], &udp_out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(
         std::fs::read_to_string(udp_out.join("deploy-paper-1-trials.jsonl")).expect("trials"),

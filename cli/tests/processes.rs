@@ -2,7 +2,7 @@
 //! loopback Zenoh: experience flows, a late joiner gets the newest weights by query, and an
 //! actor killed with SIGKILL leaves the learner's view within 2 s.
 
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use bus::Endpoints;
@@ -10,15 +10,8 @@ use bus::zenoh::Wait;
 use bus::zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use protocol::wire::{Keys, LearnerMetrics, WeightsMessage};
 
-/// Kills its process when dropped, so a failing test leaves nothing behind.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+mod common;
+use common::{Proc, emulator};
 
 fn tenon(args: &[&str]) -> Proc {
     Proc(
@@ -123,28 +116,6 @@ impl Watch {
             assert!(Instant::now() < deadline, "{what}");
         }
     }
-}
-
-/// `tenon sim-robot` on a free port with `args`, and the address it printed.
-fn emulator(args: &[&str]) -> (Proc, String) {
-    let mut emulator = Proc(
-        Command::new(env!("CARGO_BIN_EXE_tenon"))
-            .args(["sim-robot", "--bind", "127.0.0.1:0"])
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start tenon sim-robot"),
-    );
-    let stdout = emulator.0.stdout.take().expect("its stdout");
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut std::io::BufReader::new(stdout), &mut line).expect("a line");
-    let addr = line
-        .trim()
-        .strip_prefix("sim-robot listening on ")
-        .unwrap_or_else(|| panic!("{line:?}"))
-        .to_string();
-    (emulator, addr)
 }
 
 #[test]

@@ -1,0 +1,36 @@
+//! What the process tests share: a child killed when dropped, and `tenon sim-robot` on a free
+//! loopback port.
+
+use std::process::{Child, Command, Stdio};
+
+/// Kills its process when dropped, so a failing test leaves nothing behind.
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `tenon sim-robot` on a free loopback port with `args`, and the address it printed.
+pub fn emulator(args: &[&str]) -> (Proc, String) {
+    let mut emulator = Proc(
+        Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args(["sim-robot", "--bind", "127.0.0.1:0"])
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start tenon sim-robot"),
+    );
+    let stdout = emulator.0.stdout.take().expect("its stdout");
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(stdout), &mut line).expect("a line");
+    let addr = line
+        .trim()
+        .strip_prefix("sim-robot listening on ")
+        .unwrap_or_else(|| panic!("{line:?}"))
+        .to_string();
+    (emulator, addr)
+}
