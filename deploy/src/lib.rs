@@ -417,3 +417,58 @@ impl Deployment {
         Ok(summary)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trial(
+        success: bool,
+        failure: Option<Failure>,
+        search_s: f64,
+        insertion_s: Option<f64>,
+    ) -> Trial {
+        Trial {
+            success,
+            failure,
+            search_s,
+            calibration_s: 0.0,
+            insertion_s,
+            direction: 0,
+            tilt_axis_deg: 0.0,
+            search_actions: String::new(),
+            insertion_actions: None,
+        }
+    }
+
+    #[test]
+    fn the_summary_counts_failures_by_cause_and_averages_the_successful_trials_only() {
+        let case = PaperCase::Paper1.case(BORE_DIAMETER_MM);
+        let trials = [
+            trial(true, None, 1.0, Some(1.4)),
+            trial(false, Some(Failure::SearchTimeout), 4.0, None),
+            trial(true, None, 0.6, Some(1.6)),
+            trial(false, Some(Failure::InsertionTimeout), 0.8, Some(12.0)),
+            trial(false, Some(Failure::SearchTimeout), 4.0, None),
+        ];
+        let s = Summary::of(&case, "sim", (GreedyKind::Plain, 3), &trials);
+        assert_eq!((s.trials, s.successes), (5, 2));
+        assert_eq!(
+            s.failures,
+            vec![(Failure::SearchTimeout, 2), (Failure::InsertionTimeout, 1)]
+        );
+        let close = |a: Option<f64>, b: f64| a.is_some_and(|a| (a - b).abs() < 1e-12);
+        assert!(close(s.search_s, 0.8), "{:?}", s.search_s);
+        assert!(close(s.insertion_s, 1.5), "{:?}", s.insertion_s);
+        assert!(close(s.total_s, 2.3), "{:?}", s.total_s);
+        let line = s.line();
+        assert!(line.contains("2 of 5 trials succeeded (40 %)"), "{line}");
+        assert!(
+            line.contains("2 search_timeout, 1 insertion_timeout"),
+            "{line}"
+        );
+        let none = Summary::of(&case, "sim", (GreedyKind::Plain, 3), &trials[1..2]);
+        assert_eq!(none.search_s, None);
+        assert!(none.line().contains("search –"), "{}", none.line());
+    }
+}
