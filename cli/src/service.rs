@@ -240,12 +240,8 @@ pub fn deploy(args: &deploy::DeployArgs, robot: RobotChoice, sim: SimConfig) -> 
             d.run_and_report(&mut r, "sim", out)?;
         }
         RobotChoice::Udp(addr) => {
-            let mut r = robot_udp::client::UdpRobot::connect(
-                addr,
-                robot_udp::client::process_session(),
-                robot_udp::client::Patience::default(),
-            )
-            .with_context(|| format!("connecting to the robot at udp://{addr}"))?;
+            let mut r = robot_udp::client::UdpRobot::connect_new_session(addr)
+                .with_context(|| format!("connecting to the robot at udp://{addr}"))?;
             tracing::info!(controller = %r.hello.name, %addr, "robot connected");
             let result = d.run_and_report(&mut r, &format!("udp://{addr}"), out);
             // Leave the controller holding position at zero force, whatever happened.
@@ -298,15 +294,8 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     let mut robot: Box<dyn protocol::Robot> = match args.robot {
         RobotChoice::Sim => Box::new(SimRobot::new(args.sim.clone())?),
         RobotChoice::Udp(addr) => {
-            // A session of its own per process start, so that a restarted actor's replies
-            // never mix with its predecessor's.
-            let session = robot_udp::client::process_session();
-            let r = robot_udp::client::UdpRobot::connect(
-                addr,
-                session,
-                robot_udp::client::Patience::default(),
-            )
-            .with_context(|| format!("connecting to the robot at udp://{addr}"))?;
+            let r = robot_udp::client::UdpRobot::connect_new_session(addr)
+                .with_context(|| format!("connecting to the robot at udp://{addr}"))?;
             tracing::info!(controller = %r.hello.name, %addr, "robot connected");
             Box::new(r)
         }

@@ -208,6 +208,13 @@ impl UdpRobot {
         Ok(r)
     }
 
+    /// [`connect`](Self::connect) with a session of this process's own
+    /// ([`process_session`]), so that a restarted host's replies never mix with its
+    /// predecessor's, and the default patience.
+    pub fn connect_new_session(addr: SocketAddr) -> Result<Self, RobotError> {
+        Self::connect(addr, process_session(), Patience::default())
+    }
+
     /// Whether the controller runs on its own clock (not in lockstep).
     pub fn is_realtime(&self) -> bool {
         self.realtime

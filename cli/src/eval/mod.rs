@@ -10,7 +10,6 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use actor::curriculum::{SkillParams, insertion_spec, search_spec};
 use anyhow::{Context, Result, bail};
 use protocol::Skill;
 use sim_robot::{SimConfig, SimRobot};
@@ -124,18 +123,15 @@ impl CaseArgs {
         }
         sim.validate()?;
         let case = self.case(&sim)?;
-        let params = SkillParams {
-            rotation_step_rad: self.rotation_step_deg.to_radians(),
-            moment_reference_m: sim.sensor_height_mm * 1e-3,
-            search_drop_m: self.search_drop_mm * 1e-3,
-            calibrate_orientation: !self.no_calibration,
-        };
-        let specs = (
-            search_spec(&params, case.offset_mm * 1e-3),
-            insertion_spec(&params),
-        );
-        specs.0.validate()?;
-        specs.1.validate()?;
+        let specs = deploy::specs(
+            case.offset_mm * 1e-3,
+            (
+                sim.sensor_height_mm,
+                self.search_drop_mm,
+                self.rotation_step_deg,
+                !self.no_calibration,
+            ),
+        )?;
         let jobs = self
             .jobs
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));

@@ -14,7 +14,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use deploy::{DeployArgs, DeployError};
 use protocol::Skill;
-use robot_udp::client::{Patience, UdpRobot, parse_address, process_session};
+use robot_udp::client::{UdpRobot, parse_address};
 
 /// Run trained tenon skills beside a robot: the greedy search, then the greedy insertion from
 /// wherever the search left the peg, over tenon's UDP robot protocol.
@@ -60,11 +60,9 @@ fn run(command: Command) -> Result<(), DeployError> {
             let addr =
                 parse_address(&robot).map_err(|e| DeployError::Config(format!("--robot {e}")))?;
             let mut r =
-                UdpRobot::connect(addr, process_session(), Patience::default()).map_err(|why| {
-                    DeployError::Connect {
-                        robot: robot.clone(),
-                        why,
-                    }
+                UdpRobot::connect_new_session(addr).map_err(|why| DeployError::Connect {
+                    robot: robot.clone(),
+                    why,
                 })?;
             eprintln!("connected to {} at {robot}", r.hello.name);
             let out = d.run_and_report(&mut r, &robot, &mut std::io::stdout());
