@@ -318,15 +318,7 @@ impl Summary {
                 let f: Vec<String> = self
                     .failures
                     .iter()
-                    .map(|(f, n)| {
-                        format!(
-                            "{n} {}",
-                            serde_json::to_value(f).map_or_else(
-                                |_| format!("{f:?}"),
-                                |v| v.as_str().unwrap_or("?").to_string()
-                            )
-                        )
-                    })
+                    .map(|(f, n)| format!("{n} {}", f.name()))
                     .collect();
                 format!("; failed: {}", f.join(", "))
             }

@@ -23,6 +23,18 @@ pub enum Failure {
     InsertionTimeout,
 }
 
+impl Failure {
+    /// The name the trial files give it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::SearchTimeout => "search_timeout",
+            Self::LeftSafeBoundary => "left_safe_boundary",
+            Self::InsertionStuck => "insertion_stuck",
+            Self::InsertionTimeout => "insertion_timeout",
+        }
+    }
+}
+
 /// What one trial did; times are the robot's seconds (40 ms a step).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Trial {
@@ -100,4 +112,21 @@ pub fn run<R: Robot + ?Sized>(
         (false, _) => Some(Failure::InsertionTimeout),
     };
     Ok(trial)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failure_s_name_is_the_one_the_trial_files_give_it() {
+        for f in [
+            Failure::SearchTimeout,
+            Failure::LeftSafeBoundary,
+            Failure::InsertionStuck,
+            Failure::InsertionTimeout,
+        ] {
+            assert_eq!(serde_json::to_value(f).ok(), Some(f.name().into()));
+        }
+    }
 }
