@@ -322,21 +322,41 @@ enum Bench {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// Full learner updates at the paper's size: batch 64 × 40-step sequences, LSTM 20 and
-    /// 15, 5 actions, online and target forward, double-DQN target, Huber loss, backward, Adam.
+    /// Full learner updates (online and target forward, double-DQN target, Huber loss,
+    /// backward through time, clipping, Adam) on random experience: by default as `tenon
+    /// train` trains insertion, batch 64 of whole 300-step episodes, the paper's LSTM 20 and 15,
+    /// 5 actions. Reports updates/s and trained steps/s.
+    ///
+    /// Examples: `tenon bench learner --sequence-length 40` (64 × 40 stored-state sequences);
+    /// `--backend candle --threads 1`; `--hidden 128,64`.
     Learner {
         /// Print the report as one JSON line (the default).
         #[arg(long)]
         json: bool,
-        /// Updates to time.
-        #[arg(long, default_value_t = 200)]
+        /// Updates to time (after one untimed).
+        #[arg(long, default_value_t = 50)]
         updates: usize,
         /// Sequences per minibatch (the paper's P_batch = 64).
         #[arg(long, default_value_t = 64)]
         batch: usize,
-        /// Steps per sequence.
-        #[arg(long, default_value_t = 40)]
-        length: usize,
+        /// Trained steps per sequence; 0: whole episodes, as `tenon train` samples them.
+        #[arg(long, visible_alias = "length", default_value_t = 0)]
+        sequence_length: usize,
+        /// Steps of each episode in the benchmark's pool (insertion's k_max = 300).
+        #[arg(long, default_value_t = 300)]
+        episode_steps: usize,
+        /// The update's code: fused (the CPU kernels) or candle (candle-nn's LSTM, autograd).
+        #[arg(long, value_enum, default_value_t = learner::update::Backend::Fused)]
+        backend: learner::update::Backend,
+        /// Where the candle backend computes.
+        #[arg(long, value_enum, default_value_t = learner::stock::ComputeDevice::Cpu)]
+        device: learner::stock::ComputeDevice,
+        /// Threads per update; 0: every core.
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// The LSTM layers' sizes, H1,H2 (the paper's: 20,15).
+        #[arg(long, value_parser = parse_hidden, default_value = "20,15")]
+        hidden: (u16, u16),
     },
     /// Zenoh transport on loopback TCP: experience ingest from N actor sessions into the
     /// learner's replay pool (steps/s), and the latency from publishing weights to all N
@@ -530,6 +550,20 @@ fn train_command(args: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// `--hidden H1,H2`: two LSTM sizes from 1 to 1024.
+fn parse_hidden(s: &str) -> Result<(u16, u16), String> {
+    let bad = || format!("{s:?}: expected two sizes from 1 to 1024, as H1,H2 (e.g. 20,15)");
+    let (a, b) = s.split_once(',').ok_or_else(bad)?;
+    let size = |v: &str| {
+        v.trim()
+            .parse::<u16>()
+            .ok()
+            .filter(|n| (1..=1024).contains(n))
+            .ok_or_else(bad)
+    };
+    Ok((size(a)?, size(b)?))
+}
+
 /// `tenon bench …`: one JSON line.
 fn bench(what: Bench) -> Result<()> {
     match what {
@@ -550,15 +584,40 @@ fn bench(what: Bench) -> Result<()> {
             json: _,
             updates,
             batch,
-            length,
+            sequence_length,
+            episode_steps,
+            backend,
+            device,
+            threads,
+            hidden: (h1, h2),
         } => {
-            if updates == 0 || batch == 0 || length == 0 || length > 512 {
-                bail!("--updates and --batch must be at least 1, --length 1 to 512");
+            if updates == 0 || updates > 1_000_000 || batch == 0 || batch > 4096 {
+                bail!("--updates must be 1 to 1,000,000 and --batch 1 to 4096");
             }
-            let shape = protocol::wire::NetworkShape::paper(protocol::Skill::Insertion);
-            let init = skills::network::QNetwork::random(shape, 1)?.to_flat();
-            let report = learner::bench::run(shape, init, updates, batch, length)
-                .map_err(|e| anyhow!("learner benchmark: {e}"))?;
+            if episode_steps == 0 || episode_steps > 10_000 || sequence_length > episode_steps {
+                bail!(
+                    "--episode-steps must be 1 to 10,000 and --sequence-length at most --episode-steps ({episode_steps})"
+                );
+            }
+            let config = learner::update::UpdateConfig {
+                backend,
+                device,
+                threads,
+                ..Default::default()
+            };
+            config.validate().map_err(|e| anyhow!("--{e}"))?;
+            let report = learner::bench::run(&learner::bench::LearnerBench {
+                backend,
+                device,
+                threads,
+                batch,
+                sequence_length,
+                episode_steps,
+                h1,
+                h2,
+                updates,
+            })
+            .map_err(|e| anyhow!("learner benchmark: {e}"))?;
             println!("{}", serde_json::to_string(&report)?);
         }
         Bench::Transport {

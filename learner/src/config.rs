@@ -19,6 +19,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::replay::StartState;
 use crate::service::ServiceConfig;
+use crate::stock::ComputeDevice;
+use crate::update::Backend;
 
 /// How a preset's value for a knob lands in the field it sets, and is read back from it.
 pub trait Knob<V> {
@@ -176,6 +178,18 @@ knobs! {
     /// `TrainerConfig::symmetry_augmentation`).
     #[arg(long)]
     symmetry_augmentation: bool => train.symmetry_augmentation;
+    /// The update's code: fused (the CPU kernels written for the paper's network, the
+    /// fastest there) or candle (candle-nn's stock LSTM and candle's autograd, on --device).
+    #[arg(long)]
+    backend: Backend => train.update.backend;
+    /// Where the candle backend computes: cpu, or cuda (a build with `--features cuda`).
+    #[arg(long)]
+    device: ComputeDevice => train.update.device;
+    /// Threads an update runs on, the minibatch split between them (0: every core this
+    /// machine offers). The fused backend's update is the same, bit for bit, whatever the
+    /// number; the candle backend's differs by rounding.
+    #[arg(long)]
+    threads: usize => train.update.threads;
     /// Alternate with one actor, reproducibly (see `ServiceConfig::lockstep`); preset only.
     #[arg(skip)]
     lockstep: bool => lockstep;
@@ -247,6 +261,9 @@ mod tests {
             importance_exponent: Some(0.5),
             priority_eta: Some(0.8),
             symmetry_augmentation: Some(true),
+            backend: Some(Backend::Candle),
+            device: Some(ComputeDevice::Cpu),
+            threads: Some(3),
             lockstep: Some(true),
             seed: Some(9),
         };
@@ -282,6 +299,10 @@ mod tests {
         let p = c.train.replay.priority;
         assert_eq!((p.exponent, p.importance, p.eta), (0.6, 0.5, 0.8));
         assert!(c.train.symmetry_augmentation);
+        assert_eq!(
+            (u.backend, u.device, u.threads),
+            (Backend::Candle, ComputeDevice::Cpu, 3)
+        );
         assert!(c.lockstep);
         assert_eq!(c.train.seed, 9);
     }
@@ -330,6 +351,8 @@ mod tests {
             ("priority_exponent = -1.0", "priority_exponent"),
             ("weight_averaging = 1.0", "weight_averaging"),
             ("importance_exponent = 2.0", "importance_exponent"),
+            ("threads = 100000", "threads"),
+            ("device = \"cuda\"", "device"),
             // No decay horizon: neither lr_decay_updates nor a stage length.
             ("learning_rate_final = 1e-4", "learning_rate_final"),
             (

@@ -3,10 +3,11 @@
 //!
 //! - [`replay`]: the pool of whole episodes assembled from the actors' experience chunks, its
 //!   R2D2 sequence sampling, and Reverb's samples-per-insert rate limiter;
-//! - [`recurrent`]: the training network's fused forward and backward passes, which [`qnet`]
-//!   makes a candle op;
-//! - [`update`]: the double-DQN update: the loss and its gradient a candle graph (target network,
-//!   n-step returns, Huber loss), then clipping and Adam on the flat gradient;
+//! - [`recurrent`]: the training network's fused forward and backward passes (the `fused`
+//!   backend); [`stock`]: the same network as candle-nn's stock layers, and Adam as a candle
+//!   graph (the `candle` backend, on any device the build enables);
+//! - [`update`]: the double-DQN update (target network, n-step returns, Huber loss, clipping,
+//!   Adam) on either backend, the minibatch split in shards over the threads it is given;
 //! - [`trainer`]: the training step without transport (pool, update, rate limiter,
 //!   augmentation, priorities), one type for the service, the benchmark and the studies;
 //! - [`service`]: the [`trainer::Trainer`] fed over Zenoh, with checkpoints; [`config`]: the
@@ -21,9 +22,9 @@
 
 pub mod bench;
 pub mod config;
-pub mod qnet;
 pub mod recurrent;
 pub mod replay;
 pub mod service;
+pub mod stock;
 pub mod trainer;
 pub mod update;

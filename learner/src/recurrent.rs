@@ -2,7 +2,7 @@
 //! (`skills::network`, same flat parameter order, PyTorch names in the checkpoint), with its
 //! forward and backward passes over whole batches of sequences written as fused loops.
 //!
-//! These are the kernels behind the candle op of [`qnet`](crate::qnet): at this size
+//! These are the `fused` backend of the update ([`update`](crate::update)): at this size
 //! (7 → 20 → 15 → 5, batch 64 × 40 steps) every framework op is overhead (candle issues #2913,
 //! #1241, #2877; docs/STACK.md measured candle's stock LSTM several times slower than PyTorch here),
 //! so the whole two-layer network over a whole batch of sequences is one op, forward and
@@ -104,6 +104,23 @@ impl Layout {
     /// Floats of the LSTM state: h1, c1, h2, c2.
     pub fn state_len(&self) -> usize {
         2 * (self.h1 + self.h2)
+    }
+
+    /// Every tensor of the flat vector in its order: PyTorch's name (as
+    /// `skills::network::QNetwork::named_tensors` gives it), shape and range.
+    pub fn tensors(&self) -> Vec<(String, Vec<usize>, std::ops::Range<usize>)> {
+        let mut out = Vec::new();
+        for (name, l) in [("lstm1", &self.l1), ("lstm2", &self.l2)] {
+            let (g, m, n) = (4 * l.hidden, l.inputs, l.hidden);
+            out.push((format!("{name}.weight_ih_l0"), vec![g, m], l.w_ih..l.w_hh));
+            out.push((format!("{name}.weight_hh_l0"), vec![g, n], l.w_hh..l.b_ih));
+            out.push((format!("{name}.bias_ih_l0"), vec![g], l.b_ih..l.b_hh));
+            out.push((format!("{name}.bias_hh_l0"), vec![g], l.b_hh..l.b_hh + g));
+        }
+        let (a, h2) = (self.actions, self.h2);
+        out.push(("head.weight".into(), vec![a, h2], self.head_w..self.head_b));
+        out.push(("head.bias".into(), vec![a], self.head_b..self.total));
+        out
     }
 }
 

@@ -686,6 +686,13 @@ impl LearnerService {
 
     /// Runs until the stage's episodes and their updates are done, or `stop` is raised.
     pub fn run(&mut self, stop: &AtomicBool) -> Result<(), ServiceError> {
+        let u = &self.config.train.update;
+        tracing::info!(
+            backend = %u.backend,
+            device = %u.device,
+            threads = u.resolved_threads(),
+            "learner update"
+        );
         while !stop.load(Ordering::Relaxed) {
             if !self.poll(Duration::from_millis(5))? {
                 break;

@@ -2,20 +2,84 @@
 //! eqs. 8–12, Watkins 1989) with a target network (Mnih et al. 2015), double-DQN action
 //! selection (van Hasselt et al. 2016), optional n-step returns, the Huber loss, gradient
 //! clipping by global norm and Adam (Kingma & Ba 2015).
+//!
+//! Two backends compute the same update ([`Backend`]): `fused`, the CPU kernels of
+//! [`recurrent`](crate::recurrent) with the Huber loss's gradient written out, and `candle`,
+//! candle-nn's stock layers and candle's autograd on any device the build enables
+//! ([`stock`](crate::stock)). Both split the minibatch into shards, each shard's loss and
+//! gradient computed on its own (the sequences are independent), on as many threads as the
+//! configuration gives, and add the shards' gradients in shard order. The fused backend's
+//! shards are [`SHARD_SEQUENCES`] sequences whatever the threads, so its update does not depend
+//! on their number, bit for bit; the candle backend makes one shard per thread (its cost is
+//! mostly per op), so its update depends on it only by rounding.
 
-use candle_core::{Device, Tensor, Var};
+use std::sync::OnceLock;
+
+use candle_core::{DType, Device, Tensor, Var};
 use protocol::wire::{NetworkShape, OBSERVATION_DIM};
 
-use crate::qnet::{SharedBuffers, input_tensors, q_values};
-use crate::recurrent::{Layout, time_major};
+use crate::recurrent::{Buffers, Layout, Trace, time_major};
 use crate::replay::Sequence;
+use crate::stock::{self, ComputeDevice};
 use skills::network::argmax;
 
-/// An update that candle could not compute (a fault of this crate: its inputs are checked
-/// before they reach the pool).
+/// An update that could not be computed (a fault of this crate or of the device: the inputs
+/// are checked before they reach the pool).
 #[derive(Debug, thiserror::Error)]
-#[error("update: {0}")]
-pub struct UpdateError(#[from] candle_core::Error);
+pub enum UpdateError {
+    #[error("update: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error("update: a worker thread panicked")]
+    Worker,
+}
+
+/// Which code computes an update; a preset spells it "fused" or "candle".
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// The fused CPU kernels of `recurrent` (forward and backpropagation through time over a
+    /// whole shard in a few matrix products) and Adam on the flat vector: the fastest at the
+    /// paper's size.
+    #[default]
+    Fused,
+    /// candle-nn's LSTM and Linear layers, candle's autograd, Adam as a candle graph, on the
+    /// configured device.
+    Candle,
+}
+
+impl std::fmt::Display for Backend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Backend::Fused => "fused",
+            Backend::Candle => "candle",
+        })
+    }
+}
+
+/// Sequences per shard of a minibatch on the CPU: small enough that a shard's activations
+/// over a 300-step episode stay in a core's cache, and that 64 sequences make 8 shards for the
+/// threads to share. On a CUDA device the whole minibatch is one shard.
+pub const SHARD_SEQUENCES: usize = 8;
+
+/// Most threads an update may be given.
+pub const MAX_THREADS: usize = 256;
+
+/// The cores this process may use (`std::thread::available_parallelism`, which honours CPU
+/// affinity and cgroup quotas), read once.
+pub fn machine_threads() -> usize {
+    static CORES: OnceLock<usize> = OnceLock::new();
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
 
 /// Every knob of the update, with its default. The paper leaves γ, the optimiser, the
 /// learning rate and the target network open (docs/PAPER.md, "Left open").
@@ -53,6 +117,14 @@ pub struct UpdateConfig {
     pub learning_rate_final: Option<f32>,
     /// Updates over which the step size decays (see `learning_rate_final`).
     pub lr_decay_updates: u64,
+    /// Which code computes the update.
+    pub backend: Backend,
+    /// Where the `candle` backend computes (the `fused` one is CPU only).
+    pub device: ComputeDevice,
+    /// Threads an update runs on; 0: every core the machine offers ([`machine_threads`]).
+    /// The fused backend's update is the same, bit for bit, whatever the number; the candle
+    /// backend's differs by rounding.
+    pub threads: usize,
 }
 
 impl Default for UpdateConfig {
@@ -72,6 +144,9 @@ impl Default for UpdateConfig {
             weight_averaging: 0.0,
             learning_rate_final: None,
             lr_decay_updates: 0,
+            backend: Backend::Fused,
+            device: ComputeDevice::Cpu,
+            threads: 0,
         }
     }
 }
@@ -138,7 +213,45 @@ impl UpdateConfig {
         if self.target_period == 0 {
             return Err("target_period 0: must be at least 1".into());
         }
+        if self.threads > MAX_THREADS {
+            return Err(format!(
+                "threads {}: must be 0 (every core) to {MAX_THREADS}",
+                self.threads
+            ));
+        }
+        if self.backend == Backend::Fused && self.device != ComputeDevice::Cpu {
+            return Err(format!(
+                "device {}: the fused backend runs on the CPU; choose backend \"candle\" for it",
+                self.device
+            ));
+        }
+        if !self.device.available_in_build() {
+            return Err(format!(
+                "device {}: this build has no CUDA (build tenon with `--features cuda`)",
+                self.device
+            ));
+        }
         Ok(())
+    }
+
+    /// The threads an update runs on: `threads`, or every core when 0.
+    pub fn resolved_threads(&self) -> usize {
+        if self.threads == 0 {
+            machine_threads()
+        } else {
+            self.threads
+        }
+    }
+
+    /// Sequences per shard of a minibatch of `batch`: [`SHARD_SEQUENCES`] for the fused
+    /// backend, so that its updates do not depend on the threads; one shard per thread for the
+    /// candle backend on the CPU, whose cost is mostly per op; the whole minibatch on CUDA.
+    pub fn shard_sequences(&self, batch: usize) -> usize {
+        match (self.backend, self.device) {
+            (_, ComputeDevice::Cuda) => batch.max(1),
+            (Backend::Fused, ComputeDevice::Cpu) => SHARD_SEQUENCES,
+            (Backend::Candle, ComputeDevice::Cpu) => batch.div_ceil(self.resolved_threads()).max(1),
+        }
     }
 }
 
@@ -185,11 +298,38 @@ pub struct QLearner {
 /// none, and two learners compare equal whatever their buffers hold).
 #[derive(Default)]
 struct Workspace {
-    online: SharedBuffers,
-    target: SharedBuffers,
+    /// The summed gradient (fused backend).
     grad: Vec<f32>,
     /// TD errors δ = Q − y of the last batch: [sequence][step], 0 where no loss was taken.
     td: Vec<Vec<f32>>,
+    shards: Vec<ShardOut>,
+    /// One per thread.
+    scratch: Vec<Scratch>,
+    /// The `candle` backend's device, opened at its first update.
+    device: Option<Device>,
+}
+
+/// What one shard's loss and gradient came to.
+#[derive(Default)]
+struct ShardOut {
+    /// ∂L/∂θ of the shard's part of the loss (fused backend).
+    grad: Vec<f32>,
+    /// The same as a flat tensor on the device (candle backend).
+    grad_tensor: Option<Tensor>,
+    /// Σ w·huber(δ) / N over the shard's trained steps (N: the whole batch's).
+    loss: f64,
+    sum_q: f64,
+    count: usize,
+}
+
+/// A thread's buffers for the fused passes.
+#[derive(Default)]
+struct Scratch {
+    online: Trace,
+    target: Trace,
+    back: Buffers,
+    states: Vec<Vec<f32>>,
+    dq: Vec<f32>,
 }
 
 impl Clone for Workspace {
@@ -211,10 +351,8 @@ impl std::fmt::Debug for Workspace {
 }
 
 impl Workspace {
-    /// Zeroes the gradient and sizes the TD errors to the batch.
-    fn reset(&mut self, params: usize, batch: &[Sequence]) {
-        self.grad.clear();
-        self.grad.resize(params, 0.0);
+    /// Sizes the TD errors to the batch, zeroed.
+    fn reset(&mut self, batch: &[Sequence]) {
         self.td.resize_with(batch.len(), Vec::new);
         for (d, s) in self.td.iter_mut().zip(batch) {
             d.clear();
@@ -232,14 +370,10 @@ impl UpdateStats {
     };
 }
 
-/// The batch as the op's inputs: s_0 … s_{T−1} of each sequence, padded to the longest, and
-/// s_T (the last step's next state), so that Q at input t+1 is the bootstrap value of step t
-/// from the LSTM state the sequence itself built; and the stored initial states.
-fn batch_inputs(
-    layout: &Layout,
-    batch: &[Sequence],
-    t_len: usize,
-) -> Result<(Tensor, Tensor), UpdateError> {
+/// A shard's inputs, time-major [T + 1][B][inputs]: s_0 … s_{T−1} of each sequence, padded to
+/// the longest, and s_T (the last step's next state), so that Q at input t+1 is the bootstrap
+/// value of step t from the LSTM state the sequence itself built.
+fn shard_inputs(batch: &[Sequence], t_len: usize) -> Vec<f32> {
     let zero = [0.0; OBSERVATION_DIM];
     let inputs: Vec<Vec<[f32; OBSERVATION_DIM]>> = batch
         .iter()
@@ -250,13 +384,15 @@ fn batch_inputs(
             v
         })
         .collect();
-    let states: Vec<&[f32]> = batch.iter().map(|s| &s.initial_state[..]).collect();
-    Ok(input_tensors(
-        layout,
-        time_major(&inputs, t_len + 1),
-        (t_len + 1, batch.len()),
-        &states,
-    )?)
+    time_major(&inputs, t_len + 1)
+}
+
+/// Huber's loss of δ: ½δ² for |δ| ≤ κ, κ(|δ| − ½κ) beyond, as ½q² + κ(|δ| − q) with
+/// q = min(|δ|, κ). Its derivative is clamp(δ, −κ, κ).
+fn huber(delta: f32, kappa: f32) -> f32 {
+    let a = delta.abs();
+    let q = a.min(kappa);
+    0.5 * q * q + kappa * (a - q)
 }
 
 /// The two networks' Q-values over a batch, time-major: [t][b][a] for the T + 1 inputs.
@@ -366,37 +502,176 @@ fn trained_steps(c: &UpdateConfig, batch: &[Sequence], q: &BatchQ, td: &mut [Vec
     out
 }
 
-/// L = Σ w·huber(Q(s_t, a_t) − y_t) / N and its gradient ∂L/∂θ (into `grad`) by candle's
-/// autograd. Huber: ½δ² for |δ| ≤ κ, κ(|δ| − ½κ) beyond, as ½q² + κ(|δ| − q) with
-/// q = min(|δ|, κ); its derivative is clamp(δ, −κ, κ).
-fn huber_backward(
-    q_online: &Tensor,
-    theta: &Var,
-    trained: Trained,
-    kappa: f64,
-    grad: &mut [f32],
-) -> Result<UpdateStats, UpdateError> {
+/// One shard's part of the loss L = Σ w·huber(Q(s_t, a_t) − y_t) / N over the batch's N
+/// trained steps, and its gradient ∂L/∂θ, by the fused kernels: the forward passes of both
+/// networks, the TD targets, ∂L/∂Q(s_t, a_t) = w·clamp(δ, −κ, κ) / N (zero elsewhere), and
+/// backpropagation through time. The targets y are constants: no gradient flows into the
+/// target network or through the bootstrap.
+#[allow(clippy::too_many_arguments)]
+fn fused_shard(
+    layout: &Layout,
+    c: &UpdateConfig,
+    (params, target): (&[f32], &[f32]),
+    seqs: &[Sequence],
+    n: f32,
+    td: &mut [Vec<f32>],
+    out: &mut ShardOut,
+    s: &mut Scratch,
+) {
+    let t_len = seqs.iter().map(|q| q.actions.len()).max().unwrap_or(0);
+    let b_len = seqs.len();
+    let x = shard_inputs(seqs, t_len);
+    s.states.clear();
+    s.states
+        .extend(seqs.iter().map(|q| q.initial_state.clone()));
+    let dims = (t_len + 1, b_len);
+    layout.forward_into(params, &x, dims, &s.states, &mut s.online);
+    layout.forward_into(target, &x, dims, &s.states, &mut s.target);
+    let q = BatchQ {
+        online: &s.online.q,
+        target: &s.target.q,
+        b_len,
+        a_len: layout.actions,
+    };
+    let trained = trained_steps(c, seqs, &q, td);
+    s.dq.clear();
+    s.dq.resize(s.online.q.len(), 0.0);
+    let kappa = c.huber_kappa;
+    let mut loss = 0.0f64;
+    for ((&i, &y), &w) in trained
+        .index
+        .iter()
+        .zip(&trained.targets)
+        .zip(&trained.weights)
+    {
+        let delta = s.online.q[i as usize] - y;
+        loss += (w * huber(delta, kappa)) as f64;
+        s.dq[i as usize] = w * delta.clamp(-kappa, kappa) / n;
+    }
+    out.loss = loss / n as f64;
+    out.sum_q = trained.sum_q;
+    out.count = trained.index.len();
+    if out.count == 0 {
+        out.grad.clear();
+        out.grad.resize(layout.total, 0.0);
+        return;
+    }
+    layout.backward_into(params, &s.online, &s.dq, &mut out.grad, &mut s.back);
+}
+
+/// The same as [`fused_shard`] as a candle graph on `dev`: the stock network
+/// ([`stock::q_values`]) over the online weights as `Var`s and the target weights, the TD
+/// targets from their Q-values, the Huber loss over the gathered Q(s_t, a_t), and candle's
+/// autograd; the gradient stays on the device, flat.
+#[allow(clippy::too_many_arguments)]
+fn candle_shard(
+    layout: &Layout,
+    c: &UpdateConfig,
+    (params, target): (&[f32], &[f32]),
+    seqs: &[Sequence],
+    n: f32,
+    td: &mut [Vec<f32>],
+    out: &mut ShardOut,
+    dev: &Device,
+) -> Result<(), UpdateError> {
+    let t_len = seqs.iter().map(|q| q.actions.len()).max().unwrap_or(0);
+    let b_len = seqs.len();
+    let x = Tensor::from_vec(
+        shard_inputs(seqs, t_len),
+        (t_len + 1, b_len, layout.inputs),
+        dev,
+    )?
+    .transpose(0, 1)?
+    .contiguous()?;
+    let sl = layout.state_len();
+    let mut states = vec![0.0f32; b_len * sl];
+    for (dst, q) in states.chunks_exact_mut(sl).zip(seqs) {
+        if q.initial_state.len() == sl {
+            dst.copy_from_slice(&q.initial_state);
+        }
+    }
+    let s0 = Tensor::from_vec(states, (b_len, sl), dev)?;
+    let vars = stock::tensors(layout, params, dev)?
+        .into_iter()
+        .map(|(name, t)| Ok((name, Var::from_tensor(&t)?)))
+        .collect::<Result<Vec<_>, candle_core::Error>>()?;
+    let named: Vec<(String, Tensor)> = vars
+        .iter()
+        .map(|(name, v)| (name.clone(), v.as_tensor().clone()))
+        .collect();
+    let q_online = stock::q_values(layout, &named, &x, &s0)?;
+    let q_target = stock::q_values(layout, &stock::tensors(layout, target, dev)?, &x, &s0)?;
+    let online = q_online.flatten_all()?.to_vec1::<f32>()?;
+    let targets = q_target.flatten_all()?.to_vec1::<f32>()?;
+    let q = BatchQ {
+        online: &online,
+        target: &targets,
+        b_len,
+        a_len: layout.actions,
+    };
+    let trained = trained_steps(c, seqs, &q, td);
     let count = trained.index.len();
-    let n = count as f64;
-    let dev = Device::Cpu;
-    let index = Tensor::from_vec(trained.index, count, &dev)?;
-    let y = Tensor::from_vec(trained.targets, count, &dev)?;
-    let w = Tensor::from_vec(trained.weights, count, &dev)?;
+    out.sum_q = trained.sum_q;
+    out.count = count;
+    if count == 0 {
+        out.loss = 0.0;
+        out.grad_tensor = Some(Tensor::zeros(layout.total, DType::F32, dev)?);
+        return Ok(());
+    }
+    let kappa = c.huber_kappa as f64;
+    let index = Tensor::from_vec(trained.index, count, dev)?;
+    let y = Tensor::from_vec(trained.targets, count, dev)?;
+    let w = Tensor::from_vec(trained.weights, count, dev)?;
     let delta = (q_online.flatten_all()?.index_select(&index, 0)? - y)?;
     let abs = delta.abs()?;
     let quad = abs.minimum(kappa)?;
     let huber = ((quad.sqr()? * 0.5)? + ((abs - &quad)? * kappa)?)?;
-    let loss = ((huber * w)?.sum_all()? / n)?;
+    let loss = ((huber * w)?.sum_all()? / n as f64)?;
     let grads = loss.backward()?;
-    if let Some(g) = grads.get(theta.as_tensor()) {
-        grad.copy_from_slice(&g.to_vec1::<f32>()?);
-    }
-    let grad_norm = grad.iter().map(|g| (g * g) as f64).sum::<f64>().sqrt() as f32;
-    Ok(UpdateStats {
-        loss: loss.to_scalar::<f32>()?,
-        mean_q: (trained.sum_q / n) as f32,
-        grad_norm,
-        trained_steps: count,
+    let parts = vars
+        .iter()
+        .map(|(_, v)| match grads.get(v.as_tensor()) {
+            Some(g) => g.flatten_all(),
+            None => Tensor::zeros(v.elem_count(), DType::F32, dev),
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    out.grad_tensor = Some(Tensor::cat(&parts, 0)?);
+    out.loss = loss.to_scalar::<f32>()? as f64;
+    Ok(())
+}
+
+/// One shard's work: its sequences, their rows of TD errors and what it comes to.
+struct ShardJob<'a> {
+    seqs: &'a [Sequence],
+    td: &'a mut [Vec<f32>],
+    out: &'a mut ShardOut,
+}
+
+/// Runs `f` on every job, the jobs split in contiguous groups over `scratch.len()` threads
+/// (the calling one among them), each with its own scratch buffers.
+fn run_sharded<F>(jobs: &mut [ShardJob], scratch: &mut [Scratch], f: F) -> Result<(), UpdateError>
+where
+    F: Fn(&mut ShardJob, &mut Scratch) -> Result<(), UpdateError> + Sync,
+{
+    let threads = scratch.len().clamp(1, jobs.len().max(1));
+    let per = jobs.len().div_ceil(threads).max(1);
+    let mut groups = jobs.chunks_mut(per).zip(scratch.iter_mut());
+    let Some((first, first_scratch)) = groups.next() else {
+        return Ok(());
+    };
+    let f = &f;
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = groups
+            .map(|(group, sc)| scope.spawn(move || group.iter_mut().try_for_each(|j| f(j, sc))))
+            .collect();
+        let mut result = first.iter_mut().try_for_each(|j| f(j, first_scratch));
+        for h in handles {
+            let r = h.join().unwrap_or(Err(UpdateError::Worker));
+            if result.is_ok() {
+                result = r;
+            }
+        }
+        result
     })
 }
 
@@ -486,41 +761,74 @@ impl QLearner {
         &self.layout
     }
 
+    /// The threads an update runs on.
+    pub fn threads(&self) -> usize {
+        self.config.resolved_threads()
+    }
+
     /// The loss of a batch; its gradient with respect to the online parameters is left in
-    /// the workspace (`self.work.grad`).
+    /// the shards of the workspace, one part per shard, summed by [`update`](Self::update).
     ///
-    /// A candle graph: the network op gives Q for every step of every sequence; Q(s_t, a_t)
-    /// is gathered and the loss L = Σ w·huber(Q(s_t, a_t) − y_t) / N over the N trained steps
-    /// differentiated by candle's autograd. The targets y ([`td_target`]) are constants (no
-    /// gradient flows into the target network or through the bootstrap).
+    /// L = Σ w·huber(Q(s_t, a_t) − y_t) / N over the N trained steps of the batch; each shard
+    /// computes its own sequences' part ([`fused_shard`], [`candle_shard`]).
     fn loss_and_gradient(&mut self, batch: &[Sequence]) -> Result<UpdateStats, UpdateError> {
-        self.work.reset(self.layout.total, batch);
-        let b_len = batch.len();
-        let t_len = batch.iter().map(|s| s.actions.len()).max().unwrap_or(0);
-        if b_len == 0 || t_len == 0 {
+        self.work.reset(batch);
+        let n = batch
+            .iter()
+            .map(|s| s.loss_mask.iter().filter(|&&m| m != 0.0).count())
+            .sum::<usize>();
+        if n == 0 {
             return Ok(UpdateStats::NOTHING);
         }
-        let layout = &self.layout;
-        let (x, s0) = batch_inputs(layout, batch, t_len)?;
-        let dev = Device::Cpu;
-        let theta = Var::from_slice(&self.params, layout.total, &dev)?;
-        let q_online = q_values(layout, &self.work.online, &x, theta.as_tensor(), &s0)?;
-        let target = Tensor::from_slice(&self.target, layout.total, &dev)?;
-        let q_target = q_values(layout, &self.work.target, &x, &target, &s0)?.detach();
-        let online = q_online.flatten_all()?.to_vec1::<f32>()?;
-        let targets = q_target.flatten_all()?.to_vec1::<f32>()?;
-        let q = BatchQ {
-            online: &online,
-            target: &targets,
-            b_len,
-            a_len: layout.actions,
-        };
-        let trained = trained_steps(&self.config, batch, &q, &mut self.work.td);
-        if trained.index.is_empty() {
-            return Ok(UpdateStats::NOTHING);
+        let shard = self.config.shard_sequences(batch.len());
+        let shards = batch.len().div_ceil(shard);
+        let threads = self.config.resolved_threads().min(shards);
+        let Workspace {
+            td,
+            shards: outs,
+            scratch,
+            device,
+            ..
+        } = &mut self.work;
+        outs.resize_with(shards, ShardOut::default);
+        scratch.resize_with(threads, Scratch::default);
+        let mut jobs: Vec<ShardJob> = batch
+            .chunks(shard)
+            .zip(td.chunks_mut(shard))
+            .zip(outs.iter_mut())
+            .map(|((seqs, td), out)| ShardJob { seqs, td, out })
+            .collect();
+        let (layout, c) = (&self.layout, &self.config);
+        let weights = (&self.params[..], &self.target[..]);
+        let n = n as f32;
+        match c.backend {
+            Backend::Fused => run_sharded(&mut jobs, &mut scratch[..threads], |j, sc| {
+                fused_shard(layout, c, weights, j.seqs, n, j.td, j.out, sc);
+                Ok(())
+            })?,
+            Backend::Candle => {
+                let dev = match device {
+                    Some(d) => d,
+                    None => device.insert(c.device.open()?),
+                };
+                let dev = &*dev;
+                run_sharded(&mut jobs, &mut scratch[..threads], |j, _| {
+                    candle_shard(layout, c, weights, j.seqs, n, j.td, j.out, dev)
+                })?
+            }
         }
-        let kappa = self.config.huber_kappa as f64;
-        huber_backward(&q_online, &theta, trained, kappa, &mut self.work.grad)
+        let (mut loss, mut sum_q, mut count) = (0.0f64, 0.0f64, 0usize);
+        for o in &self.work.shards[..shards] {
+            loss += o.loss;
+            sum_q += o.sum_q;
+            count += o.count;
+        }
+        Ok(UpdateStats {
+            loss: loss as f32,
+            mean_q: (sum_q / count.max(1) as f64) as f32,
+            grad_norm: 0.0,
+            trained_steps: count,
+        })
     }
 
     /// The TD errors δ = Q − y of the last update's batch, per sequence and step (0 where no
@@ -531,27 +839,24 @@ impl QLearner {
 
     /// One update: loss, gradient, clipping, Adam, and the target network's period.
     pub fn update(&mut self, batch: &[Sequence]) -> Result<UpdateStats, UpdateError> {
-        let stats = self.loss_and_gradient(batch)?;
-        let grad = &mut self.work.grad;
-        if stats.trained_steps == 0 || !stats.grad_norm.is_finite() {
+        let mut stats = self.loss_and_gradient(batch)?;
+        if stats.trained_steps == 0 {
             return Ok(stats);
         }
-        let c = &self.config;
-        if stats.grad_norm > c.max_grad_norm {
-            let s = c.max_grad_norm / stats.grad_norm;
-            grad.iter_mut().for_each(|g| *g *= s);
+        let shards = batch
+            .len()
+            .div_ceil(self.config.shard_sequences(batch.len()));
+        let step = self.config.step_size(self.updates);
+        let t = (self.updates + 1).min(i32::MAX as u64) as i32;
+        let applied = match self.config.backend {
+            Backend::Fused => self.fused_step(shards, step, t, &mut stats),
+            Backend::Candle => self.candle_step(shards, step, t, &mut stats)?,
+        };
+        if !applied {
+            return Ok(stats);
         }
-        let step = c.step_size(self.updates);
         self.updates += 1;
-        let t = self.updates.min(i32::MAX as u64) as i32;
-        let (b1, b2) = (c.adam_beta1, c.adam_beta2);
-        let lr = step * (1.0 - b2.powi(t)).sqrt() / (1.0 - b1.powi(t));
-        let moments = self.adam_m.iter_mut().zip(self.adam_v.iter_mut());
-        for ((p, g), (m, v)) in self.params.iter_mut().zip(grad.iter()).zip(moments) {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= lr * *m / (v.sqrt() + c.adam_epsilon);
-        }
+        let c = &self.config;
         let tau = c.weight_averaging;
         if tau > 0.0 {
             for (a, p) in self.averaged.iter_mut().zip(&self.params) {
@@ -564,5 +869,93 @@ impl QLearner {
             self.target.copy_from_slice(&self.params);
         }
         Ok(stats)
+    }
+
+    /// The fused backend's step: the shards' gradients added in shard order, clipped to
+    /// `max_grad_norm` by global norm, and Adam on the flat vector (Kingma & Ba 2015,
+    /// Algorithm 1, as PyTorch and candle-nn write it: m̂ = m/(1 − β₁ᵗ), v̂ = v/(1 − β₂ᵗ),
+    /// θ ← θ − α·m̂/(√v̂ + ε)). False (nothing changed) when the gradient is not finite.
+    fn fused_step(&mut self, shards: usize, step: f32, t: i32, stats: &mut UpdateStats) -> bool {
+        let grad = &mut self.work.grad;
+        grad.clear();
+        grad.resize(self.layout.total, 0.0);
+        for o in &self.work.shards[..shards] {
+            grad.iter_mut().zip(&o.grad).for_each(|(g, v)| *g += v);
+        }
+        stats.grad_norm = grad.iter().map(|g| (g * g) as f64).sum::<f64>().sqrt() as f32;
+        if !stats.grad_norm.is_finite() {
+            return false;
+        }
+        let c = &self.config;
+        if stats.grad_norm > c.max_grad_norm {
+            let s = c.max_grad_norm / stats.grad_norm;
+            grad.iter_mut().for_each(|g| *g *= s);
+        }
+        let (b1, b2) = (c.adam_beta1 as f64, c.adam_beta2 as f64);
+        let scale_m = (1.0 / (1.0 - b1.powi(t))) as f32;
+        let scale_v = (1.0 / (1.0 - b2.powi(t))) as f32;
+        let (b1, b2) = (b1 as f32, b2 as f32);
+        let moments = self.adam_m.iter_mut().zip(self.adam_v.iter_mut());
+        for ((p, g), (m, v)) in self.params.iter_mut().zip(grad.iter()).zip(moments) {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= step * (*m * scale_m) / ((*v * scale_v).sqrt() + c.adam_epsilon);
+        }
+        true
+    }
+
+    /// The candle backend's step, a graph on the device: the shards' gradients added in shard
+    /// order, clipped by global norm, and candle-nn's Adam step ([`stock::adam_step`]); the
+    /// weights and moments come back to the flat vectors a checkpoint keeps.
+    fn candle_step(
+        &mut self,
+        shards: usize,
+        step: f32,
+        t: i32,
+        stats: &mut UpdateStats,
+    ) -> Result<bool, UpdateError> {
+        let Some(dev) = self.work.device.clone() else {
+            return Err(candle_core::Error::Msg("candle step without its device".into()).into());
+        };
+        let mut sum: Option<Tensor> = None;
+        for o in &self.work.shards[..shards] {
+            if let Some(g) = &o.grad_tensor {
+                sum = Some(match sum {
+                    None => g.clone(),
+                    Some(s) => (s + g)?,
+                });
+            }
+        }
+        let Some(mut g) = sum else {
+            return Ok(false);
+        };
+        let norm = g.sqr()?.sum_all()?.sqrt()?.to_scalar::<f32>()?;
+        stats.grad_norm = norm;
+        if !norm.is_finite() {
+            return Ok(false);
+        }
+        let c = &self.config;
+        if norm > c.max_grad_norm {
+            g = (g * (c.max_grad_norm / norm) as f64)?;
+        }
+        let total = self.layout.total;
+        let flat = |v: &[f32]| Tensor::from_slice(v, total, &dev);
+        let next = stock::adam_step(
+            &flat(&self.params)?,
+            &flat(&self.adam_m)?,
+            &flat(&self.adam_v)?,
+            &g,
+            t,
+            step as f64,
+            (
+                c.adam_beta1 as f64,
+                c.adam_beta2 as f64,
+                c.adam_epsilon as f64,
+            ),
+        )?;
+        self.params = next.params.to_vec1::<f32>()?;
+        self.adam_m = next.m.to_vec1::<f32>()?;
+        self.adam_v = next.v.to_vec1::<f32>()?;
+        Ok(true)
     }
 }

@@ -1,7 +1,6 @@
 //! The training network against the actors' network, its gradient against finite differences,
 //! and the update learning what only memory can solve.
 
-use learner::qnet::{SharedBuffers, input_tensors, q_values};
 use learner::recurrent::{Layout, time_major};
 use learner::replay::{ReplayConfig, ReplayPool, Sequence, SequenceSpec, StartState};
 use learner::update::{QLearner, UpdateConfig};
@@ -29,17 +28,9 @@ fn training_forward_gives_the_actors_q_values() {
     assert_eq!(p.len(), layout.total);
     let mut rng = SplitMix64::new(1, 1);
     let obs = random_obs(&mut rng, 5, 30);
-    // The learner's network is the candle op: its Q-values, from zero states.
-    let zeros = vec![0.0; layout.state_len()];
-    let (x, s0) = input_tensors(&layout, time_major(&obs, 30), (30, 5), &[&zeros[..]; 5]).unwrap();
-    let theta =
-        candle_core::Tensor::from_slice(&p, layout.total, &candle_core::Device::Cpu).unwrap();
-    let q = q_values(&layout, &SharedBuffers::default(), &x, &theta, &s0)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1::<f32>()
-        .unwrap();
+    // The learner's fused forward, from zero states.
+    let zeros = vec![vec![0.0; layout.state_len()]; 5];
+    let q = layout.forward(&p, &time_major(&obs, 30), 30, 5, &zeros).q;
     let a = layout.actions;
     let mut worst: f32 = 0.0;
     for (b, seq) in obs.iter().enumerate() {
