@@ -189,6 +189,19 @@ fn bad_arguments_are_clear_errors() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("no stage selected"));
     let o = run(&["bench", "sim", "--episodes", "0"]);
     assert_eq!(o.status.code(), Some(2));
+    for (args, names) in [
+        (&["--hidden", "0,5"][..], "--hidden"),
+        (&["--hidden", "20"][..], "--hidden"),
+        (&["--sequence-length", "400"][..], "--sequence-length"),
+        (&["--threads", "100000"][..], "--threads 100000"),
+        (&["--backend", "torch"][..], "torch"),
+        (&["--device", "cuda"][..], "--device cuda"),
+    ] {
+        let o = run(&[&["bench", "learner"][..], args].concat());
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(names), "{args:?}: {err}");
+    }
     // Learner presets: a misspelt key, a value no learner can use, a knob train owns.
     let dir = std::env::temp_dir().join(format!("tenon-presets-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -208,6 +221,32 @@ fn bad_arguments_are_clear_errors() {
     let o = run(&["train", "--learner-config", "/nonexistent/preset.toml"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/preset.toml"));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `tenon bench learner` on either backend reports what it ran: the backend, the threads, the
+/// shape, and a positive rate of updates and trained steps.
+#[test]
+fn the_learner_benchmark_runs_either_backend_on_the_threads_it_is_given() {
+    for (backend, length, whole) in [("fused", "0", true), ("candle", "6", false)] {
+        let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args(["bench", "learner", "--updates", "2", "--batch", "12"])
+            .args(["--episode-steps", "15", "--hidden", "6,5", "--threads", "2"])
+            .args(["--backend", backend, "--sequence-length", length])
+            .output()
+            .expect("run tenon");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(r["backend"], backend);
+        assert_eq!(r["threads"], 2);
+        assert_eq!(r["whole_episodes"], whole);
+        assert_eq!(r["sequence_length"], if whole { 15 } else { 6 });
+        assert_eq!(r["hidden"], serde_json::json!([6, 5]));
+        assert!(r["updates_per_s"].as_f64().unwrap() > 0.0);
+        // Every step of a sequence carries a loss: steps/s = updates/s × batch × length.
+        let per_update = r["steps_per_s"].as_f64().unwrap() / r["updates_per_s"].as_f64().unwrap();
+        let want = 12.0 * if whole { 15.0 } else { 6.0 };
+        assert!((per_update - want).abs() < 1e-6 * want, "{per_update}");
+    }
 }
 
 /// Several actors over loopback Zenoh: every episode they ran is counted, and the learner

@@ -29,7 +29,7 @@ use skills::network::argmax;
 pub enum UpdateError {
     #[error("update: {0}")]
     Candle(#[from] candle_core::Error),
-    #[error("update: a worker thread panicked")]
+    #[error("update: a worker thread could not start or panicked")]
     Worker,
 }
 
@@ -647,24 +647,43 @@ struct ShardJob<'a> {
     out: &'a mut ShardOut,
 }
 
-/// Runs `f` on every job, the jobs split in contiguous groups over `scratch.len()` threads
-/// (the calling one among them), each with its own scratch buffers.
-fn run_sharded<F>(jobs: &mut [ShardJob], scratch: &mut [Scratch], f: F) -> Result<(), UpdateError>
+/// Stack of the candle backend's worker threads: candle's backward walks the graph
+/// recursively, and a 300-step episode through two LSTM layers is thousands of ops deep
+/// (docs/STACK.md). Address space only: the pages a thread never touches cost nothing.
+const CANDLE_STACK_BYTES: usize = 256 << 20;
+
+/// Runs `f` on every job, the jobs split in contiguous groups over `scratch.len()` threads,
+/// each with its own scratch buffers: the first group on the calling thread, or, with
+/// `stack`, every group on a thread of that stack size.
+fn run_sharded<F>(
+    jobs: &mut [ShardJob],
+    scratch: &mut [Scratch],
+    stack: Option<usize>,
+    f: F,
+) -> Result<(), UpdateError>
 where
     F: Fn(&mut ShardJob, &mut Scratch) -> Result<(), UpdateError> + Sync,
 {
     let threads = scratch.len().clamp(1, jobs.len().max(1));
     let per = jobs.len().div_ceil(threads).max(1);
     let mut groups = jobs.chunks_mut(per).zip(scratch.iter_mut());
-    let Some((first, first_scratch)) = groups.next() else {
-        return Ok(());
-    };
+    let here = if stack.is_none() { groups.next() } else { None };
     let f = &f;
     std::thread::scope(|scope| {
-        let handles: Vec<_> = groups
-            .map(|(group, sc)| scope.spawn(move || group.iter_mut().try_for_each(|j| f(j, sc))))
-            .collect();
-        let mut result = first.iter_mut().try_for_each(|j| f(j, first_scratch));
+        let mut handles = Vec::new();
+        for (group, sc) in groups {
+            let builder = std::thread::Builder::new().stack_size(stack.unwrap_or(2 << 20));
+            let work = move || group.iter_mut().try_for_each(|j| f(j, sc));
+            handles.push(
+                builder
+                    .spawn_scoped(scope, work)
+                    .map_err(|_| UpdateError::Worker)?,
+            );
+        }
+        let mut result = match here {
+            Some((group, sc)) => group.iter_mut().try_for_each(|j| f(j, sc)),
+            None => Ok(()),
+        };
         for h in handles {
             let r = h.join().unwrap_or(Err(UpdateError::Worker));
             if result.is_ok() {
@@ -802,7 +821,7 @@ impl QLearner {
         let weights = (&self.params[..], &self.target[..]);
         let n = n as f32;
         match c.backend {
-            Backend::Fused => run_sharded(&mut jobs, &mut scratch[..threads], |j, sc| {
+            Backend::Fused => run_sharded(&mut jobs, &mut scratch[..threads], None, |j, sc| {
                 fused_shard(layout, c, weights, j.seqs, n, j.td, j.out, sc);
                 Ok(())
             })?,
@@ -812,7 +831,8 @@ impl QLearner {
                     None => device.insert(c.device.open()?),
                 };
                 let dev = &*dev;
-                run_sharded(&mut jobs, &mut scratch[..threads], |j, _| {
+                let stack = Some(CANDLE_STACK_BYTES);
+                run_sharded(&mut jobs, &mut scratch[..threads], stack, |j, _| {
                     candle_shard(layout, c, weights, j.seqs, n, j.td, j.out, dev)
                 })?
             }
