@@ -507,17 +507,15 @@ fn trained_steps(c: &UpdateConfig, batch: &[Sequence], q: &BatchQ, td: &mut [Vec
 /// networks, the TD targets, ∂L/∂Q(s_t, a_t) = w·clamp(δ, −κ, κ) / N (zero elsewhere), and
 /// backpropagation through time. The targets y are constants: no gradient flows into the
 /// target network or through the bootstrap.
-#[allow(clippy::too_many_arguments)]
-fn fused_shard(
-    layout: &Layout,
-    c: &UpdateConfig,
-    (params, target): (&[f32], &[f32]),
-    seqs: &[Sequence],
-    n: f32,
-    td: &mut [Vec<f32>],
-    out: &mut ShardOut,
-    s: &mut Scratch,
-) {
+fn fused_shard(cx: ShardContext, job: &mut ShardJob, s: &mut Scratch) {
+    let ShardContext {
+        layout,
+        config: c,
+        params,
+        target,
+        n,
+    } = cx;
+    let (seqs, td, out) = (job.seqs, &mut *job.td, &mut *job.out);
     let t_len = seqs.iter().map(|q| q.actions.len()).max().unwrap_or(0);
     let b_len = seqs.len();
     let x = shard_inputs(seqs, t_len);
@@ -563,17 +561,15 @@ fn fused_shard(
 /// ([`stock::q_values`]) over the online weights as `Var`s and the target weights, the TD
 /// targets from their Q-values, the Huber loss over the gathered Q(s_t, a_t), and candle's
 /// autograd; the gradient stays on the device, flat.
-#[allow(clippy::too_many_arguments)]
-fn candle_shard(
-    layout: &Layout,
-    c: &UpdateConfig,
-    (params, target): (&[f32], &[f32]),
-    seqs: &[Sequence],
-    n: f32,
-    td: &mut [Vec<f32>],
-    out: &mut ShardOut,
-    dev: &Device,
-) -> Result<(), UpdateError> {
+fn candle_shard(cx: ShardContext, job: &mut ShardJob, dev: &Device) -> Result<(), UpdateError> {
+    let ShardContext {
+        layout,
+        config: c,
+        params,
+        target,
+        n,
+    } = cx;
+    let (seqs, td, out) = (job.seqs, &mut *job.td, &mut *job.out);
     let t_len = seqs.iter().map(|q| q.actions.len()).max().unwrap_or(0);
     let b_len = seqs.len();
     let x = Tensor::from_vec(
@@ -638,6 +634,17 @@ fn candle_shard(
     out.grad_tensor = Some(Tensor::cat(&parts, 0)?);
     out.loss = loss.to_scalar::<f32>()? as f64;
     Ok(())
+}
+
+/// What every shard of one update shares: the network, the knobs, the online and target
+/// weights, and N, the trained steps of the whole batch.
+#[derive(Clone, Copy)]
+struct ShardContext<'a> {
+    layout: &'a Layout,
+    config: &'a UpdateConfig,
+    params: &'a [f32],
+    target: &'a [f32],
+    n: f32,
 }
 
 /// One shard's work: its sequences, their rows of TD errors and what it comes to.
@@ -817,12 +824,17 @@ impl QLearner {
             .zip(outs.iter_mut())
             .map(|((seqs, td), out)| ShardJob { seqs, td, out })
             .collect();
-        let (layout, c) = (&self.layout, &self.config);
-        let weights = (&self.params[..], &self.target[..]);
-        let n = n as f32;
+        let c = &self.config;
+        let cx = ShardContext {
+            layout: &self.layout,
+            config: c,
+            params: &self.params,
+            target: &self.target,
+            n: n as f32,
+        };
         match c.backend {
             Backend::Fused => run_sharded(&mut jobs, &mut scratch[..threads], None, |j, sc| {
-                fused_shard(layout, c, weights, j.seqs, n, j.td, j.out, sc);
+                fused_shard(cx, j, sc);
                 Ok(())
             })?,
             Backend::Candle => {
@@ -833,7 +845,7 @@ impl QLearner {
                 let dev = &*dev;
                 let stack = Some(CANDLE_STACK_BYTES);
                 run_sharded(&mut jobs, &mut scratch[..threads], stack, |j, _| {
-                    candle_shard(layout, c, weights, j.seqs, n, j.td, j.out, dev)
+                    candle_shard(cx, j, dev)
                 })?
             }
         }
