@@ -387,6 +387,12 @@ fn shard_inputs(batch: &[Sequence], t_len: usize) -> Vec<f32> {
     time_major(&inputs, t_len + 1)
 }
 
+/// A shard's longest sequence and its number of sequences.
+fn job_dims(seqs: &[Sequence]) -> (usize, usize) {
+    let t_len = seqs.iter().map(|q| q.actions.len()).max().unwrap_or(0);
+    (t_len, seqs.len())
+}
+
 /// Huber's loss of δ: ½δ² for |δ| ≤ κ, κ(|δ| − ½κ) beyond, as ½q² + κ(|δ| − q) with
 /// q = min(|δ|, κ). Its derivative is clamp(δ, −κ, κ).
 fn huber(delta: f32, kappa: f32) -> f32 {
@@ -508,16 +514,9 @@ fn trained_steps(c: &UpdateConfig, batch: &[Sequence], q: &BatchQ, td: &mut [Vec
 /// backpropagation through time. The targets y are constants: no gradient flows into the
 /// target network or through the bootstrap.
 fn fused_shard(cx: ShardContext, job: &mut ShardJob, s: &mut Scratch) {
-    let ShardContext {
-        layout,
-        config: c,
-        params,
-        target,
-        n,
-    } = cx;
+    let (layout, c, n, params, target) = (cx.layout, cx.config, cx.n, cx.params, cx.target);
     let (seqs, td, out) = (job.seqs, &mut *job.td, &mut *job.out);
-    let t_len = seqs.iter().map(|q| q.actions.len()).max().unwrap_or(0);
-    let b_len = seqs.len();
+    let (t_len, b_len) = job_dims(seqs);
     let x = shard_inputs(seqs, t_len);
     s.states.clear();
     s.states
@@ -562,16 +561,9 @@ fn fused_shard(cx: ShardContext, job: &mut ShardJob, s: &mut Scratch) {
 /// targets from their Q-values, the Huber loss over the gathered Q(s_t, a_t), and candle's
 /// autograd; the gradient stays on the device, flat.
 fn candle_shard(cx: ShardContext, job: &mut ShardJob, dev: &Device) -> Result<(), UpdateError> {
-    let ShardContext {
-        layout,
-        config: c,
-        params,
-        target,
-        n,
-    } = cx;
+    let (layout, c, n, params, target) = (cx.layout, cx.config, cx.n, cx.params, cx.target);
     let (seqs, td, out) = (job.seqs, &mut *job.td, &mut *job.out);
-    let t_len = seqs.iter().map(|q| q.actions.len()).max().unwrap_or(0);
-    let b_len = seqs.len();
+    let (t_len, b_len) = job_dims(seqs);
     let x = Tensor::from_vec(
         shard_inputs(seqs, t_len),
         (t_len + 1, b_len, layout.inputs),
