@@ -808,7 +808,9 @@ impl QLearner {
             device,
             ..
         } = &mut self.work;
+        // Exactly this batch's shards: the step adds them all.
         outs.resize_with(shards, ShardOut::default);
+        outs.truncate(shards);
         scratch.resize_with(threads, Scratch::default);
         let mut jobs: Vec<ShardJob> = batch
             .chunks(shard)
@@ -842,7 +844,7 @@ impl QLearner {
             }
         }
         let (mut loss, mut sum_q, mut count) = (0.0f64, 0.0f64, 0usize);
-        for o in &self.work.shards[..shards] {
+        for o in &self.work.shards {
             loss += o.loss;
             sum_q += o.sum_q;
             count += o.count;
@@ -867,14 +869,11 @@ impl QLearner {
         if stats.trained_steps == 0 {
             return Ok(stats);
         }
-        let shards = batch
-            .len()
-            .div_ceil(self.config.shard_sequences(batch.len()));
         let step = self.config.step_size(self.updates);
         let t = (self.updates + 1).min(i32::MAX as u64) as i32;
         let applied = match self.config.backend {
-            Backend::Fused => self.fused_step(shards, step, t, &mut stats),
-            Backend::Candle => self.candle_step(shards, step, t, &mut stats)?,
+            Backend::Fused => self.fused_step(step, t, &mut stats),
+            Backend::Candle => self.candle_step(step, t, &mut stats)?,
         };
         if !applied {
             return Ok(stats);
@@ -899,11 +898,11 @@ impl QLearner {
     /// `max_grad_norm` by global norm, and Adam on the flat vector (Kingma & Ba 2015,
     /// Algorithm 1, as PyTorch and candle-nn write it: m̂ = m/(1 − β₁ᵗ), v̂ = v/(1 − β₂ᵗ),
     /// θ ← θ − α·m̂/(√v̂ + ε)). False (nothing changed) when the gradient is not finite.
-    fn fused_step(&mut self, shards: usize, step: f32, t: i32, stats: &mut UpdateStats) -> bool {
+    fn fused_step(&mut self, step: f32, t: i32, stats: &mut UpdateStats) -> bool {
         let grad = &mut self.work.grad;
         grad.clear();
         grad.resize(self.layout.total, 0.0);
-        for o in &self.work.shards[..shards] {
+        for o in &self.work.shards {
             grad.iter_mut().zip(&o.grad).for_each(|(g, v)| *g += v);
         }
         stats.grad_norm = grad.iter().map(|g| (g * g) as f64).sum::<f64>().sqrt() as f32;
@@ -933,7 +932,6 @@ impl QLearner {
     /// weights and moments come back to the flat vectors a checkpoint keeps.
     fn candle_step(
         &mut self,
-        shards: usize,
         step: f32,
         t: i32,
         stats: &mut UpdateStats,
@@ -942,7 +940,7 @@ impl QLearner {
             return Err(candle_core::Error::Msg("candle step without its device".into()).into());
         };
         let mut sum: Option<Tensor> = None;
-        for o in &self.work.shards[..shards] {
+        for o in &self.work.shards {
             if let Some(g) = &o.grad_tensor {
                 sum = Some(match sum {
                     None => g.clone(),
