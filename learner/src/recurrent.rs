@@ -49,6 +49,10 @@ pub struct Layout {
 struct LayerLayout {
     inputs: usize,
     hidden: usize,
+    /// Of `inputs` and `hidden`, those that are not padding ([`Layout::padded`]): the products
+    /// skip the rest, which are zeros.
+    used_inputs: usize,
+    used_hidden: usize,
     w_ih: usize,
     w_hh: usize,
     b_ih: usize,
@@ -66,6 +70,8 @@ impl LayerLayout {
             Self {
                 inputs,
                 hidden,
+                used_inputs: inputs,
+                used_hidden: hidden,
                 w_ih,
                 w_hh,
                 b_ih,
@@ -76,14 +82,140 @@ impl LayerLayout {
     }
 }
 
+/// The passes run on hidden sizes rounded up to a multiple of this, so that every per-step
+/// loop over a layer's units runs in whole vectors, 8 floats (AVX) and then at most one of 4
+/// (SSE), with no scalar tail.
+const LANES: usize = 4;
+
+/// The LSTM cell's backward step on one sequence's units (a multiple of [`LANES`]), from the
+/// gates (i, f, g, o) after their nonlinearities, c_{t−1}, tanh c_t, ∂L/∂h_t from above and
+/// from step t+1 (`dh`), and ∂L/∂c_t from step t+1 (`dc`, replaced by ∂L/∂c_{t−1}): the gates'
+/// gradients into `dz` (the module's BPTT equations, through σ′ = σ(1 − σ), tanh′ = 1 − tanh²).
+#[inline(always)]
+fn cell_backward<const FMA: bool>(
+    gates: [&[f32]; 4],
+    (c_prev, tc): (&[f32], &[f32]),
+    dh: [&[f32]; 2],
+    dc: &mut [f32],
+    dz: [&mut [f32]; 4],
+) {
+    let n8 = c_prev.len() / 8 * 8;
+    let [i, f, gg, o] = gates.map(|s| s.split_at(n8));
+    let (cp, cp4) = c_prev.split_at(n8);
+    let (tc, tc4) = tc.split_at(n8);
+    let [above, dhn] = dh.map(|s| s.split_at(n8));
+    let (dc, dc4) = dc.split_at_mut(n8);
+    let [di, df, dg, d_o] = dz.map(|s| s.split_at_mut(n8));
+    cell_backward_w::<FMA, 8>(
+        [i.0, f.0, gg.0, o.0],
+        (cp, tc),
+        [above.0, dhn.0],
+        dc,
+        [di.0, df.0, dg.0, d_o.0],
+    );
+    cell_backward_w::<FMA, 4>(
+        [i.1, f.1, gg.1, o.1],
+        (cp4, tc4),
+        [above.1, dhn.1],
+        dc4,
+        [di.1, df.1, dg.1, d_o.1],
+    );
+}
+
+/// [`cell_backward`] in vectors of W (as [`cell_forward_w`]).
+#[inline(always)]
+fn cell_backward_w<const FMA: bool, const W: usize>(
+    gates: [&[f32]; 4],
+    (c_prev, tc): (&[f32], &[f32]),
+    dh: [&[f32]; 2],
+    dc: &mut [f32],
+    dz: [&mut [f32]; 4],
+) {
+    let [i, f, gg, o] = gates.map(|s| s.as_chunks::<W>().0);
+    let (c_prev, tc) = (c_prev.as_chunks::<W>().0, tc.as_chunks::<W>().0);
+    let [above, dhn] = dh.map(|s| s.as_chunks::<W>().0);
+    let dcn = dc.as_chunks_mut::<W>().0;
+    let [di, df, dg, d_o] = dz.map(|s| s.as_chunks_mut::<W>().0);
+    for c in 0..c_prev.len() {
+        let (i, f, gg, o) = (i[c], f[c], gg[c], o[c]);
+        let (c_prev, tc, above, dhn, dcn_in) = (c_prev[c], tc[c], above[c], dhn[c], dcn[c]);
+        let mut out = [[0.0f32; W]; 5];
+        for k in 0..W {
+            let dh = above[k] + dhn[k];
+            let dc = madd::<FMA>(dh * o[k], 1.0 - tc[k] * tc[k], dcn_in[k]);
+            out[0][k] = dc * gg[k] * i[k] * (1.0 - i[k]);
+            out[1][k] = dc * c_prev[k] * f[k] * (1.0 - f[k]);
+            out[2][k] = dc * i[k] * (1.0 - gg[k] * gg[k]);
+            out[3][k] = dh * tc[k] * o[k] * (1.0 - o[k]);
+            out[4][k] = dc * f[k];
+        }
+        [di[c], df[c], dg[c], d_o[c], dcn[c]] = out;
+    }
+}
+
 impl Layout {
     pub fn new(shape: &NetworkShape) -> Self {
-        let (i, h1, h2, a) = (
+        Self::of(
             shape.inputs as usize,
             shape.h1 as usize,
             shape.h2 as usize,
             shape.actions as usize,
+        )
+    }
+
+    /// The same network with each layer's units padded to a multiple of [`LANES`]: the layout
+    /// the passes compute in. A padded unit has zero weights in and out, zero biases and a zero
+    /// initial state, so its c and h stay exactly 0 (c_t = σ(0)·0 + σ(0)·tanh 0 = 0), its
+    /// gradients are exactly 0, and the real units compute what they would alone.
+    fn padded(&self) -> Self {
+        let mut pl = Self::of(
+            self.inputs,
+            self.h1.next_multiple_of(LANES),
+            self.h2.next_multiple_of(LANES),
+            self.actions,
         );
+        (pl.l1.used_inputs, pl.l1.used_hidden) = (self.inputs, self.h1);
+        (pl.l2.used_inputs, pl.l2.used_hidden) = (self.h1, self.h2);
+        pl
+    }
+
+    /// Copies the parameters `p` of this layout into `out`, in the padded layout `pl` (zeros
+    /// where `pl` has units this one lacks) when `to_padded`; the other way when not, adding
+    /// into `out` (which then has this layout).
+    fn repack(&self, pl: &Self, src: &[f32], out: &mut Vec<f32>, to_padded: bool) {
+        if to_padded {
+            zeroed(out, pl.total);
+        } else {
+            zeroed(out, self.total);
+        }
+        let mut copy = |from: usize, to: usize, len: usize| {
+            if to_padded {
+                out[to..to + len].copy_from_slice(&src[from..from + len]);
+            } else {
+                out[from..from + len].copy_from_slice(&src[to..to + len]);
+            }
+        };
+        for (l, pad) in [(&self.l1, &pl.l1), (&self.l2, &pl.l2)] {
+            let (m, n) = (l.inputs, l.hidden);
+            let (mp, np) = (pad.inputs, pad.hidden);
+            // Gate q's unit k is row q·n + k here and q·np + k there.
+            for q in 0..4 {
+                for k in 0..n {
+                    let (r, rp) = (q * n + k, q * np + k);
+                    copy(l.w_ih + r * m, pad.w_ih + rp * mp, m);
+                    copy(l.w_hh + r * n, pad.w_hh + rp * np, n);
+                    copy(l.b_ih + r, pad.b_ih + rp, 1);
+                    copy(l.b_hh + r, pad.b_hh + rp, 1);
+                }
+            }
+        }
+        for a in 0..self.actions {
+            copy(self.head_w + a * self.h2, pl.head_w + a * pl.h2, self.h2);
+        }
+        copy(self.head_b, pl.head_b, self.actions);
+    }
+
+    fn of(i: usize, h1: usize, h2: usize, a: usize) -> Self {
         let (l1, at) = LayerLayout::new(0, i, h1);
         let (l2, at) = LayerLayout::new(at, h1, h2);
         let head_w = at;
@@ -287,6 +419,8 @@ pub struct Buffers {
     l2: LayerBuffers,
     dh1: Vec<f32>,
     dh2: Vec<f32>,
+    /// The gradient in the padded layout.
+    grad: Vec<f32>,
 }
 
 /// Activations of one layer over a batch, time-major: index [t][b][k].
@@ -366,7 +500,8 @@ impl LayerLayout {
         for _ in 0..tb {
             tr.gates.extend_from_slice(&bias);
         }
-        gemm::<FMA>(&mut tr.gates, g, x, (m, 1), &w_ih_t, g, (tb, g, m));
+        let (mu, nu) = (self.used_inputs, self.used_hidden);
+        gemm::<FMA>(&mut tr.gates, g, x, (m, 1), &w_ih_t, g, (tb, g, mu));
         zeroed(&mut tr.c, (t_len + 1) * b_len * n);
         zeroed(&mut tr.h, (t_len + 1) * b_len * n);
         zeroed(&mut tr.tc, tb * n);
@@ -386,7 +521,7 @@ impl LayerLayout {
         for t in 0..t_len {
             let z = &mut tr.gates[t * b_len * g..(t + 1) * b_len * g];
             let (h_prev, h_next) = tr.h[t * bn..(t + 2) * bn].split_at_mut(bn);
-            gemm::<FMA>(z, g, h_prev, (n, 1), &w_hh_t, g, (b_len, g, n));
+            gemm::<FMA>(z, g, h_prev, (n, 1), &w_hh_t, g, (b_len, g, nu));
             let (c_prev, c_next) = tr.c[t * bn..(t + 2) * bn].split_at_mut(bn);
             // i, f, o = σ(z) and g = tanh(z) = 2σ(2z) − 1 in one pass over the whole step.
             for row in z.chunks_exact_mut(g) {
@@ -507,15 +642,13 @@ impl LayerLayout {
                 let (di_df, dg_do) = dzb.split_at_mut(2 * n);
                 let (di, df) = di_df.split_at_mut(n);
                 let (dg, d_o) = dg_do.split_at_mut(n);
-                for k in 0..n {
-                    let dh = above[k] + dhn[k];
-                    let dc = madd::<FMA>(dh * o[k], 1.0 - tc[k] * tc[k], dcn[k]);
-                    di[k] = dc * gg[k] * i[k] * (1.0 - i[k]);
-                    df[k] = dc * c_prev[k] * f[k] * (1.0 - f[k]);
-                    dg[k] = dc * i[k] * (1.0 - gg[k] * gg[k]);
-                    d_o[k] = dh * tc[k] * o[k] * (1.0 - o[k]);
-                    dcn[k] = dc * f[k];
-                }
+                cell_backward::<FMA>(
+                    [i, f, gg, o],
+                    (c_prev, tc),
+                    [above, dhn],
+                    dcn,
+                    [di, df, dg, d_o],
+                );
             }
             dh_next.iter_mut().for_each(|v| *v = 0.0);
             let dzt = &dz[t * b_len * g..(t + 1) * b_len * g];
@@ -524,10 +657,11 @@ impl LayerLayout {
         // Weight gradients accumulated transposed ([inputs][4H]) so the long rows are the
         // gates', then added in PyTorch's [4H][inputs] order.
         zeroed(dw_ih_t, m * g);
-        gemm::<FMA>(dw_ih_t, g, x, (1, m), dz, g, (m, g, tb));
+        let (mu, nu) = (self.used_inputs, self.used_hidden);
+        gemm::<FMA>(dw_ih_t, g, x, (1, m), dz, g, (mu, g, tb));
         zeroed(dw_hh_t, n * g);
         let h_prev = &tr.h[..tb * n];
-        gemm::<FMA>(dw_hh_t, g, h_prev, (1, n), dz, g, (n, g, tb));
+        gemm::<FMA>(dw_hh_t, g, h_prev, (1, n), dz, g, (nu, g, tb));
         zeroed(db, g);
         for row in dz.chunks_exact(g) {
             db.iter_mut().zip(row).for_each(|(d, v)| *d += v);
@@ -554,6 +688,8 @@ impl LayerLayout {
 pub struct Trace {
     t_len: usize,
     b_len: usize,
+    /// The parameters in the padded layout the pass ran in ([`Layout::padded`]).
+    params: Vec<f32>,
     x: Vec<f32>,
     l1: LayerTrace,
     l2: LayerTrace,
@@ -593,17 +729,34 @@ impl Layout {
         states: &[Vec<f32>],
         tr: &mut Trace,
     ) {
+        let pl = self.padded();
+        self.repack(&pl, p, &mut tr.params, true);
+        let p = std::mem::take(&mut tr.params);
+        pl.forward_padded(&p, x, (t_len, b_len), states, (self.h1, self.h2), tr);
+        tr.params = p;
+    }
+
+    /// The forward pass in this (padded) layout; `states` hold the unpadded (h1, h2) units.
+    fn forward_padded(
+        &self,
+        p: &[f32],
+        x: &[f32],
+        (t_len, b_len): (usize, usize),
+        states: &[Vec<f32>],
+        (r1, r2): (usize, usize),
+        tr: &mut Trace,
+    ) {
         let (h1, h2, a) = (self.h1, self.h2, self.actions);
         let mut h10 = vec![0.0; b_len * h1];
         let mut c10 = vec![0.0; b_len * h1];
         let mut h20 = vec![0.0; b_len * h2];
         let mut c20 = vec![0.0; b_len * h2];
         for (b, s) in states.iter().enumerate().take(b_len) {
-            if s.len() == self.state_len() {
-                h10[b * h1..(b + 1) * h1].copy_from_slice(&s[..h1]);
-                c10[b * h1..(b + 1) * h1].copy_from_slice(&s[h1..2 * h1]);
-                h20[b * h2..(b + 1) * h2].copy_from_slice(&s[2 * h1..2 * h1 + h2]);
-                c20[b * h2..(b + 1) * h2].copy_from_slice(&s[2 * h1 + h2..]);
+            if s.len() == 2 * (r1 + r2) {
+                h10[b * h1..b * h1 + r1].copy_from_slice(&s[..r1]);
+                c10[b * h1..b * h1 + r1].copy_from_slice(&s[r1..2 * r1]);
+                h20[b * h2..b * h2 + r2].copy_from_slice(&s[2 * r1..2 * r1 + r2]);
+                c20[b * h2..b * h2 + r2].copy_from_slice(&s[2 * r1 + r2..]);
             }
         }
         tr.t_len = t_len;
@@ -639,7 +792,25 @@ impl Layout {
     }
 
     /// [`backward`](Self::backward) into `grad`, with buffers reused from call to call.
+    ///
+    /// The pass runs on the parameters the forward pass kept (`p` must be those it was given).
     pub fn backward_into(
+        &self,
+        p: &[f32],
+        tr: &Trace,
+        dq: &[f32],
+        grad: &mut Vec<f32>,
+        buf: &mut Buffers,
+    ) {
+        debug_assert_eq!(p.len(), self.total);
+        let pl = self.padded();
+        let mut padded = std::mem::take(&mut buf.grad);
+        pl.backward_padded(&tr.params, tr, dq, &mut padded, buf);
+        self.repack(&pl, &padded, grad, false);
+        buf.grad = padded;
+    }
+
+    fn backward_padded(
         &self,
         p: &[f32],
         tr: &Trace,
@@ -674,7 +845,9 @@ impl Layout {
         }
         let x2 = &tr.l1.h[b_len * h1..];
         let dims = (t_len, b_len);
-        let Buffers { l1, l2, dh1, dh2 } = buf;
+        let Buffers {
+            l1, l2, dh1, dh2, ..
+        } = buf;
         self.l2
             .backward(p, x2, &tr.l2, dh2, dims, grad, l2, Some(dh1));
         self.l1

@@ -26,8 +26,25 @@ struct Case {
     r: Vec<f32>,
 }
 
-fn case(skill: Skill, seed: u64) -> Case {
-    let shape = NetworkShape::paper(skill);
+/// The paper's networks (20/15 units: the fused passes pad the second layer to 16) and one
+/// whose layers are both padded, by 3 and by 2 units.
+fn shapes() -> [(&'static str, NetworkShape); 3] {
+    [
+        ("search", NetworkShape::paper(Skill::Search)),
+        ("insertion", NetworkShape::paper(Skill::Insertion)),
+        (
+            "13/6",
+            NetworkShape {
+                inputs: 7,
+                h1: 13,
+                h2: 6,
+                actions: 3,
+            },
+        ),
+    ]
+}
+
+fn case(shape: NetworkShape, seed: u64) -> Case {
     let layout = Layout::new(&shape);
     let net = QNetwork::random(shape, seed).unwrap();
     let mut rng = SplitMix64::new(seed, 3);
@@ -95,8 +112,8 @@ fn flat(t: &Tensor) -> Vec<f32> {
 
 #[test]
 fn fused_op_gives_candle_lstm_q_values() {
-    for (skill, seed) in [(Skill::Search, 1), (Skill::Insertion, 2)] {
-        let c = case(skill, seed);
+    for ((skill, shape), seed) in shapes().into_iter().zip(1..) {
+        let c = case(shape, seed);
         let (stock, _) = stock_q(&c);
         let (q, _) = fused(&c, &c.r);
         assert_eq!(stock.dims(), &[T, B, c.shape.actions as usize]);
@@ -105,7 +122,7 @@ fn fused_op_gives_candle_lstm_q_values() {
             .zip(&q)
             .map(|(a, b)| (a - b).abs())
             .fold(0.0f32, f32::max);
-        assert!(worst < 1e-5, "{skill:?}: worst |ΔQ| = {worst:e}");
+        assert!(worst < 1e-5, "{skill}: worst |ΔQ| = {worst:e}");
         // Not vacuous: the Q-values differ between steps and sequences.
         assert!(q.iter().any(|v| (v - q[0]).abs() > 1e-3));
     }
@@ -113,8 +130,8 @@ fn fused_op_gives_candle_lstm_q_values() {
 
 #[test]
 fn fused_backward_gives_candle_autograd_gradient() {
-    for (skill, seed) in [(Skill::Search, 3), (Skill::Insertion, 4)] {
-        let c = case(skill, seed);
+    for ((skill, shape), seed) in shapes().into_iter().zip(3..) {
+        let c = case(shape, seed);
         let a = c.layout.actions;
         let r = Tensor::from_slice(&c.r, (T, B, a), &Device::Cpu).unwrap();
         let (stock, vars) = stock_q(&c);
@@ -136,7 +153,7 @@ fn fused_backward_gives_candle_autograd_gradient() {
                 .fold(0.0f32, f32::max);
             assert!(
                 worst <= 1e-4 * scale.max(1.0),
-                "{skill:?} {name}: worst |Δ∂L/∂θ| = {worst:e} (scale {scale:e})"
+                "{skill} {name}: worst |Δ∂L/∂θ| = {worst:e} (scale {scale:e})"
             );
         }
         assert_eq!(at, c.layout.total);
