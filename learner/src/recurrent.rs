@@ -324,9 +324,12 @@ fn gemm<const FMA: bool>(
         gemm_rows::<FMA, 4>(c, ldc, a, (ars, aks), b, ldb, (i, n, k));
         i += 4;
     }
-    while i < m {
-        gemm_rows::<FMA, 1>(c, ldc, a, (ars, aks), b, ldb, (i, n, k));
-        i += 1;
+    // The last rows in one block (each block is a pass over B).
+    match m - i {
+        3 => gemm_rows::<FMA, 3>(c, ldc, a, (ars, aks), b, ldb, (i, n, k)),
+        2 => gemm_rows::<FMA, 2>(c, ldc, a, (ars, aks), b, ldb, (i, n, k)),
+        1 => gemm_rows::<FMA, 1>(c, ldc, a, (ars, aks), b, ldb, (i, n, k)),
+        _ => {}
     }
 }
 
@@ -376,11 +379,20 @@ fn gemm_tile<const FMA: bool, const MR: usize, const NR: usize>(
         let at = (i0 + r) * ldc + j0;
         acc.copy_from_slice(&c[at..at + NR]);
     }
+    if k == 0 {
+        return;
+    }
+    // Every index the sum reads, checked once here rather than at each step of it (the
+    // checks inside cost as much as the products at these sizes).
+    assert!((i0 + MR - 1) * ars + (k - 1) * aks < a.len());
+    assert!((k - 1) * ldb + j0 + NR <= b.len());
     for kk in 0..k {
         let bo = kk * ldb + j0;
-        let bv = &b[bo..bo + NR];
+        // SAFETY: bo + NR ≤ (k − 1)·ldb + j0 + NR ≤ b.len(), asserted above.
+        let bv: &[f32; NR] = unsafe { &*b.as_ptr().add(bo).cast::<[f32; NR]>() };
         for (r, acc) in acc.iter_mut().enumerate() {
-            let av = a[(i0 + r) * ars + kk * aks];
+            // SAFETY: (i0 + r)·ars + kk·aks ≤ (i0 + MR − 1)·ars + (k − 1)·aks < a.len().
+            let av = unsafe { *a.get_unchecked((i0 + r) * ars + kk * aks) };
             for l in 0..NR {
                 acc[l] = madd::<FMA>(av, bv[l], acc[l]);
             }
@@ -893,7 +905,18 @@ mod tests {
     #[test]
     fn the_product_kernel_matches_plain_loops_at_every_edge() {
         let mut rng = protocol::rng::SplitMix64::new(3, 3);
-        for (m, n, k) in [(1, 1, 1), (5, 17, 3), (9, 45, 7), (64, 80, 27), (3, 4, 0)] {
+        // Rows in blocks of 4 and a last block of 3, 2 or 1; columns in tiles of 16, 8, 4, 1.
+        let sizes = [
+            (1, 1, 1),
+            (5, 17, 3),
+            (6, 33, 5),
+            (7, 96, 24),
+            (9, 45, 7),
+            (64, 80, 27),
+            (3, 4, 0),
+            (2, 29, 9),
+        ];
+        for (m, n, k) in sizes {
             let a: Vec<f32> = (0..m * k).map(|_| rng.symmetric(1.0) as f32).collect();
             let b: Vec<f32> = (0..k * n).map(|_| rng.symmetric(1.0) as f32).collect();
             let c0: Vec<f32> = (0..m * n).map(|_| rng.symmetric(1.0) as f32).collect();
