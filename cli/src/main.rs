@@ -307,7 +307,10 @@ enum Bench {
         jitter_ms: f64,
     },
     /// The simulated cell at full fidelity on one core: a seeded mix of search and insertion
-    /// episodes (Table II's three cases) driven by random actions.
+    /// episodes (Table II's three cases) driven by random actions, on the default cell and on
+    /// the training cell (`tenon train`'s, lateral gain 1.25e-4 (m/s)/N), one JSON line each.
+    /// `physics_hz` counts the physics steps actually taken (split at the mouth) per simulated
+    /// second; `configured_physics_hz` is the unsplit rate.
     Sim {
         /// Print the report as one JSON line (the default; kept for symmetry with other benches).
         #[arg(long)]
@@ -318,9 +321,13 @@ enum Bench {
         /// Seed of the scenario and action draws.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// sim-robot configuration in TOML (any subset of the fields of `SimConfig`).
+        /// sim-robot configuration in TOML (any subset of the fields of `SimConfig`), over each
+        /// cell benchmarked.
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Which cell to run: `default`, `training` or `both`.
+        #[arg(long, value_enum, default_value_t = BenchCell::Both)]
+        cell: BenchCell,
     },
     /// Full learner updates (online and target forward, double-DQN target, Huber loss,
     /// backward through time, clipping, Adam) on random experience: by default as `tenon
@@ -479,6 +486,14 @@ fn load_sim_config(path: Option<&PathBuf>) -> Result<SimConfig> {
     load_sim_config_over(SimConfig::default(), path)
 }
 
+/// The cells `tenon bench sim` runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum BenchCell {
+    Default,
+    Training,
+    Both,
+}
+
 /// The cell `tenon train` learns on: the default (sharp-edged) cell with the lateral force
 /// gain the paper's search times imply. With the default gain (the z axis's, 7e-4 (m/s)/N) a
 /// 20 N lateral command slides the peg 0.45 mm per step, past a hole it can drop into only
@@ -572,13 +587,25 @@ fn bench(what: Bench) -> Result<()> {
             episodes,
             seed,
             config,
+            cell,
         } => {
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
             }
-            let config = load_sim_config(config.as_ref())?;
-            let report = sim_robot::bench::run(config, episodes, seed)?;
-            println!("{}", serde_json::to_string(&report)?);
+            let mut cells = Vec::new();
+            if cell != BenchCell::Training {
+                cells.push(("default", load_sim_config(config.as_ref())?));
+            }
+            if cell != BenchCell::Default {
+                cells.push((
+                    "training",
+                    load_sim_config_over(training_cell(), config.as_ref())?,
+                ));
+            }
+            for (name, c) in cells {
+                let report = sim_robot::bench::run(name, c, episodes, seed)?;
+                println!("{}", serde_json::to_string(&report)?);
+            }
         }
         Bench::Learner {
             json: _,

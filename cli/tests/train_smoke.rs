@@ -249,6 +249,42 @@ fn the_learner_benchmark_runs_either_backend_on_the_threads_it_is_given() {
     }
 }
 
+/// `tenon bench sim` runs the default cell and the training cell, one JSON line each, and
+/// counts the physics steps it took: more than the configured rate (the steps split at the
+/// mouth), with every split step running the configured substeps' share.
+#[test]
+fn the_sim_benchmark_runs_both_cells_and_counts_the_physics_steps_it_took() {
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["bench", "sim", "--episodes", "2", "--seed", "3"])
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let cells: Vec<&str> = lines.iter().map(|r| r["cell"].as_str().unwrap()).collect();
+    assert_eq!(cells, ["default", "training"]);
+    assert_eq!(lines[1]["lateral_admittance_m_s_n"], 1.25e-4);
+    for r in &lines {
+        let f = |k: &str| r[k].as_f64().unwrap();
+        let configured = f("configured_physics_hz");
+        assert_eq!(configured, 500.0);
+        assert!(f("physics_hz") > configured, "{r}");
+        // physics_steps / simulated seconds.
+        let counted = f("physics_steps") / f("sim_s");
+        assert!((counted - f("physics_hz")).abs() < 1e-9 * counted, "{r}");
+        // 8 substeps per 2 ms cycle, however the cycle was split.
+        assert!((f("substeps_hz") - 4000.0).abs() < 1e-6, "{r}");
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["bench", "sim", "--episodes", "1", "--cell", "training"])
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success());
+    assert_eq!(String::from_utf8_lossy(&o.stdout).lines().count(), 1);
+}
+
 /// Several actors over loopback Zenoh: every episode they ran is counted, and the learner
 /// finishes exactly the updates those episodes allow, however fast the actors ran.
 #[test]

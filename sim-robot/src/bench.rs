@@ -17,17 +17,28 @@ use protocol::rng::SplitMix64;
 /// Rotation step of the insertion actions used by the benchmark, radians (0.2°).
 const BENCH_ROTATION_RAD: f64 = 0.2 * std::f64::consts::PI / 180.0;
 
+/// One cell's figures.
 #[derive(Clone, Debug, Serialize)]
 pub struct SimBenchReport {
     pub bench: &'static str,
+    /// Which cell: `default` (or the `--config` file's) or `training` (`tenon train`'s).
+    pub cell: String,
+    /// Its lateral force gain, (m/s)/N (the one knob the two cells differ in).
+    pub lateral_admittance_m_s_n: f64,
     /// Simulated seconds of episode steps per wall second (resets included in the wall time).
     pub realtime_factor: f64,
     /// Wall microseconds per 40 ms RL step.
     pub us_per_step: f64,
-    /// Physics steps per simulated second.
+    /// Physics steps the cell took per simulated second, counted (adaptive splitting at the
+    /// mouth included; resets' settling not).
     pub physics_hz: f64,
-    /// rapier substeps per simulated second.
+    /// The configured rate, without splitting.
+    pub configured_physics_hz: f64,
+    /// Physics steps per wall second.
+    pub physics_steps_per_s: f64,
+    /// rapier substeps per simulated second, counted (a split step shares its substeps out).
     pub substeps_hz: f64,
+    pub physics_steps: u64,
     pub episodes: usize,
     pub steps: u64,
     pub sim_s: f64,
@@ -39,8 +50,15 @@ pub struct SimBenchReport {
 }
 
 /// Runs `episodes` episodes (half search, half insertion) and reports the speed.
-pub fn run(config: SimConfig, episodes: usize, seed: u64) -> Result<SimBenchReport, RobotError> {
+pub fn run(
+    cell: &str,
+    config: SimConfig,
+    episodes: usize,
+    seed: u64,
+) -> Result<SimBenchReport, RobotError> {
     let mut robot = SimRobot::new(config.clone())?;
+    let mut physics = 0u64;
+    let mut substeps = 0u64;
     let mut rng = SplitMix64::new(seed, 99);
     let mut steps = 0u64;
     let mut reset_wall = 0.0;
@@ -65,6 +83,7 @@ pub fn run(config: SimConfig, episodes: usize, seed: u64) -> Result<SimBenchRepo
         let t0 = Instant::now();
         robot.reset(&scenario)?;
         reset_wall += t0.elapsed().as_secs_f64();
+        let (p0, s0) = (robot.physics_steps(), robot.substeps());
         let kmax = if search { 100 } else { 300 };
         let mut z0 = None;
         for _ in 0..kmax {
@@ -107,16 +126,23 @@ pub fn run(config: SimConfig, episodes: usize, seed: u64) -> Result<SimBenchRepo
                 break;
             }
         }
+        physics += robot.physics_steps() - p0;
+        substeps += robot.substeps() - s0;
     }
     let wall = start.elapsed().as_secs_f64();
     let sim = steps as f64 * STEP_PERIOD_S;
-    let physics_hz = config.physics_steps_per_cycle as f64 / protocol::SAMPLE_PERIOD_S;
+    let sim_per = |n: u64| n as f64 / sim.max(f64::MIN_POSITIVE);
     Ok(SimBenchReport {
         bench: "sim",
+        cell: cell.to_string(),
+        lateral_admittance_m_s_n: config.lateral_admittance_m_s_n,
         realtime_factor: sim / wall,
         us_per_step: wall * 1e6 / steps.max(1) as f64,
-        physics_hz,
-        substeps_hz: physics_hz * config.substeps as f64,
+        physics_hz: sim_per(physics),
+        configured_physics_hz: config.physics_steps_per_cycle as f64 / protocol::SAMPLE_PERIOD_S,
+        physics_steps_per_s: physics as f64 / wall,
+        substeps_hz: sim_per(substeps),
+        physics_steps: physics,
         episodes,
         steps,
         sim_s: sim,

@@ -55,6 +55,55 @@ pub struct TrueState {
     pub moment: Vector,
 }
 
+/// Touching: a contact whose separation is below this counts as one, metres (the tolerance
+/// of [`TrueState::two_point`]).
+const TOUCH: f64 = 0.5e-6;
+
+/// The peg–plate contact over every physics step since the last reset (settling included) or
+/// [`SimRobot::clear_contact_watch`], from the analytic contacts at the end of each step: what
+/// a reading every 2 ms cycle, or every 40 ms RL step, would miss. Kept while
+/// [`SimRobot::watch_contacts`] is on (tests and studies; a real robot has none).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ContactWatch {
+    /// Physics steps watched (adaptive splitting at the mouth included).
+    pub steps: u64,
+    /// Deepest penetration of any contact at the end of any step, metres.
+    pub max_penetration: f64,
+    /// Where it was: the contact point on the plate, plate frame, and the physics step (of
+    /// `steps`) it ended.
+    pub deepest_at: Vector,
+    pub deepest_step: u64,
+    /// Deepest penetration of a contact on the bore's wall or a chamfer (normal within 64° of
+    /// horizontal, as [`TrueState::deepest_on_wall`]), metres.
+    pub max_wall_penetration: f64,
+    /// Steps that ended with a contact on the wall (or a chamfer) touching.
+    pub wall_contact_steps: u64,
+    /// Steps that ended with any contact touching.
+    pub contact_steps: u64,
+}
+
+impl ContactWatch {
+    fn record(&mut self, contacts: &[crate::contact::PegPlateContact]) {
+        self.steps += 1;
+        let (mut any, mut wall) = (false, false);
+        for c in contacts.iter().filter(|c| c.dist < TOUCH) {
+            let depth = (-c.dist).max(0.0);
+            if depth > self.max_penetration {
+                self.max_penetration = depth;
+                self.deepest_at = c.on_plate;
+                self.deepest_step = self.steps;
+            }
+            any = true;
+            if c.normal.z.abs() < 0.9 {
+                self.max_wall_penetration = self.max_wall_penetration.max(depth);
+                wall = true;
+            }
+        }
+        self.contact_steps += u64::from(any);
+        self.wall_contact_steps += u64::from(wall);
+    }
+}
+
 /// One contact manifold as rapier's solver sees it.
 #[derive(Clone, Debug)]
 pub struct SolverManifold {
@@ -97,6 +146,13 @@ pub struct SimRobot {
     cycle: u64,
     noise: SplitMix64,
     ready: bool,
+    /// Physics steps taken since the cell was made (adaptive splitting included), and the
+    /// solver substeps they ran.
+    physics_steps: u64,
+    substeps: u64,
+    /// The per-physics-step contact record, when watched.
+    watch: Option<ContactWatch>,
+    contact_buf: Vec<crate::contact::PegPlateContact>,
 }
 
 impl SimRobot {
@@ -128,6 +184,10 @@ impl SimRobot {
             cycle: 0,
             noise: SplitMix64::new(0, STREAM_SENSOR),
             ready: false,
+            physics_steps: 0,
+            substeps: 0,
+            watch: None,
+            contact_buf: Vec::new(),
             config,
         };
         sim.anchor_flange = Vector::new(
@@ -407,7 +467,10 @@ impl SimRobot {
         // clearance (10 µm across) for well under one 2 ms cycle at 11 mm/s, and would skip the
         // moment it can drop in. Near the axis at the mouth, the cycle is split so that the
         // peg moves at most `ENTRY_STEP` per physics step; the substeps are shared out so the
-        // solver's step (and its contact stiffness) stays the same.
+        // solver's step (and its contact stiffness) stays the same: the split divides them (1,
+        // 2, 4 or 8 of the default 8). A split of 3 ran 2 substeps a step, 6 a cycle instead of
+        // 8, and let a peg slid over the mouth's edge cut 2.2 µm into it (measured at every
+        // physics step; 1.6 µm with the split dividing the substeps).
         let split = self.entry_split(&start);
         let n = self.config.physics_steps_per_cycle * split;
         let p = &mut self.world.integration_parameters;
@@ -423,6 +486,16 @@ impl SimRobot {
                 body.set_next_kinematic_position(pose);
             }
             self.world.step();
+            self.physics_steps += 1;
+            self.substeps += self.world.integration_parameters.num_solver_iterations as u64;
+            if self.watch.is_some() {
+                let mut buf = std::mem::take(&mut self.contact_buf);
+                self.contacts_into(TOUCH, &mut buf);
+                if let Some(w) = self.watch.as_mut() {
+                    w.record(&buf);
+                }
+                self.contact_buf = buf;
+            }
         }
         self.cycle += 1;
         let state = self.true_wrench();
@@ -457,7 +530,14 @@ impl SimRobot {
             inv.rotation * (self.flange_set.translation - start.translation) / SAMPLE_PERIOD_S;
         let lateral = |v: Vector| (v.x * v.x + v.y * v.y).sqrt();
         let speed = lateral(v_peg).max(lateral(v_flange));
-        ((speed * SAMPLE_PERIOD_S / ENTRY_STEP).ceil() as usize).clamp(1, MAX_ENTRY_SPLIT)
+        let need =
+            ((speed * SAMPLE_PERIOD_S / ENTRY_STEP).ceil() as usize).clamp(1, MAX_ENTRY_SPLIT);
+        // The smallest split at least `need` that divides the substeps, so that every split
+        // step runs the same solver substep as an unsplit one.
+        let substeps = self.config.substeps.max(1);
+        (need..=substeps.max(need))
+            .find(|k| substeps.is_multiple_of(*k))
+            .unwrap_or(need)
     }
 
     /// Hybrid position/force control: admittance on force-controlled axes (flange velocity
@@ -640,17 +720,50 @@ impl SimRobot {
     /// The analytic peg–plate contacts of the current state within `prediction` metres, plate
     /// frame (tests and studies only).
     pub fn contacts(&self, prediction: f64) -> Vec<crate::contact::PegPlateContact> {
-        let peg_pose = *self.world.bodies[self.peg].position();
         let mut contacts = Vec::new();
+        self.contacts_into(prediction, &mut contacts);
+        contacts
+    }
+
+    fn contacts_into(&self, prediction: f64, out: &mut Vec<crate::contact::PegPlateContact>) {
+        let peg_pose = *self.world.bodies[self.peg].position();
         peg_plate_contacts(
             &Profile::plate(&self.geometry),
             &Profile::peg(&self.geometry),
             &self.geometry,
             &(self.plate_pose.inverse() * peg_pose),
             prediction,
-            &mut contacts,
+            out,
         );
-        contacts
+    }
+
+    /// Physics steps taken since the cell was made, adaptive splitting at the mouth included
+    /// (what `tenon bench sim` reports as the rate actually simulated).
+    pub fn physics_steps(&self) -> u64 {
+        self.physics_steps
+    }
+
+    /// rapier solver substeps those physics steps ran.
+    pub fn substeps(&self) -> u64 {
+        self.substeps
+    }
+
+    /// Starts (or stops) keeping the per-physics-step contact record ([`ContactWatch`]); it
+    /// starts empty and is cleared at every reset, before the settling (which it records).
+    pub fn watch_contacts(&mut self, on: bool) {
+        self.watch = on.then(ContactWatch::default);
+    }
+
+    /// The contact record since the last reset or clear (None when not watched).
+    pub fn contact_watch(&self) -> Option<ContactWatch> {
+        self.watch
+    }
+
+    /// Empties the contact record (it stays on).
+    pub fn clear_contact_watch(&mut self) {
+        if let Some(w) = self.watch.as_mut() {
+            *w = ContactWatch::default();
+        }
     }
 
     /// The true physical state (tests and studies only).
@@ -806,6 +919,7 @@ impl Robot for SimRobot {
             self.config.friction
         };
         self.build_world(scenario, tip);
+        self.clear_contact_watch();
         self.pending = None;
         self.rotation_cycles_left = 0;
         self.cycle = 0;

@@ -27,7 +27,7 @@ pub mod config;
 pub mod contact;
 pub mod geometry;
 
-pub use cell::{SimRobot, TrueState};
+pub use cell::{ContactWatch, SimRobot, TrueState};
 pub use config::{ConfigError, SimConfig};
 /// The vector type of `TrueState` (rapier's), metres.
 pub use rapier3d_f64::math::Vector;

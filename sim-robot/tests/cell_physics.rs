@@ -4,7 +4,7 @@
 use protocol::{
     Command, PegPreset, Robot, RobotError, SAMPLES_PER_STEP, Scenario, ScenarioKind, SensorSample,
 };
-use sim_robot::{SimConfig, SimRobot};
+use sim_robot::{ContactWatch, SimConfig, SimRobot};
 
 const PRESS: Command = Command {
     force_n: [0.0, 0.0, -20.0],
@@ -38,41 +38,91 @@ fn mean(samples: &[SensorSample], f: impl Fn(&SensorSample) -> f64) -> f64 {
     samples.iter().map(f).sum::<f64>() / samples.len() as f64
 }
 
-/// Presses down until the tip is `depth` below the mouth along the bore; returns the
-/// simulated time it took, or None within `max_s`, and the deepest wall penetration seen.
-fn insert(r: &mut SimRobot, depth: f64, max_s: f64) -> (Option<f64>, f64) {
-    let mut worst = 0.0f64;
+/// A cell that keeps the per-physics-step contact record ([`ContactWatch`]).
+fn watched(cfg: SimConfig) -> SimRobot {
+    let mut r = SimRobot::new(cfg).expect("cell");
+    r.watch_contacts(true);
+    r
+}
+
+fn watch(r: &SimRobot) -> ContactWatch {
+    r.contact_watch()
+        .expect("the cell keeps its contact record")
+}
+
+/// Runs `command` until the tip is `depth` below the mouth along the bore; returns the
+/// simulated time it took, or None within `max_s`.
+fn insert_with(r: &mut SimRobot, command: &Command, depth: f64, max_s: f64) -> Option<f64> {
     let t0 = r.time_s();
     while r.time_s() - t0 < max_s {
-        r.send(&PRESS).expect("command");
+        r.send(command).expect("command");
         for _ in 0..SAMPLES_PER_STEP {
             r.run_cycles(1).expect("cycle");
-            let st = r.true_state();
-            if st.deepest_on_wall {
-                worst = worst.max(st.max_penetration);
-            }
-            if -st.tip_in_plate.z >= depth {
-                return (Some(r.time_s() - t0), worst);
+            if -r.true_state().tip_in_plate.z >= depth {
+                return Some(r.time_s() - t0);
             }
         }
     }
-    (None, worst)
+    None
 }
 
+/// Presses straight down (20 N) until the tip is `depth` below the mouth.
+fn insert(r: &mut SimRobot, depth: f64, max_s: f64) -> Option<f64> {
+    insert_with(r, &PRESS, depth, max_s)
+}
+
+/// A calibration, not a validation: the z admittance gain was chosen from the paper's own
+/// 0° insertion times (1.33–1.40 s): 7e-4 (m/s)/N × 20 N = 14 mm/s, so 19 mm in 1.36 s. What the
+/// test holds is that the contact model adds nothing where nothing should act: the centred,
+/// aligned peg goes down the bore without once touching its wall (every physics step
+/// watched), at the gain's speed.
 #[test]
-fn aligned_s1_and_s2_insert_19mm_within_paper_time_and_wall_penetration_stays_sub_half_micron() {
+fn calibration_a_centred_aligned_peg_inserts_19mm_at_the_admittance_gains_speed_untouched() {
     for peg in [PegPreset::S1, PegPreset::S2] {
-        let mut r = SimRobot::new(exact()).expect("cell");
+        let mut r = watched(exact());
         r.reset(&explicit(peg.diameter_m(), [0.0, 0.0, 0.0]))
             .expect("reset");
-        let (t, worst_wall) = insert(&mut r, 19e-3, 3.0);
+        let t = insert(&mut r, 19e-3, 3.0);
         let t = t.unwrap_or_else(|| panic!("{peg:?} did not reach 19 mm in 3 s"));
-        // The paper's 0° insertions took 1.33–1.40 s.
+        let w = watch(&r);
+        println!("{peg:?}: 19 mm in {t:.3} s; {w:?}");
         assert!((1.0..=1.6).contains(&t), "{peg:?}: 19 mm took {t:.3} s");
-        assert!(
-            worst_wall < 0.5e-6,
-            "{peg:?}: wall penetration {worst_wall:.3e} m"
-        );
+        assert_eq!(w.wall_contact_steps, 0, "{peg:?}: {w:?}");
+    }
+}
+
+/// The bore's wall under load: the aligned peg pushed sideways (5 N, force-controlled) while
+/// pressed down goes 19 mm along the wall, touching it at nearly every physics step, and never
+/// penetrates it by half a micrometre at any physics step.
+#[test]
+fn a_peg_pushed_against_the_bore_wall_slides_down_it_and_never_cuts_in_at_any_physics_step() {
+    for peg in [PegPreset::S1, PegPreset::S2] {
+        for (fx, fy) in [(5.0, 0.0), (-3.5, 3.5)] {
+            let mut r = watched(exact());
+            r.reset(&explicit(peg.diameter_m(), [0.0, 0.0, -0.5e-3]))
+                .expect("reset");
+            let push = Command::new([fx, fy, -20.0], [0.0, 0.0]);
+            // A few steps to reach the wall, then the record from there.
+            for _ in 0..5 {
+                step(&mut r, &push);
+            }
+            r.clear_contact_watch();
+            let t = insert_with(&mut r, &push, 19e-3, 4.0);
+            let w = watch(&r);
+            println!("{peg:?} push ({fx}, {fy}) N: {t:?} s; {w:?}");
+            assert!(t.is_some(), "{peg:?} ({fx}, {fy}): stopped; {w:?}");
+            assert!(
+                w.wall_contact_steps as f64 >= 0.95 * w.steps as f64,
+                "{peg:?} ({fx}, {fy}): on the wall {} of {} physics steps",
+                w.wall_contact_steps,
+                w.steps
+            );
+            assert!(
+                w.max_wall_penetration < 0.5e-6,
+                "{peg:?} ({fx}, {fy}): wall penetration {:.3e} m",
+                w.max_wall_penetration
+            );
+        }
     }
 }
 
@@ -83,11 +133,10 @@ fn peg_10um_oversize_never_enters_whatever_is_commanded() {
     // 60 N press after a few lateral pushes and rotations drove the tilted peg's rim past the
     // mouth edge before any contact acted, and it sank 6 mm into the bore.
     for gain in [SimConfig::default().lateral_admittance_m_s_n, 1.25e-4] {
-        let mut r = SimRobot::new(SimConfig {
+        let mut r = watched(SimConfig {
             lateral_admittance_m_s_n: gain,
             ..exact()
-        })
-        .expect("cell");
+        });
         r.reset(&explicit(35.010e-3, [0.0, 0.0, 0.1e-3]))
             .expect("reset");
         let commands = [
@@ -100,7 +149,7 @@ fn peg_10um_oversize_never_enters_whatever_is_commanded() {
             Command::new([0.0, 0.0, -20.0], [0.0, -0.0035]),
         ];
         let r_peg = r.geometry().peg_radius;
-        let (mut lowest, mut worst, mut tilt) = (f64::INFINITY, 0.0f64, 0.0f64);
+        let (mut lowest, mut tilt) = (f64::INFINITY, 0.0f64);
         for k in 0..70 {
             let c = commands[k % commands.len()];
             r.send(&c).expect("command");
@@ -108,11 +157,12 @@ fn peg_10um_oversize_never_enters_whatever_is_commanded() {
                 r.run_cycles(1).expect("cycle");
                 let st = r.true_state();
                 lowest = lowest.min(rim_top(&st, r_peg));
-                worst = worst.max(st.max_penetration);
                 let a = st.axis_in_plate;
                 tilt = tilt.max((a.x * a.x + a.y * a.y).sqrt().asin());
             }
         }
+        // Penetration at every physics step, settling included.
+        let worst = watch(&r).max_penetration;
         println!(
             "gain {gain:e}: tilt up to {:.2}°, highest rim point at least {lowest:.3e} m above \
              the mouth, deepest penetration {worst:.3e} m",
@@ -179,15 +229,20 @@ fn plate_penetration_stays_below_a_micron_at_30n() {
         press_force_n: 30.0,
         ..exact()
     };
-    let mut r = SimRobot::new(cfg).expect("cell");
+    let mut r = watched(cfg);
     r.reset(&Scenario::search(PegPreset::S1, 5e-3, 3, 2))
         .expect("reset");
     let press30 = Command::new([0.0, 0.0, -30.0], [0.0, 0.0]);
-    let mut worst = 0.0f64;
     for _ in 0..10 {
         step(&mut r, &press30);
-        worst = worst.max(r.true_state().max_penetration);
     }
+    // At every physics step of the press, the settling's included.
+    let w = watch(&r);
+    let worst = w.max_penetration;
+    assert!(
+        w.contact_steps == w.steps && w.steps > 0,
+        "the face left the plate: {w:?}"
+    );
     let f = r.true_state().force.z;
     assert!((f + 30.0).abs() < 0.5, "pressing with {f} N");
     assert!(worst < 1e-6, "plate penetration {worst:.3e} m at 30 N");
@@ -200,11 +255,10 @@ fn plate_penetration_stays_below_a_micron_at_30n() {
 #[test]
 fn a_peg_slid_across_the_mouth_of_the_tilted_plate_does_not_cut_into_the_edge() {
     let tilt = 1.6f64.to_radians();
-    let mut r = SimRobot::new(SimConfig {
+    let mut r = watched(SimConfig {
         lateral_admittance_m_s_n: 1.25e-4,
         ..exact()
-    })
-    .expect("cell");
+    });
     for (offset, push) in [(0.8e-3, 20.0), (1.5e-3, 20.0), (-1.5e-3, -20.0)] {
         // Tilted about x: the slope runs along y; the tip starts 1 mm above the plate.
         let sc = Scenario {
@@ -219,17 +273,19 @@ fn a_peg_slid_across_the_mouth_of_the_tilted_plate_does_not_cut_into_the_edge() 
         };
         r.reset(&sc).expect("reset");
         let slide = Command::new([0.0, -push, -20.0], [0.0, 0.0]);
-        let (mut worst, mut crossed) = (0.0f64, false);
+        let mut crossed = false;
         for k in 0..75 {
             r.send(if k < 25 { &PRESS } else { &slide })
                 .expect("command");
             for _ in 0..SAMPLES_PER_STEP {
                 r.run_cycles(1).expect("cycle");
-                let t = r.true_state();
-                worst = worst.max(t.max_penetration);
-                crossed |= t.tip_in_plate.y.abs() < 0.2e-3;
+                crossed |= r.true_state().tip_in_plate.y.abs() < 0.2e-3;
             }
         }
+        // At every physics step (split ones at the mouth included).
+        let w = watch(&r);
+        println!("offset {offset}, push {push}: {w:?}");
+        let worst = w.max_penetration;
         assert!(
             crossed,
             "offset {offset}: the peg never reached the mouth's middle"
@@ -366,7 +422,7 @@ fn whitney_s2_enters_jams_at_two_point_contact_and_finishes_when_rotated() {
     for _ in 0..8 {
         step(&mut r, &Command::new([0.0, 0.0, -20.0], [rd, 0.0]));
     }
-    let (t, _) = insert(&mut r, 19e-3, 3.0);
+    let t = insert(&mut r, 19e-3, 3.0);
     assert!(
         t.is_some(),
         "after rotating, the peg stopped at {:.3e} m",
