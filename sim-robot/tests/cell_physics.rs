@@ -643,3 +643,68 @@ fn bad_scenarios_and_commands_are_clear_errors() {
     };
     assert!(SimRobot::new(bad).is_err());
 }
+
+/// A vertical peg held with its tip on the axis of the plate's bore, 0.2 mm above the mouth
+/// along it, and pressed down (20 N): the relative tilt is the plate's.
+fn approach_from_above(peg: PegPreset, tilt: f64) -> SimRobot {
+    let h = 0.2e-3;
+    let sc = Scenario {
+        kind: ScenarioKind::Explicit {
+            tip_position_m: [0.0, -h * tilt.sin(), h * tilt.cos()],
+            peg_tilt_rad: [0.0, 0.0],
+        },
+        peg_diameter_m: peg.diameter_m(),
+        plate_tilt_rad: tilt,
+        tilt_axis_rad: 0.0,
+        seed: 5,
+    };
+    let mut r = watched(exact());
+    r.reset(&sc).expect("reset");
+    r
+}
+
+/// Whitney's entry from above the mouth, below the entry limit arccos(d/D) (1.37° for S1's
+/// 10 µm clearance, 1.94° for S2's 20 µm): the peg's whole rim goes below the mouth and it jams
+/// in two-point contact at the depth l₂ = (2R − r(cos θ + sec θ)) / tan θ, measured where the
+/// approach first reaches it (not from a placed start).
+#[test]
+fn whitney_below_the_entry_limit_s1_and_s2_enter_from_above_and_jam_at_two_point_depth() {
+    for (peg, deg) in [(PegPreset::S1, 1.2), (PegPreset::S2, 1.8)] {
+        let tilt = f64::to_radians(deg);
+        let mut r = approach_from_above(peg, tilt);
+        let (r_peg, l2) = (r.geometry().peg_radius, r.geometry().two_point_depth(tilt));
+        assert!(tilt < r.geometry().entry_limit_rad());
+        let (mut lowest, mut first_two_point) = (f64::INFINITY, None);
+        for _ in 0..60 {
+            r.send(&PRESS).expect("command");
+            for _ in 0..SAMPLES_PER_STEP {
+                r.run_cycles(1).expect("cycle");
+                let st = r.true_state();
+                lowest = lowest.min(rim_top(&st, r_peg));
+                if first_two_point.is_none() && st.two_point {
+                    first_two_point = Some(-st.tip_in_plate.z);
+                }
+            }
+        }
+        let w = watch(&r);
+        println!(
+            "{peg:?} at {deg}°: rim top down to {lowest:.3e} m, two-point from {first_two_point:?} m (l2 {l2:.3e} m); {w:?}"
+        );
+        assert!(
+            lowest < -0.1e-3,
+            "{peg:?} at {deg}°: rim top {lowest:.3e} m"
+        );
+        let d2 =
+            first_two_point.unwrap_or_else(|| panic!("{peg:?} at {deg}°: no two-point contact"));
+        assert!(
+            (d2 - l2).abs() <= 0.1 * l2,
+            "{peg:?} at {deg}°: two-point contact from {d2:.4e} m, Whitney's l2 = {l2:.4e} m"
+        );
+        // Jammed there under pure downward force: not far below it.
+        let depth = -r.true_state().tip_in_plate.z;
+        assert!(
+            depth < 2.0 * l2,
+            "{peg:?} at {deg}°: went {depth:.3e} m deep"
+        );
+    }
+}
