@@ -122,7 +122,9 @@ fn cell_backward<const FMA: bool>(
     );
 }
 
-/// [`cell_backward`] in vectors of W (as [`cell_forward_w`]).
+/// [`cell_backward`] in vectors of W: a loop of fixed length over arrays, loaded into locals
+/// first and stored after, is what the compiler turns into vector code (a loop over the ten
+/// slices themselves stayed scalar: it cannot tell that a store does not alias the next load).
 #[inline(always)]
 fn cell_backward_w<const FMA: bool, const W: usize>(
     gates: [&[f32]; 4],
@@ -179,9 +181,9 @@ impl Layout {
         pl
     }
 
-    /// Copies the parameters `p` of this layout into `out`, in the padded layout `pl` (zeros
-    /// where `pl` has units this one lacks) when `to_padded`; the other way when not, adding
-    /// into `out` (which then has this layout).
+    /// Copies `src`, parameters of this layout, into `out` in the padded layout `pl` (zeros
+    /// where `pl` has units this one lacks) when `to_padded`; the other way when not (`src` in
+    /// `pl`, `out` in this layout, the padding dropped).
     fn repack(&self, pl: &Self, src: &[f32], out: &mut Vec<f32>, to_padded: bool) {
         if to_padded {
             zeroed(out, pl.total);
