@@ -3,8 +3,8 @@
 //! injected (a lost poll or command is asked for again; a stale or repeated reply is dropped).
 
 use std::net::UdpSocket;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, RwLock};
 use std::thread::JoinHandle;
 
 use protocol::{PegPreset, Scenario};
@@ -14,6 +14,21 @@ use robot_udp::wire::{CommandStatus, ControllerState, Message, PollReply};
 use sim_robot::{SimConfig, SimRobot};
 use skills::baseline::{ComplyWithMoment, FollowMoment};
 use skills::{EpisodeRecord, SkillSpec, continue_episode, run_episode};
+
+/// The tests on the controller's real-time clock run alone: on a 2-core machine, another test's
+/// emulator and bridge running flat out beside them (the test harness runs two at once) starved
+/// their 2 ms cycles past the bridge's 40 ms of retries. The others share the machine.
+static CLOCK: RwLock<()> = RwLock::new(());
+
+/// For a test on the real-time clock: nothing else of this file runs meanwhile.
+fn alone() -> std::sync::RwLockWriteGuard<'static, ()> {
+    CLOCK.write().unwrap_or_else(|e| e.into_inner())
+}
+
+/// For the other tests: they run beside each other, never beside a real-time one.
+fn shared() -> std::sync::RwLockReadGuard<'static, ()> {
+    CLOCK.read().unwrap_or_else(|e| e.into_inner())
+}
 
 /// `tenon train`'s cell.
 fn cell() -> SimConfig {
@@ -80,6 +95,7 @@ fn episode(robot: &mut dyn protocol::Robot) -> (EpisodeRecord, EpisodeRecord) {
 
 #[test]
 fn an_episode_over_udp_in_lockstep_is_the_in_process_one_sample_for_sample() {
+    let _clock = shared();
     let mut local = SimRobot::new(cell()).expect("cell");
     let expected = episode(&mut local);
     let emulator = Emulator::start(Faults::default());
@@ -95,6 +111,7 @@ fn an_episode_over_udp_in_lockstep_is_the_in_process_one_sample_for_sample() {
 
 #[test]
 fn through_loss_duplicates_and_corruption_the_bridge_passes_on_the_same_samples() {
+    let _clock = shared();
     let mut local = SimRobot::new(cell()).expect("cell");
     let expected = episode(&mut local);
     let emulator = Emulator::start(Faults {
@@ -215,6 +232,7 @@ impl RawHost {
 
 #[test]
 fn the_emulator_refuses_bad_commands_and_holds_the_cell_when_commands_stop() {
+    let _clock = shared();
     use protocol::Command;
     let emulator = Emulator::start(Faults::default());
     let mut host = RawHost::new(emulator.addr);
@@ -296,6 +314,7 @@ fn the_emulator_refuses_bad_commands_and_holds_the_cell_when_commands_stop() {
 
 #[test]
 fn in_real_time_the_watchdog_holds_the_cell_within_100_ms_of_the_last_command() {
+    let _clock = alone();
     use protocol::Command;
     let emulator = Emulator::start_with(EmulatorConfig {
         pace: Pace::RealTime,
@@ -331,6 +350,7 @@ fn in_real_time_the_watchdog_holds_the_cell_within_100_ms_of_the_last_command() 
 
 #[test]
 fn the_bridge_reports_a_refused_command_and_a_protective_stop_with_their_reasons() {
+    let _clock = shared();
     use protocol::{Command, Robot, RobotError};
     let emulator = Emulator::start_with(EmulatorConfig {
         max_force_n: 10.0,
@@ -381,6 +401,7 @@ fn the_bridge_reports_a_refused_command_and_a_protective_stop_with_their_reasons
 
 #[test]
 fn a_hundred_thousand_garbage_datagrams_are_refused_by_reason_and_the_emulator_serves_on() {
+    let _clock = shared();
     use protocol::rng::SplitMix64;
     let emulator = Emulator::start(Faults::default());
     let host = RawHost::new(emulator.addr);
@@ -483,6 +504,7 @@ fn flat_episode(robot: &mut dyn protocol::Robot, seed: u64) -> Result<usize, Str
 
 #[test]
 fn in_real_time_the_bridge_holds_the_step_on_the_controllers_clock() {
+    let _clock = alone();
     let emulator = Emulator::start_with(EmulatorConfig {
         pace: Pace::RealTime,
         ..EmulatorConfig::default()
@@ -516,6 +538,7 @@ fn in_real_time_the_bridge_holds_the_step_on_the_controllers_clock() {
 
 #[test]
 fn through_loss_jitter_duplicates_and_reordering_in_real_time_every_step_is_whole_or_failed() {
+    let _clock = alone();
     let emulator = Emulator::start_with(EmulatorConfig {
         pace: Pace::RealTime,
         faults: Faults {
@@ -657,6 +680,7 @@ fn noisy_controller(socket: UdpSocket, garbage: usize, stop: Arc<AtomicBool>) ->
 
 #[test]
 fn a_hundred_thousand_garbage_datagrams_at_the_bridge_are_dropped_by_reason() {
+    let _clock = shared();
     use protocol::{Command, Robot};
     let socket = UdpSocket::bind("127.0.0.1:0").expect("a loopback port");
     let addr = socket.local_addr().expect("its address");
