@@ -59,6 +59,12 @@ pub struct TrueState {
 /// of [`TrueState::two_point`]).
 const TOUCH: f64 = 0.5e-6;
 
+/// Whether a contact is on the bore's wall or a chamfer rather than a face: its normal within
+/// 64° of horizontal (plate frame).
+fn on_wall(c: &crate::contact::PegPlateContact) -> bool {
+    c.normal.z.abs() < 0.9
+}
+
 /// The peg–plate contact over every physics step since the last reset (settling included) or
 /// [`SimRobot::clear_contact_watch`], from the analytic contacts at the end of each step: what
 /// a reading every 2 ms cycle, or every 40 ms RL step, would miss. Kept while
@@ -94,7 +100,7 @@ impl ContactWatch {
                 self.deepest_step = self.steps;
             }
             any = true;
-            if c.normal.z.abs() < 0.9 {
+            if on_wall(c) {
                 self.max_wall_penetration = self.max_wall_penetration.max(depth);
                 wall = true;
             }
@@ -779,11 +785,11 @@ impl SimRobot {
         let inv = self.plate_pose.inverse();
         let tip_in_plate = inv.transform_point(tip);
         let axis_in_plate = inv.rotation * axis;
-        let contacts = self.contacts(0.5e-6);
+        let contacts = self.contacts(TOUCH);
         let deepest = contacts.iter().min_by(|a, b| a.dist.total_cmp(&b.dist));
         let lateral: Vec<Vector> = contacts
             .iter()
-            .filter(|c| c.dist < 0.5e-6 && c.normal.z.abs() < 0.9)
+            .filter(|c| c.dist < TOUCH && on_wall(c))
             .map(|c| Vector::new(c.normal.x, c.normal.y, 0.0).normalize_or_zero())
             .collect();
         let two_point = lateral
@@ -796,7 +802,7 @@ impl SimRobot {
             tip_in_plate,
             axis_in_plate,
             max_penetration: deepest.map(|c| (-c.dist).max(0.0)).unwrap_or(0.0),
-            deepest_on_wall: deepest.is_some_and(|c| c.normal.z.abs() < 0.9),
+            deepest_on_wall: deepest.is_some_and(on_wall),
             two_point,
             force,
             moment,
