@@ -86,6 +86,15 @@ pub struct ContactWatch {
     pub wall_contact_steps: u64,
     /// Steps that ended with any contact touching.
     pub contact_steps: u64,
+    /// Simulated time watched, seconds.
+    pub time_s: f64,
+    /// What the plate's contacts gave the peg over that time, from rapier's impulses
+    /// ([`SimRobot::contact_wrench`] × each step's duration): linear impulse (N·s) and angular
+    /// impulse about the sensor origin (N·m·s), world frame. Over an interval the peg's
+    /// momentum changes little in, divided by `time_s` they are the mean contact wrench that
+    /// statics balances against the sensor's.
+    pub impulse: Vector,
+    pub angular_impulse: Vector,
 }
 
 impl ContactWatch {
@@ -358,6 +367,10 @@ impl SimRobot {
         let p = &mut world.integration_parameters;
         p.dt = SAMPLE_PERIOD_S / c.physics_steps_per_cycle as f64;
         p.num_solver_iterations = c.substeps;
+        // Gauss–Seidel sweeps per substep: one leaves the wrist's stiff spring and the contacts
+        // short of each other's solution, and a peg wedged on the mouth pushes through it (see
+        // `SimConfig::pgs_iterations`).
+        p.num_internal_pgs_iterations = c.pgs_iterations;
         p.length_unit = 1e-3;
         p.contact_recycling = false;
         p.contact_clustering = false;
@@ -497,8 +510,13 @@ impl SimRobot {
             if self.watch.is_some() {
                 let mut buf = std::mem::take(&mut self.contact_buf);
                 self.contacts_into(TOUCH, &mut buf);
+                let (force, moment) = self.contact_wrench();
+                let dt = self.world.integration_parameters.dt;
                 if let Some(w) = self.watch.as_mut() {
                     w.record(&buf);
+                    w.time_s += dt;
+                    w.impulse += force * dt;
+                    w.angular_impulse += moment * dt;
                 }
                 self.contact_buf = buf;
             }
@@ -772,12 +790,57 @@ impl SimRobot {
         }
     }
 
-    /// The true physical state (tests and studies only).
     /// The Coulomb coefficient of the current episode.
     pub fn friction(&self) -> f64 {
         self.friction
     }
 
+    /// The wrench the plate's contacts applied to the peg during the last physics step, as
+    /// rapier's solver applied it (tests and studies only): force, and moment about the sensor
+    /// origin, world frame. Each contact point's impulse (normal, and Coulomb friction along
+    /// the solver's two tangents; both summed over the step's substeps) divided by the step's
+    /// duration, at the lever arm the solver used for it.
+    ///
+    /// The peg's momentum balance (Newton–Euler) ties it to the sensor: wrist + weight +
+    /// contacts = m·a, so at rest the untared wrist reading is −(contacts + weight) and the
+    /// tared one, [`TrueState::force`] and [`TrueState::moment`], is −contacts.
+    pub fn contact_wrench(&self) -> (Vector, Vector) {
+        let dt = self.world.integration_parameters.dt;
+        let peg = &self.world.bodies[self.peg];
+        let com = peg.center_of_mass();
+        let sensor = self.flange_set.translation;
+        let (mut force, mut moment) = (Vector::ZERO, Vector::ZERO);
+        for pair in self.world.narrow_phase.contact_pairs() {
+            let parent = |h| self.world.colliders.get(h).and_then(|c| c.parent());
+            let peg_first = parent(pair.collider1) == Some(self.peg);
+            if !peg_first && parent(pair.collider2) != Some(self.peg) {
+                continue;
+            }
+            for m in pair.solver_manifolds() {
+                // The solver pushes the first body along −normal and friction acts along
+                // t1, t2 = n₁ × t1 (rapier's `compute_tangent_contact_directions`).
+                let dir1 = -m.data.normal;
+                let t1 = orthonormal_vector(dir1);
+                let t2 = dir1.cross(t1);
+                for p in &m.points {
+                    let d = &p.data;
+                    let on_first =
+                        dir1 * d.impulse + t1 * d.tangent_impulse.x + t2 * d.tangent_impulse.y;
+                    let (f, arm) = if peg_first {
+                        (on_first, d.solver_dp1)
+                    } else {
+                        (-on_first, d.solver_dp2)
+                    };
+                    let f = f / dt;
+                    force += f;
+                    moment += (com + arm - sensor).cross(f);
+                }
+            }
+        }
+        (force, moment)
+    }
+
+    /// The true physical state (tests and studies only).
     pub fn true_state(&self) -> TrueState {
         let peg_pose = *self.world.bodies[self.peg].position();
         let tip = peg_pose.translation;
@@ -832,6 +895,15 @@ impl SimRobot {
         }
         Ok(())
     }
+}
+
+/// A unit vector perpendicular to the unit vector `n`, as rapier's solver picks its first
+/// friction direction: Duff et al., "Building an Orthonormal Basis, Revisited" (JCGT 2017).
+fn orthonormal_vector(n: Vector) -> Vector {
+    let sign = 1f64.copysign(n.z);
+    let a = -1.0 / (sign + n.z);
+    let b = n.x * n.y * a;
+    Vector::new(b, sign + n.y * n.y * a, -n.y)
 }
 
 /// The insertion start: a vertical peg (the robot's calibrated orientation) with its tip

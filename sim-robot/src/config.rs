@@ -112,6 +112,14 @@ pub struct SimConfig {
     pub physics_steps_per_cycle: usize,
     /// rapier substeps per physics step (`num_solver_iterations`).
     pub substeps: usize,
+    /// Projected Gauss–Seidel sweeps over the constraints per substep
+    /// (`num_internal_pgs_iterations`). rapier's default of 1 leaves the wrist spring and the
+    /// contacts short of their joint solution: a peg beyond Whitney's entry limit pushed its
+    /// way past the mouth's edge (49 µm into it), a jammed peg chattered, and the sensor's
+    /// moment differed from the contacts' by 4.7 % pressed off-centre. 2 removes the first two
+    /// and halves the third at ~5–15 % of the simulation's speed (docs/RESULTS.md,
+    /// 2026-12-17).
+    pub pgs_iterations: usize,
     /// Natural frequency of the contact constraints, Hz (≥ 1 kHz for µm penetration).
     pub contact_frequency_hz: f64,
     /// Damping ratio of the contact constraints.
@@ -167,6 +175,7 @@ impl Default for SimConfig {
             max_tilt_deg: 5.0,
             physics_steps_per_cycle: 1,
             substeps: 8,
+            pgs_iterations: 2,
             contact_frequency_hz: 5000.0,
             contact_damping_ratio: 1.0,
             prediction_um: 100.0,
@@ -302,6 +311,12 @@ impl SimConfig {
             "must be 1 to 128",
         )?;
         check(
+            (1..=16).contains(&self.pgs_iterations),
+            "pgs_iterations",
+            self.pgs_iterations.to_string(),
+            "must be 1 to 16",
+        )?;
+        check(
             self.bore_chamfer_mm < self.bore_depth_mm,
             "bore_chamfer_mm",
             self.bore_chamfer_mm.to_string(),
@@ -370,6 +385,11 @@ mod tests {
             ..SimConfig::default()
         };
         assert_eq!(bad.validate().unwrap_err().field, "substeps");
+        let bad = SimConfig {
+            pgs_iterations: 0,
+            ..SimConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().field, "pgs_iterations");
     }
 }
 

@@ -647,6 +647,10 @@ fn bad_scenarios_and_commands_are_clear_errors() {
 /// A vertical peg held with its tip on the axis of the plate's bore, 0.2 mm above the mouth
 /// along it, and pressed down (20 N): the relative tilt is the plate's.
 fn approach_from_above(peg: PegPreset, tilt: f64) -> SimRobot {
+    approach_from_above_with(exact(), peg, tilt)
+}
+
+fn approach_from_above_with(cfg: SimConfig, peg: PegPreset, tilt: f64) -> SimRobot {
     let h = 0.2e-3;
     let sc = Scenario {
         kind: ScenarioKind::Explicit {
@@ -658,7 +662,7 @@ fn approach_from_above(peg: PegPreset, tilt: f64) -> SimRobot {
         tilt_axis_rad: 0.0,
         seed: 5,
     };
-    let mut r = watched(exact());
+    let mut r = watched(cfg);
     r.reset(&sc).expect("reset");
     r
 }
@@ -706,5 +710,171 @@ fn whitney_below_the_entry_limit_s1_and_s2_enter_from_above_and_jam_at_two_point
             depth < 2.0 * l2,
             "{peg:?} at {deg}°: went {depth:.3e} m deep"
         );
+    }
+}
+
+/// A vertical peg approaching the tilted plate's bore from above (see `approach_from_above`),
+/// pressed down for `steps` RL steps: the lowest the top of its rim got below the mouth plane
+/// (negative: inside), where two-point contact first began, and the contact record.
+fn press_from_above(
+    peg: PegPreset,
+    tilt: f64,
+    steps: usize,
+) -> (SimRobot, f64, Option<f64>, ContactWatch) {
+    let mut r = approach_from_above(peg, tilt);
+    let r_peg = r.geometry().peg_radius;
+    let (mut lowest, mut first_two_point) = (f64::INFINITY, None);
+    for _ in 0..steps {
+        r.send(&PRESS).expect("command");
+        for _ in 0..SAMPLES_PER_STEP {
+            r.run_cycles(1).expect("cycle");
+            let st = r.true_state();
+            lowest = lowest.min(rim_top(&st, r_peg));
+            if first_two_point.is_none() && st.two_point {
+                first_two_point = Some(-st.tip_in_plate.z);
+            }
+        }
+    }
+    let w = watch(&r);
+    (r, lowest, first_two_point, w)
+}
+
+/// Whitney's entry limit from the other side: beyond arccos(d/D) (1.37° for S1, 1.94° for
+/// S2) a vertical peg pressed down from above the tilted plate's mouth cannot enter. Its low
+/// side goes into the bore and its rim's top stays on the mouth's edge; the edge never cuts
+/// 2 µm into it at any physics step (measured: 0.9 and 1.7 µm). (With rapier's one Gauss–Seidel sweep
+/// per substep both pegs pushed through: the edge cut 49 and 27 µm into them and their whole
+/// rims went 0.42 and 0.49 mm below the mouth; `SimConfig::pgs_iterations`.)
+#[test]
+fn whitney_beyond_the_entry_limit_s1_and_s2_are_blocked_from_above() {
+    for (peg, deg) in [(PegPreset::S1, 1.5), (PegPreset::S2, 2.1)] {
+        let tilt = f64::to_radians(deg);
+        let (r, lowest, _, w) = press_from_above(peg, tilt, 60);
+        println!("{peg:?} at {deg}°: rim top down to {lowest:.3e} m; {w:?}");
+        assert!(tilt > r.geometry().entry_limit_rad());
+        assert!(
+            lowest > 10e-6,
+            "{peg:?} at {deg}°: the rim's top went to {lowest:.3e} m (into the bore)"
+        );
+        // It did go down onto the mouth: its low side is in the bore.
+        let depth = -r.true_state().tip_in_plate.z;
+        assert!(
+            depth > 0.2e-3,
+            "{peg:?} at {deg}°: tip only {depth:.3e} m deep"
+        );
+        assert!(
+            w.max_penetration < 2e-6,
+            "{peg:?} at {deg}°: cut {:.3e} m deep at step {} (at {:?})",
+            w.max_penetration,
+            w.deepest_step,
+            w.deepest_at
+        );
+    }
+}
+
+/// Over one RL step: the sensor's true wrench (before resolution and noise), averaged over the
+/// step's 20 cycles, against the mean contact wrench from rapier's impulses over the same step
+/// (`ContactWatch::impulse` / `time_s`). Returns the residuals (sensor + contacts: zero by
+/// Newton–Euler on a peg at rest) and the sensor's force and moment.
+fn statics_residual(r: &mut SimRobot, command: &Command) -> [sim_robot::Vector; 4] {
+    r.send(command).expect("command");
+    r.clear_contact_watch();
+    let (mut f, mut m) = (sim_robot::Vector::ZERO, sim_robot::Vector::ZERO);
+    for _ in 0..SAMPLES_PER_STEP {
+        r.run_cycles(1).expect("cycle");
+        let st = r.true_state();
+        f += st.force / SAMPLES_PER_STEP as f64;
+        m += st.moment / SAMPLES_PER_STEP as f64;
+    }
+    let w = watch(r);
+    let (fc, mc) = (w.impulse / w.time_s, w.angular_impulse / w.time_s);
+    [f + fc, m + mc, f, m]
+}
+
+/// Statics (Newton–Euler on the peg at rest, about the sensor origin): the wrench the sensor
+/// reads is the one the contacts apply, from rapier's own contact impulses (normal and
+/// friction, every substep), in three states: pressed off-centre on the mouth's edge (1 and
+/// 3 mm, 10–30 N), jammed in two-point contact after entering from above (S1 at 1.2°, S2 at
+/// 1.8°), and pressed on the 1.6° plate, where friction holds the slope's share.
+///
+/// The force agrees to 1 % of the load (measured: ≤ 0.02 %). The moment's residual is what
+/// the solver's Gauss–Seidel sweeps leave unconverged between the wrist spring and the
+/// contacts. At the default two sweeps per substep it is under 1.5 % of the moment, or under
+/// the sensor's 0.48 mN·m resolution where the moment itself is a few mN·m (pressed
+/// off-centre: 0.1–0.25 mN·m). At four sweeps it is under 1 % in two-point contact and on the
+/// tilted plate, so the residual is the solver's and shrinks as it converges.
+/// The statics test's states in a cell with `cfg`: name, cell, command held, RL steps to
+/// settle before the measured one.
+fn statics_states(cfg: &SimConfig) -> Vec<(String, SimRobot, Command, usize)> {
+    let mut states = Vec::new();
+    for (offset, force) in [(1e-3, 10.0), (1e-3, 30.0), (3e-3, 10.0), (3e-3, 30.0)] {
+        let mut r = watched(cfg.clone());
+        r.reset(&Scenario::search(PegPreset::S1, offset, 3, 11))
+            .expect("reset");
+        let press = Command::new([0.0, 0.0, -force], [0.0, 0.0]);
+        states.push((format!("pressed {offset} m off, {force} N"), r, press, 3));
+    }
+    for (peg, deg) in [(PegPreset::S1, 1.2), (PegPreset::S2, 1.8)] {
+        let r = approach_from_above_with(cfg.clone(), peg, f64::to_radians(deg));
+        states.push((format!("{peg:?} two-point at {deg}°"), r, PRESS, 50));
+    }
+    let mut sc = Scenario::search(PegPreset::S2, 3e-3, 5, 11);
+    sc.plate_tilt_rad = 1.6f64.to_radians();
+    let mut r = watched(cfg.clone());
+    r.reset(&sc).expect("reset");
+    states.push(("pressed on the 1.6° plate".into(), r, PRESS, 3));
+    states
+}
+
+/// Statics (Newton–Euler on the peg at rest, about the sensor origin): the wrench the sensor
+/// reads is the one the contacts apply, from rapier's own contact impulses (normal and
+/// friction, every substep), in three states: pressed off-centre on the mouth's edge (1 and
+/// 3 mm, 10 and 30 N), jammed in two-point contact after entering from above (S1 at 1.2°, S2
+/// at 1.8°), and pressed on the 1.6° plate, where friction holds the slope's share.
+///
+/// The force agrees to 1 % of the load (measured: ≤ 0.02 %). The moment's residual is what
+/// the solver's Gauss–Seidel sweeps leave unconverged between the wrist spring and the
+/// contacts. At the default two sweeps per substep it is under 1.5 % of the moment, or under
+/// the sensor's 0.48 mN·m resolution where the moment itself is a few mN·m (pressed
+/// off-centre: 0.1–0.25 mN·m). At four sweeps it is under 1 % in two-point contact and on the
+/// tilted plate: the residual is the solver's, and shrinks as it converges.
+#[test]
+fn statics_the_sensor_reads_the_wrench_the_contacts_apply() {
+    let resolution = exact().moment_resolution_nm;
+    let four = SimConfig {
+        pgs_iterations: 4,
+        ..exact()
+    };
+    for (cfg, sweeps) in [(exact(), 2), (four, 4)] {
+        assert_eq!(cfg.pgs_iterations, sweeps);
+        for (name, mut r, command, settle) in statics_states(&cfg) {
+            for _ in 0..settle {
+                step(&mut r, &command);
+            }
+            let [df, dm, f, m] = statics_residual(&mut r, &command);
+            let (df, dm, f, m) = (df.length(), dm.length(), f.length(), m.length());
+            println!(
+                "{sweeps} sweeps, {name}: |F| {f:.3} N, residual {df:.2e} N; |M| {m:.4} N·m, \
+                 residual {dm:.2e} N·m ({:.2} %)",
+                100.0 * dm / m
+            );
+            if name.contains("two-point") {
+                assert!(r.true_state().two_point, "{name}: not in two-point contact");
+            }
+            assert!(
+                df <= 0.01 * f,
+                "{name}: force residual {df:.3e} N of {f:.3} N"
+            );
+            let pressed_off_centre = name.contains(" m off");
+            let bound = if sweeps == 4 && !pressed_off_centre {
+                0.01 * m
+            } else {
+                (0.015 * m).max(resolution)
+            };
+            assert!(
+                dm <= bound,
+                "{sweeps} sweeps, {name}: moment residual {dm:.3e} N·m of {m:.4} N·m"
+            );
+        }
     }
 }
