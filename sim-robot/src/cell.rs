@@ -822,8 +822,12 @@ impl SimRobot {
                 let dir1 = -m.data.normal;
                 let t1 = orthonormal_vector(dir1);
                 let t2 = dir1.cross(t1);
-                for p in &m.points {
-                    let d = &p.data;
+                // The points the solver acted on this step (a manifold's other points keep
+                // an impulse from an earlier step).
+                let solved = m.data.solver_contacts.iter();
+                for point in solved.filter_map(|sc| m.points.get(sc.contact_indices()[0] as usize))
+                {
+                    let d = &point.data;
                     let on_first =
                         dir1 * d.impulse + t1 * d.tangent_impulse.x + t2 * d.tangent_impulse.y;
                     let (f, arm) = if peg_first {
