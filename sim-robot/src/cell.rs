@@ -368,8 +368,8 @@ impl SimRobot {
         p.dt = SAMPLE_PERIOD_S / c.physics_steps_per_cycle as f64;
         p.num_solver_iterations = c.substeps;
         // Gauss–Seidel sweeps per substep: one leaves the wrist's stiff spring and the contacts
-        // short of each other's solution, and a peg wedged on the mouth pushes through it (see
-        // `SimConfig::pgs_iterations`).
+        // short of each other's solution, and a peg wedged on the mouth pushes through it; two
+        // do not (see `SimConfig::pgs_iterations`).
         p.num_internal_pgs_iterations = c.pgs_iterations;
         p.length_unit = 1e-3;
         p.contact_recycling = false;

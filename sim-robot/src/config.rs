@@ -113,12 +113,13 @@ pub struct SimConfig {
     /// rapier substeps per physics step (`num_solver_iterations`).
     pub substeps: usize,
     /// Projected Gauss–Seidel sweeps over the constraints per substep
-    /// (`num_internal_pgs_iterations`). rapier's default of 1 leaves the wrist spring and the
-    /// contacts short of their joint solution: a peg beyond Whitney's entry limit pushed its
-    /// way past the mouth's edge (49 µm into it), a jammed peg chattered, and the sensor's
-    /// moment differed from the contacts' by 4.7 % pressed off-centre. 2 removes the first two
-    /// and halves the third at ~5–15 % of the simulation's speed (docs/RESULTS.md,
-    /// 2026-12-17).
+    /// (`num_internal_pgs_iterations`). rapier's 1 leaves the wrist spring and the contacts
+    /// short of their joint solution: a peg beyond Whitney's entry limit pushed its way past
+    /// the mouth's edge (49 µm into it), a jammed peg chattered, and the sensor's moment
+    /// differed from the contacts' by 4.7 % pressed off-centre. 2 removes the first two and
+    /// halves the third at ~5–15 % of the simulation's speed. The default stays 1 for now:
+    /// at 2 the moment-following search baselines find the hole less often (docs/RESULTS.md,
+    /// 2026-12-17), and what the skills learned was learned at 1.
     pub pgs_iterations: usize,
     /// Natural frequency of the contact constraints, Hz (≥ 1 kHz for µm penetration).
     pub contact_frequency_hz: f64,
@@ -175,7 +176,7 @@ impl Default for SimConfig {
             max_tilt_deg: 5.0,
             physics_steps_per_cycle: 1,
             substeps: 8,
-            pgs_iterations: 2,
+            pgs_iterations: 1,
             contact_frequency_hz: 5000.0,
             contact_damping_ratio: 1.0,
             prediction_um: 100.0,

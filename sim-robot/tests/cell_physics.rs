@@ -717,11 +717,12 @@ fn whitney_below_the_entry_limit_s1_and_s2_enter_from_above_and_jam_at_two_point
 /// pressed down for `steps` RL steps: the lowest the top of its rim got below the mouth plane
 /// (negative: inside), where two-point contact first began, and the contact record.
 fn press_from_above(
+    cfg: SimConfig,
     peg: PegPreset,
     tilt: f64,
     steps: usize,
 ) -> (SimRobot, f64, Option<f64>, ContactWatch) {
-    let mut r = approach_from_above(peg, tilt);
+    let mut r = approach_from_above_with(cfg, peg, tilt);
     let r_peg = r.geometry().peg_radius;
     let (mut lowest, mut first_two_point) = (f64::INFINITY, None);
     for _ in 0..steps {
@@ -744,12 +745,17 @@ fn press_from_above(
 /// side goes into the bore and its rim's top stays on the mouth's edge; the edge never cuts
 /// 2 µm into it at any physics step (measured: 0.9 and 1.7 µm). (With rapier's one Gauss–Seidel sweep
 /// per substep both pegs pushed through: the edge cut 49 and 27 µm into them and their whole
-/// rims went 0.42 and 0.49 mm below the mouth; `SimConfig::pgs_iterations`.)
+/// rims went 0.42 and 0.49 mm below the mouth: the cell's default is still 1, see
+/// `SimConfig::pgs_iterations`.)
 #[test]
-fn whitney_beyond_the_entry_limit_s1_and_s2_are_blocked_from_above() {
+fn whitney_beyond_the_entry_limit_s1_and_s2_are_blocked_from_above_at_two_sweeps() {
+    let two = SimConfig {
+        pgs_iterations: 2,
+        ..exact()
+    };
     for (peg, deg) in [(PegPreset::S1, 1.5), (PegPreset::S2, 2.1)] {
         let tilt = f64::to_radians(deg);
-        let (r, lowest, _, w) = press_from_above(peg, tilt, 60);
+        let (r, lowest, _, w) = press_from_above(two.clone(), peg, tilt, 60);
         println!("{peg:?} at {deg}°: rim top down to {lowest:.3e} m; {w:?}");
         assert!(tilt > r.geometry().entry_limit_rad());
         assert!(
@@ -834,18 +840,19 @@ fn statics_states(cfg: &SimConfig) -> Vec<(String, SimRobot, Command, usize)> {
 ///
 /// The force agrees to 1 % of the load (measured: ≤ 0.02 %). The moment's residual is what
 /// the solver's Gauss–Seidel sweeps leave unconverged between the wrist spring and the
-/// contacts. At the default two sweeps per substep it is under 1.5 % of the moment, or under
-/// the sensor's 0.48 mN·m resolution where the moment itself is a few mN·m (pressed
-/// off-centre: 0.1–0.25 mN·m). At four sweeps it is under 1 % in two-point contact and on the
-/// tilted plate: the residual is the solver's, and shrinks as it converges.
+/// contacts. At two sweeps per substep it is under 1.5 % of the moment, or under the sensor's
+/// 0.48 mN·m resolution where the moment itself is a few mN·m (pressed off-centre:
+/// 0.1–0.25 mN·m). At four it is under 1 % in two-point contact and on the tilted plate: the
+/// residual is the solver's, and shrinks as it converges. (At the cell's default, one sweep,
+/// the jammed peg chatters and the residual reaches 0.85 N·m: docs/RESULTS.md, 2026-12-17.)
 #[test]
-fn statics_the_sensor_reads_the_wrench_the_contacts_apply() {
+fn statics_the_sensor_reads_the_wrench_the_contacts_apply_at_two_and_four_sweeps() {
     let resolution = exact().moment_resolution_nm;
-    let four = SimConfig {
-        pgs_iterations: 4,
+    let with = |n| SimConfig {
+        pgs_iterations: n,
         ..exact()
     };
-    for (cfg, sweeps) in [(exact(), 2), (four, 4)] {
+    for (cfg, sweeps) in [(with(2), 2), (with(4), 4)] {
         assert_eq!(cfg.pgs_iterations, sweeps);
         for (name, mut r, command, settle) in statics_states(&cfg) {
             for _ in 0..settle {
