@@ -646,10 +646,6 @@ fn bad_scenarios_and_commands_are_clear_errors() {
 
 /// A vertical peg held with its tip on the axis of the plate's bore, 0.2 mm above the mouth
 /// along it, and pressed down (20 N): the relative tilt is the plate's.
-fn approach_from_above(peg: PegPreset, tilt: f64) -> SimRobot {
-    approach_from_above_with(exact(), peg, tilt)
-}
-
 fn approach_from_above_with(cfg: SimConfig, peg: PegPreset, tilt: f64) -> SimRobot {
     let h = 0.2e-3;
     let sc = Scenario {
@@ -675,22 +671,9 @@ fn approach_from_above_with(cfg: SimConfig, peg: PegPreset, tilt: f64) -> SimRob
 fn whitney_below_the_entry_limit_s1_and_s2_enter_from_above_and_jam_at_two_point_depth() {
     for (peg, deg) in [(PegPreset::S1, 1.2), (PegPreset::S2, 1.8)] {
         let tilt = f64::to_radians(deg);
-        let mut r = approach_from_above(peg, tilt);
-        let (r_peg, l2) = (r.geometry().peg_radius, r.geometry().two_point_depth(tilt));
+        let (r, lowest, first_two_point, w) = press_from_above(exact(), peg, tilt, 60);
+        let l2 = r.geometry().two_point_depth(tilt);
         assert!(tilt < r.geometry().entry_limit_rad());
-        let (mut lowest, mut first_two_point) = (f64::INFINITY, None);
-        for _ in 0..60 {
-            r.send(&PRESS).expect("command");
-            for _ in 0..SAMPLES_PER_STEP {
-                r.run_cycles(1).expect("cycle");
-                let st = r.true_state();
-                lowest = lowest.min(rim_top(&st, r_peg));
-                if first_two_point.is_none() && st.two_point {
-                    first_two_point = Some(-st.tip_in_plate.z);
-                }
-            }
-        }
-        let w = watch(&r);
         println!(
             "{peg:?} at {deg}°: rim top down to {lowest:.3e} m, two-point from {first_two_point:?} m (l2 {l2:.3e} m); {w:?}"
         );
@@ -713,7 +696,7 @@ fn whitney_below_the_entry_limit_s1_and_s2_enter_from_above_and_jam_at_two_point
     }
 }
 
-/// A vertical peg approaching the tilted plate's bore from above (see `approach_from_above`),
+/// A vertical peg approaching the tilted plate's bore from above (see `approach_from_above_with`),
 /// pressed down for `steps` RL steps: the lowest the top of its rim got below the mouth plane
 /// (negative: inside), where two-point contact first began, and the contact record.
 fn press_from_above(
