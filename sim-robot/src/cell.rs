@@ -15,6 +15,7 @@ use protocol::{
 use rapier3d_f64::math::{Pose, Rotation, Vector};
 use rapier3d_f64::parry::query::{DefaultQueryDispatcher, QueryDispatcher};
 use rapier3d_f64::prelude::*;
+use rapier3d_f64::utils::OrthonormalBasis;
 
 use crate::config::SimConfig;
 use crate::contact::{BoredPlate, PegHoleDispatcher, peg_plate_contacts, tip_from_cylinder};
@@ -818,9 +819,10 @@ impl SimRobot {
             }
             for m in pair.solver_manifolds() {
                 // The solver pushes the first body along −normal and friction acts along
-                // t1, t2 = n₁ × t1 (rapier's `compute_tangent_contact_directions`).
+                // t1, t2 = n₁ × t1 (rapier's `compute_tangent_contact_directions`, with its
+                // own `OrthonormalBasis`: Duff et al., JCGT 2017).
                 let dir1 = -m.data.normal;
-                let t1 = orthonormal_vector(dir1);
+                let t1 = dir1.orthonormal_vector();
                 let t2 = dir1.cross(t1);
                 // The points the solver acted on this step (a manifold's other points keep
                 // an impulse from an earlier step).
@@ -899,15 +901,6 @@ impl SimRobot {
         }
         Ok(())
     }
-}
-
-/// A unit vector perpendicular to the unit vector `n`, as rapier's solver picks its first
-/// friction direction: Duff et al., "Building an Orthonormal Basis, Revisited" (JCGT 2017).
-fn orthonormal_vector(n: Vector) -> Vector {
-    let sign = 1f64.copysign(n.z);
-    let a = -1.0 / (sign + n.z);
-    let b = n.x * n.y * a;
-    Vector::new(b, sign + n.y * n.y * a, -n.y)
 }
 
 /// The insertion start: a vertical peg (the robot's calibrated orientation) with its tip
