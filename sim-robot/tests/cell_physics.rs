@@ -727,7 +727,7 @@ fn press_from_above(
 /// S2) a vertical peg pressed down from above the tilted plate's mouth cannot enter. Its low
 /// side goes into the bore and its rim's top stays on the mouth's edge; the edge never cuts
 /// 2 µm into it at any physics step (measured: 0.9 and 1.7 µm). (With rapier's one Gauss–Seidel sweep
-/// per substep both pegs pushed through: the edge cut 49 and 27 µm into them and their whole
+/// per substep both pegs pushed through: the edge cut 49 and 19 µm into them and their whole
 /// rims went 0.42 and 0.49 mm below the mouth: the cell's default is still 1, see
 /// `SimConfig::pgs_iterations`.)
 #[test]
@@ -780,18 +780,6 @@ fn statics_residual(r: &mut SimRobot, command: &Command) -> [sim_robot::Vector; 
     [f + fc, m + mc, f, m]
 }
 
-/// Statics (Newton–Euler on the peg at rest, about the sensor origin): the wrench the sensor
-/// reads is the one the contacts apply, from rapier's own contact impulses (normal and
-/// friction, every substep), in three states: pressed off-centre on the mouth's edge (1 and
-/// 3 mm, 10–30 N), jammed in two-point contact after entering from above (S1 at 1.2°, S2 at
-/// 1.8°), and pressed on the 1.6° plate, where friction holds the slope's share.
-///
-/// The force agrees to 1 % of the load (measured: ≤ 0.02 %). The moment's residual is what
-/// the solver's Gauss–Seidel sweeps leave unconverged between the wrist spring and the
-/// contacts. At the default two sweeps per substep it is under 1.5 % of the moment, or under
-/// the sensor's 0.48 mN·m resolution where the moment itself is a few mN·m (pressed
-/// off-centre: 0.1–0.25 mN·m). At four sweeps it is under 1 % in two-point contact and on the
-/// tilted plate, so the residual is the solver's and shrinks as it converges.
 /// The statics test's states in a cell with `cfg`: name, cell, command held, RL steps to
 /// settle before the measured one.
 fn statics_states(cfg: &SimConfig) -> Vec<(String, SimRobot, Command, usize)> {
@@ -831,12 +819,11 @@ fn statics_states(cfg: &SimConfig) -> Vec<(String, SimRobot, Command, usize)> {
 #[test]
 fn statics_the_sensor_reads_the_wrench_the_contacts_apply_at_two_and_four_sweeps() {
     let resolution = exact().moment_resolution_nm;
-    let with = |n| SimConfig {
-        pgs_iterations: n,
-        ..exact()
-    };
-    for (cfg, sweeps) in [(with(2), 2), (with(4), 4)] {
-        assert_eq!(cfg.pgs_iterations, sweeps);
+    for sweeps in [2, 4] {
+        let cfg = SimConfig {
+            pgs_iterations: sweeps,
+            ..exact()
+        };
         for (name, mut r, command, settle) in statics_states(&cfg) {
             for _ in 0..settle {
                 step(&mut r, &command);
