@@ -17,6 +17,7 @@
 
 pub mod curriculum;
 pub mod node;
+pub mod outbox;
 
 use protocol::rng::SplitMix64;
 use protocol::wire::{ExperienceChunk, MAX_CHUNK_STEPS, SCHEMA_VERSION, WireStep};

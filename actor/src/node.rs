@@ -7,6 +7,11 @@
 //! learner's queryables for the newest weights and control instead of waiting for the next
 //! publication. The stop signal, or the caller's stop flag, ends the loop after the current
 //! episode, whose chunks are all published first.
+//!
+//! Completed episodes go through the [`Outbox`]: kept (on disk, with a spool directory) until
+//! the learner's receipt on `ack/<actor>` says a checkpoint holds them, re-sent until it has
+//! them and whenever a learner appears (`alive/learner`). At the end the actor waits up to
+//! `linger` for the learner to have everything it sent.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -24,6 +29,7 @@ use skills::network::QNetwork;
 use skills::{EpisodeError, EpisodeOutcome};
 
 use crate::curriculum::{STAGE_NAMES, SearchInPlace, SkillParams, stage};
+use crate::outbox::{Outbox, OutboxConfig, OutboxError, OutboxStats};
 use crate::{ChunkError, EpsilonGreedy, chunk_episode};
 
 /// How one actor runs.
@@ -47,6 +53,10 @@ pub struct NodeConfig {
     pub lockstep: bool,
     /// Insertion episodes start where this search skill, run greedily, leaves the peg.
     pub search_in_place: Option<SearchInPlace>,
+    /// Where completed episodes wait for the learner's receipts, and how they are re-sent.
+    pub outbox: OutboxConfig,
+    /// At the end, how long to wait for the learner to have every episode sent.
+    pub linger: Duration,
 }
 
 impl NodeConfig {
@@ -61,6 +71,8 @@ impl NodeConfig {
             max_episodes: None,
             lockstep: false,
             search_in_place: None,
+            outbox: OutboxConfig::default(),
+            linger: Duration::from_secs(5),
         }
     }
 }
@@ -81,6 +93,8 @@ pub enum NodeError {
     Episode(#[from] EpisodeError),
     #[error("chunking: {0}")]
     Chunk(#[from] ChunkError),
+    #[error(transparent)]
+    Outbox(#[from] OutboxError),
 }
 
 /// What an actor did.
@@ -98,6 +112,15 @@ pub struct ActorReport {
     /// Episodes that ended on a failed cycle of the robot's link (`RobotError::Link`): kept
     /// out of the experience, reported in the episode metrics, and the next episode begun.
     pub failed_episodes: u64,
+    /// The ids of the episodes completed and published, in order.
+    pub completed: Vec<u64>,
+    /// What the outbox did (re-sent, received, durable, recovered from the spool).
+    pub outbox: OutboxStats,
+    /// Episodes the learner had not said it received when the actor ended (kept in the
+    /// spool, when there is one, for the next run).
+    pub unreceived_at_exit: u64,
+    /// Receipts that failed to decode or validate, or named another actor: ignored.
+    pub bad_acks: u64,
 }
 
 type Fifo = Subscriber<FifoChannelHandler<Sample>>;
@@ -162,6 +185,49 @@ impl Follow {
     }
 }
 
+/// The outbox and what feeds it: the learner's receipts and its liveliness.
+struct Delivery<'a> {
+    outbox: Outbox,
+    acks: Fifo,
+    learner_alive: Fifo,
+    experience: bus::zenoh::pubsub::Publisher<'a>,
+    actor: String,
+    bad_acks: u64,
+}
+
+impl Delivery<'_> {
+    /// Takes receipts and learner appearances, then sends what is due.
+    fn service(&mut self) -> Result<(), NodeError> {
+        while let Ok(Some(s)) = self.learner_alive.try_recv() {
+            if s.kind() == bus::zenoh::sample::SampleKind::Put {
+                tracing::info!("a learner is in view: sending every episode not yet durable");
+                self.outbox.learner_appeared();
+            } else {
+                tracing::warn!("the learner left: episodes wait in the outbox");
+            }
+        }
+        while let Ok(Some(s)) = self.acks.try_recv() {
+            match codec::decode::<protocol::wire::Ack>(&s.payload().to_bytes()) {
+                Ok(a) if a.validate().is_ok() && a.actor == self.actor => self.outbox.take_ack(&a),
+                Ok(a) => {
+                    self.bad_acks += 1;
+                    tracing::warn!(actor = %a.actor, "receipt not for this actor, or invalid: ignored");
+                }
+                Err(e) => {
+                    self.bad_acks += 1;
+                    tracing::warn!(error = %e, "undecodable receipt ignored");
+                }
+            }
+        }
+        for chunks in self.outbox.due(Instant::now()) {
+            for c in chunks {
+                bus::put_bin(&self.experience, c)?;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Episode ids start from the wall clock in microseconds, so an actor restarted under the
 /// same id never repeats an id the learner has seen (it would refuse them as stale).
 fn first_episode_id() -> u64 {
@@ -186,6 +252,24 @@ pub fn run_actor<R: Robot + ?Sized>(
         .map_err(zerr("declaring the actor's token"))?;
     let experience = bus::reliable_publisher(session, keys.experience(&config.actor)?)?;
     let metrics = bus::reliable_publisher(session, keys.metrics_episode())?;
+    let mut delivery = Delivery {
+        outbox: Outbox::open(config.outbox.clone(), &config.actor)?,
+        acks: session
+            .declare_subscriber(keys.ack(&config.actor)?)
+            .with(FifoChannel::new(1024))
+            .wait()
+            .map_err(zerr("declaring the receipt subscriber"))?,
+        learner_alive: session
+            .liveliness()
+            .declare_subscriber(keys.alive_learner())
+            .history(true)
+            .with(FifoChannel::new(64))
+            .wait()
+            .map_err(zerr("declaring the learner's liveliness subscriber"))?,
+        experience,
+        actor: config.actor.clone(),
+        bad_acks: 0,
+    };
     let control_sub = session
         .declare_subscriber(keys.control())
         .with(FifoChannel::new(256))
@@ -224,7 +308,9 @@ pub fn run_actor<R: Robot + ?Sized>(
     // (the control's episode count, this actor's episodes when that count was first seen): the
     // episodes this actor finished since are not in the count yet, as far as it knows.
     let mut counted = (u64::MAX, 0u64);
+    let mut paused = false;
     loop {
+        delivery.service()?;
         follow.drain(&control_sub, &weights_sub);
         let Some(control) = follow.control.clone() else {
             break;
@@ -266,7 +352,19 @@ pub fn run_actor<R: Robot + ?Sized>(
             let finished = control.episodes + (report.episodes - counted.1);
             finished >= control.episodes_allowed
         };
-        if held {
+        let full = delivery.outbox.is_full();
+        if full && !paused {
+            delivery.outbox.stats.pauses += 1;
+            tracing::warn!(
+                held = delivery.outbox.len(),
+                bound = delivery.outbox.config().max_episodes,
+                "outbox full: pausing until the learner acknowledges episodes"
+            );
+        } else if !full && paused {
+            tracing::info!("outbox has room again: resuming");
+        }
+        paused = full;
+        if held || full {
             std::thread::sleep(Duration::from_micros(200));
             continue;
         }
@@ -325,10 +423,15 @@ pub fn run_actor<R: Robot + ?Sized>(
             version,
             config.chunk_len,
         )?;
-        for c in &chunks {
-            bus::put_bin(&experience, c)?;
-            report.chunks += 1;
-        }
+        report.chunks += chunks.len() as u64;
+        delivery.outbox.add(episode_id, chunks)?;
+        delivery.service()?;
+        report.completed.push(episode_id);
+        tracing::debug!(
+            episode = episode_id,
+            steps = rec.steps.len(),
+            "episode completed"
+        );
         let success = rec.outcome == EpisodeOutcome::Success;
         let m = metrics_of(rec.steps.len() as u32, rec.reward, success, rec.duration_s);
         bus::put_json(&metrics, &m)?;
@@ -336,6 +439,22 @@ pub fn run_actor<R: Robot + ?Sized>(
         report.successes += success as u64;
         episode_id += 1;
     }
+    // Give the learner the time to say it has what was sent.
+    let end = Instant::now();
+    while delivery.outbox.unreceived() > 0 && end.elapsed() < config.linger {
+        delivery.service()?;
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    report.unreceived_at_exit = delivery.outbox.unreceived() as u64;
+    if report.unreceived_at_exit > 0 {
+        tracing::warn!(
+            episodes = report.unreceived_at_exit,
+            spool = ?config.outbox.spool,
+            "episodes the learner has not acknowledged (a spool keeps them for the next run)"
+        );
+    }
     report.bad_weights = follow.bad_weights;
+    report.outbox = delivery.outbox.stats.clone();
+    report.bad_acks = delivery.bad_acks;
     Ok(report)
 }

@@ -79,11 +79,125 @@ impl Endpoints {
     }
 }
 
+/// What a session is in Zenoh's terms.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// A session that listens (the learner): others connect to it directly.
+    Peer,
+    /// A session that only connects, to a learner or to a router that routes for it (Zenoh's
+    /// routers route for their clients, not between the peers connected to them, which are
+    /// expected to reach one another). Reconnects when its link is lost.
+    Client,
+    /// A Zenoh router (`tenon router`): routes between the peers connected to it, across
+    /// hosts and networks.
+    Router,
+}
+
+impl Mode {
+    fn json(self) -> &'static str {
+        match self {
+            Mode::Peer => "\"peer\"",
+            Mode::Client => "\"client\"",
+            Mode::Router => "\"router\"",
+        }
+    }
+}
+
 /// Opens a peer session on these endpoints: multicast scouting off (these machines have none,
 /// and parallel tests must not find each other), reconnects every 100–200 ms instead of the
 /// default back-off (3.5 s measured), short open timeouts so a teardown never hangs, and no
 /// wait in `open` itself (callers poll for what they need).
 pub fn open(endpoints: &Endpoints) -> Result<Session, BusError> {
+    open_as(Mode::Peer, endpoints, None)
+}
+
+/// Opens a session in `mode`. Without a file, on tenon's settings ([`open`]'s). With a Zenoh
+/// configuration file (JSON5, as Zenoh documents it: links, TLS, access control, routers), the
+/// file is the configuration and tenon adds only the endpoints given here to its own, and,
+/// for a router, the mode.
+pub fn open_as(
+    mode: Mode,
+    endpoints: &Endpoints,
+    file: Option<&std::path::Path>,
+) -> Result<Session, BusError> {
+    let config = configure(mode, endpoints, file)?;
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| BusError::Open(e.to_string()))
+}
+
+/// The configuration [`open_as`] opens.
+pub fn configure(
+    mode: Mode,
+    endpoints: &Endpoints,
+    file: Option<&std::path::Path>,
+) -> Result<zenoh::Config, BusError> {
+    match file {
+        None => tenon_config(mode, endpoints),
+        Some(path) => file_config(mode, endpoints, path),
+    }
+}
+
+fn file_config(
+    mode: Mode,
+    endpoints: &Endpoints,
+    path: &std::path::Path,
+) -> Result<zenoh::Config, BusError> {
+    for e in endpoints.listen.iter().chain(&endpoints.connect) {
+        check_endpoint_or_tls(e)?;
+    }
+    let mut config = zenoh::Config::from_file(path).map_err(|e| BusError::Config {
+        key: "file",
+        why: format!("{}: {e}", path.display()),
+    })?;
+    let mut add = |key: &'static str, extra: &[String]| -> Result<(), BusError> {
+        if extra.is_empty() {
+            return Ok(());
+        }
+        let mut all: Vec<String> = config
+            .get_json(key)
+            .ok()
+            .and_then(|j| serde_json::from_str::<Vec<String>>(&j).ok())
+            .unwrap_or_default();
+        all.extend(extra.iter().cloned());
+        config
+            .insert_json5(key, &serde_json::to_string(&all).unwrap_or_default())
+            .map_err(|e| BusError::Config {
+                key,
+                why: e.to_string(),
+            })
+    };
+    add("listen/endpoints", &endpoints.listen)?;
+    add("connect/endpoints", &endpoints.connect)?;
+    if mode == Mode::Router {
+        config
+            .insert_json5("mode", mode.json())
+            .map_err(|e| BusError::Config {
+                key: "mode",
+                why: e.to_string(),
+            })?;
+    }
+    Ok(config)
+}
+
+/// Like [`check_endpoint`], and `tls/<host>:<port>` (a configuration file can enable TLS).
+fn check_endpoint_or_tls(endpoint: &str) -> Result<(), BusError> {
+    match endpoint.strip_prefix("tls/") {
+        Some(rest)
+            if rest
+                .rsplit_once(':')
+                .is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok()) =>
+        {
+            Ok(())
+        }
+        Some(_) => Err(BusError::BadEndpoint {
+            endpoint: endpoint.to_string(),
+        }),
+        None => check_endpoint(endpoint),
+    }
+}
+
+fn tenon_config(mode: Mode, endpoints: &Endpoints) -> Result<zenoh::Config, BusError> {
     for e in endpoints.listen.iter().chain(&endpoints.connect) {
         check_endpoint(e)?;
     }
@@ -96,7 +210,7 @@ pub fn open(endpoints: &Endpoints) -> Result<Session, BusError> {
                 why: e.to_string(),
             })
     };
-    set("mode", "\"peer\"".into())?;
+    set("mode", mode.json().into())?;
     set("scouting/multicast/enabled", "false".into())?;
     set(
         "listen/endpoints",
@@ -111,13 +225,16 @@ pub fn open(endpoints: &Endpoints) -> Result<Session, BusError> {
         "{period_init_ms: 100, period_max_ms: 200, period_increase_factor: 2}".into(),
     )?;
     set("transport/unicast/open_timeout", "2000".into())?;
+    if mode == Mode::Client {
+        // A client's first connection: retried for up to 30 s (Zenoh's default for a client
+        // is one attempt), then `open` fails naming the endpoint.
+        set("connect/timeout_ms", "30000".into())?;
+    }
     // Return from `open` at once instead of waiting out the 500 ms scouting delay for start
     // conditions that, with multicast off, are never signalled (zenoh then warns). Links come
     // up in the background; everything here polls for them (matching status, query retries).
     set("open/return_conditions/connect_scouted", "false".into())?;
-    zenoh::open(config)
-        .wait()
-        .map_err(|e| BusError::Open(e.to_string()))
+    Ok(config)
 }
 
 /// A free TCP port on the loopback, as an endpoint (bind port 0, read it, release it).

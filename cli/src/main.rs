@@ -124,6 +124,26 @@ enum Command {
         /// sim-robot configuration in TOML, over the training cell.
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Where completed episodes wait (one checksummed file each) until the learner's
+        /// checkpoint holds them [default: runs/<run>/spool/<id>]. An actor restarted with the
+        /// same --id and spool sends what the last one left, so a crash loses no episode.
+        #[arg(long, conflicts_with = "no_spool")]
+        spool: Option<PathBuf>,
+        /// Keep waiting episodes in memory only (they survive a learner restart or a cut
+        /// link, not this actor's crash).
+        #[arg(long)]
+        no_spool: bool,
+        /// Episodes that may wait for the learner; at the bound the actor pauses until
+        /// the learner acknowledges some (it never drops one).
+        #[arg(long, default_value_t = 1000)]
+        spool_max_episodes: usize,
+        /// Seconds before an episode the learner has not acknowledged is sent again.
+        #[arg(long, default_value_t = 5.0)]
+        resend_after_s: f64,
+        /// A Zenoh configuration file (JSON5, as Zenoh documents it: TLS, access control,
+        /// routers); --connect is added to its endpoints.
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
     },
     /// Serve the simulated cell as a robot controller over UDP (docs/robot-udp.md). In
     /// lockstep (the default) its cycles run when a host polls for them, as fast as it polls,
@@ -175,6 +195,24 @@ enum Command {
         /// Stop after this many seconds (default: until Ctrl-C).
         #[arg(long)]
         seconds: Option<f64>,
+        /// A Zenoh configuration file (JSON5, as Zenoh documents it); --connect is added to
+        /// its endpoints.
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
+    },
+    /// Run a Zenoh router (Zenoh's own router, in this binary): learners, actors and monitors
+    /// on other hosts or networks connect to it instead of to each other, e.g.
+    /// `tenon router --listen tcp/0.0.0.0:7447`, then `tenon learner --connect
+    /// tcp/ROUTER:7447 ...` and `tenon actor --connect tcp/ROUTER:7447 ...`. Runs until
+    /// Ctrl-C.
+    Router {
+        /// Endpoints to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
+        #[arg(long, required = true)]
+        listen: Vec<String>,
+        /// A Zenoh configuration file (JSON5: TLS, access control); --listen is added to its
+        /// endpoints.
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
     },
     /// Measure a component's speed; prints one JSON line.
     Bench {
@@ -761,14 +799,35 @@ fn run() -> Result<()> {
             search_policy,
             no_calibration,
             config,
+            spool,
+            no_spool,
+            spool_max_episodes,
+            resend_after_s,
+            zenoh_config,
         } => {
             let robot = service::RobotChoice::parse(&robot)?;
             let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+            let id = id.unwrap_or_else(|| format!("sim-{}", std::process::id()));
+            if spool_max_episodes == 0 {
+                bail!("--spool-max-episodes 0: at least one episode must be able to wait");
+            }
+            if !(resend_after_s.is_finite() && resend_after_s > 0.0) {
+                bail!("--resend-after-s {resend_after_s}: must be a positive number of seconds");
+            }
+            let outbox = actor::outbox::OutboxConfig {
+                spool: (!no_spool).then(|| {
+                    spool.unwrap_or_else(|| PathBuf::from(format!("runs/{run}/spool/{id}")))
+                }),
+                max_episodes: spool_max_episodes,
+                resend_after: std::time::Duration::from_secs_f64(resend_after_s),
+            };
             service::actor(service::ActorArgs {
                 robot,
                 connect,
+                zenoh_config,
                 run,
-                id: id.unwrap_or_else(|| format!("sim-{}", std::process::id())),
+                outbox,
+                id,
                 seed,
                 episodes,
                 search_weights,
@@ -810,14 +869,19 @@ fn run() -> Result<()> {
             connect,
             run,
             seconds,
+            zenoh_config,
         } => {
             let d = match seconds {
                 Some(s) if s.is_finite() && s > 0.0 => Some(std::time::Duration::from_secs_f64(s)),
                 Some(s) => bail!("--seconds {s}: must be a positive number"),
                 None => None,
             };
-            service::monitor(&connect, &run, d)?
+            service::monitor(&connect, zenoh_config.as_deref(), &run, d)?
         }
+        Command::Router {
+            listen,
+            zenoh_config,
+        } => service::router(&listen, zenoh_config.as_deref())?,
         Command::Bench { what } => bench(what)?,
     }
     Ok(())

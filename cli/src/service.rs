@@ -35,8 +35,15 @@ pub struct LearnerArgs {
     #[arg(long, value_enum)]
     skill: crate::SkillArg,
     /// Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (actors and monitors connect here).
+    #[arg(long, required_unless_present_any = ["connect", "zenoh_config"])]
+    listen: Option<String>,
+    /// Endpoint to connect to instead (or as well), e.g. a `tenon router`'s.
     #[arg(long)]
-    listen: String,
+    connect: Option<String>,
+    /// A Zenoh configuration file (JSON5, as Zenoh documents it: TLS, access control,
+    /// routers); --listen and --connect are added to its endpoints.
+    #[arg(long)]
+    zenoh_config: Option<std::path::PathBuf>,
     /// Run name: all keys live under tenon/<run>/.
     #[arg(long, default_value = "default")]
     run: String,
@@ -107,7 +114,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     if args.resume && args.init.is_some() {
         bail!("--resume continues from the checkpoint's weights; drop --init");
     }
-    if !args.resume && checkpoint.exists() {
+    if !args.resume && (checkpoint.exists() || durable::previous_path(&checkpoint).exists()) {
         bail!(
             "{} exists: pass --resume to continue that run, or choose another --checkpoint or --run",
             checkpoint.display()
@@ -141,17 +148,40 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     cfg.checkpoint = Some(checkpoint.clone());
     cfg.checkpoint_period = Duration::from_secs_f64(args.checkpoint_period_s);
     let stop = stop_flag()?;
-    let session = bus::open(&Endpoints::listen(&args.listen))
-        .with_context(|| format!("listening on {}", args.listen))?;
+    let endpoints = Endpoints {
+        listen: args.listen.iter().cloned().collect(),
+        connect: args.connect.iter().cloned().collect(),
+    };
+    let where_ = endpoints
+        .listen
+        .iter()
+        .map(|e| format!("listening on {e}"))
+        .chain(
+            endpoints
+                .connect
+                .iter()
+                .map(|e| format!("connecting to {e}")),
+        )
+        .collect::<Vec<_>>()
+        .join(", ");
+    // Listening, a peer others connect to; only connecting (to a router), its client.
+    let mode = if endpoints.listen.is_empty() {
+        bus::Mode::Client
+    } else {
+        bus::Mode::Peer
+    };
+    let session = bus::open_as(mode, &endpoints, args.zenoh_config.as_deref())
+        .with_context(|| format!("opening the learner's session ({where_})"))?;
     let mut svc = if args.resume {
-        let ck = learner::service::Checkpoint::load(&checkpoint)
+        let (ck, from) = learner::service::Checkpoint::load_newest(&checkpoint)
             .context("--resume needs the checkpoint of an earlier run")?;
+        tracing::info!(file = %from.display(), sequence = ck.sequence, "checkpoint read");
         LearnerService::resume(&session, cfg, ck)?
     } else {
         LearnerService::start(&session, cfg, init)?
     };
     tracing::info!(
-        endpoint = %args.listen,
+        endpoints = %where_,
         run = %args.run,
         skill = %skill,
         stage = %stage_name,
@@ -258,6 +288,7 @@ pub fn deploy(args: &deploy::DeployArgs, robot: RobotChoice, sim: SimConfig) -> 
 pub struct ActorArgs {
     pub robot: RobotChoice,
     pub connect: String,
+    pub zenoh_config: Option<std::path::PathBuf>,
     pub run: String,
     pub id: String,
     pub seed: u64,
@@ -268,11 +299,14 @@ pub struct ActorArgs {
     /// Calibrate the peg's orientation on the plate before each search.
     pub calibrate_orientation: bool,
     pub sim: SimConfig,
+    /// Where completed episodes wait for the learner's receipts.
+    pub outbox: actor::outbox::OutboxConfig,
 }
 
 pub fn actor(args: ActorArgs) -> Result<()> {
     let mut cfg = NodeConfig::new(&args.run, &args.id, args.seed);
     cfg.max_episodes = args.episodes;
+    cfg.outbox = args.outbox.clone();
     // The state's moment about the peg tip, as `tenon train` learns it.
     cfg.skill_params.moment_reference_m = args.sim.sensor_height_mm * 1e-3;
     cfg.skill_params.calibrate_orientation = args.calibrate_orientation;
@@ -289,8 +323,13 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         });
     }
     let stop = stop_flag()?;
-    let session = bus::open(&Endpoints::connect(&args.connect))
-        .with_context(|| format!("connecting to {}", args.connect))?;
+    // A client of the learner, or of a router (which routes only for its clients).
+    let session = bus::open_as(
+        bus::Mode::Client,
+        &Endpoints::connect(&args.connect),
+        args.zenoh_config.as_deref(),
+    )
+    .with_context(|| format!("connecting to {}", args.connect))?;
     let mut robot: Box<dyn protocol::Robot> = match args.robot {
         RobotChoice::Sim => Box::new(SimRobot::new(args.sim.clone())?),
         RobotChoice::Udp(addr) => {
@@ -307,16 +346,28 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         successes = report.successes,
         chunks = report.chunks,
         failed_episodes = report.failed_episodes,
+        resent = report.outbox.resent,
+        recovered_from_spool = report.outbox.recovered,
+        unacknowledged = report.unreceived_at_exit,
         "actor stopped"
     );
     Ok(())
 }
 
 /// `tenon monitor`: learner and episode metrics as they arrive, one line each.
-pub fn monitor(connect: &str, run: &str, duration: Option<Duration>) -> Result<()> {
+pub fn monitor(
+    connect: &str,
+    zenoh_config: Option<&std::path::Path>,
+    run: &str,
+    duration: Option<Duration>,
+) -> Result<()> {
     let stop = stop_flag()?;
-    let session = bus::open(&Endpoints::connect(connect))
-        .with_context(|| format!("connecting to {connect}"))?;
+    let session = bus::open_as(
+        bus::Mode::Client,
+        &Endpoints::connect(connect),
+        zenoh_config,
+    )
+    .with_context(|| format!("connecting to {connect}"))?;
     let keys = Keys::new(run)?;
     let learner = bus::subscribe(&session, keys.metrics_learner(), 1024)?;
     let episodes = bus::subscribe(&session, keys.metrics_episode(), 4096)?;
@@ -368,5 +419,25 @@ pub fn monitor(connect: &str, run: &str, duration: Option<Duration>) -> Result<(
             std::thread::sleep(Duration::from_millis(20));
         }
     }
+    Ok(())
+}
+
+/// `tenon router`: Zenoh's router until Ctrl-C or SIGTERM.
+pub fn router(listen: &[String], zenoh_config: Option<&std::path::Path>) -> Result<()> {
+    let stop = stop_flag()?;
+    let endpoints = Endpoints {
+        listen: listen.to_vec(),
+        connect: Vec::new(),
+    };
+    let session = bus::open_as(bus::Mode::Router, &endpoints, zenoh_config)
+        .with_context(|| format!("opening the router on {}", listen.join(", ")))?;
+    // The address on stdout, as `tenon sim-robot` prints its own.
+    println!("router listening on {}", listen.join(", "));
+    tracing::info!(zid = %session.zid(), "router running");
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(session);
+    tracing::info!("router stopped");
     Ok(())
 }

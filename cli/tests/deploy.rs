@@ -196,6 +196,7 @@ fn actor_with(search: &str) -> Vec<&str> {
         search,
         "--episodes",
         "1",
+        "--no-spool",
     ]
 }
 

@@ -132,6 +132,7 @@ fn an_actor_drives_the_udp_emulator_and_feeds_the_learner() {
         "u1",
         "--id",
         "u1",
+        "--no-spool",
         "--robot",
         &addr,
     ]);
@@ -169,6 +170,7 @@ fn over_a_lossy_jittery_link_in_real_time_only_whole_episodes_reach_the_pool() {
             "u2",
             "--id",
             "u2",
+            "--no-spool",
             "--robot",
             &addr,
             "--episodes",
@@ -213,7 +215,16 @@ fn actor_processes_feed_the_learner_late_joiners_query_and_killed_actors_leave()
     let watch = Watch::new(&ep, "p1");
     let keys = Keys::new("p1").expect("keys");
     let newest = |deadline: Instant| watch.newest(deadline);
-    let mut actor = tenon(&["actor", "--connect", &ep, "--run", "p1", "--id", "a1"]);
+    let mut actor = tenon(&[
+        "actor",
+        "--connect",
+        &ep,
+        "--run",
+        "p1",
+        "--id",
+        "a1",
+        "--no-spool",
+    ]);
 
     // The actor's episodes reach the learner's pool.
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -353,7 +364,16 @@ fn a_learner_killed_and_resumed_continues_from_its_checkpoint() {
             assert!(Instant::now() < deadline, "no learner metrics");
         }
     };
-    let mut actor = tenon(&["actor", "--connect", &ep, "--run", "p2", "--id", "a2"]);
+    let mut actor = tenon(&[
+        "actor",
+        "--connect",
+        &ep,
+        "--run",
+        "p2",
+        "--id",
+        "a2",
+        "--no-spool",
+    ]);
     // Past E_threshold (10 episodes) and training.
     let deadline = Instant::now() + Duration::from_secs(120);
     while next(deadline).updates == 0 {}
@@ -400,5 +420,168 @@ fn a_learner_killed_and_resumed_continues_from_its_checkpoint() {
         "replay episodes after resume"
     );
     assert_eq!(m.weight_version, ck.weight_version);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `tenon` with its log (stderr) in `log`, at `RUST_LOG` `filter`.
+fn tenon_logged(args: &[&str], log: &std::path::Path, filter: &str) -> Proc {
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args(args)
+            .env("RUST_LOG", filter)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(log).expect("log file"))
+            .spawn()
+            .expect("start tenon"),
+    )
+}
+
+/// The episode ids an actor's debug log says it completed.
+fn completed_in(log: &std::path::Path) -> Vec<u64> {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    text.lines()
+        .filter(|l| l.contains("episode completed"))
+        .filter_map(|l| {
+            let at = l.find("episode=")? + "episode=".len();
+            l[at..]
+                .chars()
+                .take_while(char::is_ascii_digit)
+                .collect::<String>()
+                .parse()
+                .ok()
+        })
+        .collect()
+}
+
+/// Waits up to `seconds` for a process to end; its exit status.
+fn wait_exit(p: &mut Proc, seconds: u64, what: &str) -> std::process::ExitStatus {
+    let deadline = Instant::now() + Duration::from_secs(seconds);
+    loop {
+        if let Some(status) = p.0.try_wait().expect("try_wait") {
+            return status;
+        }
+        assert!(Instant::now() < deadline, "{what} did not end");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_learner_and_an_actor_killed_in_turn_lose_no_completed_episode() {
+    let dir = std::env::temp_dir().join(format!("tenon-no-loss-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let ckpt = dir.join("learner.ckpt");
+    let (ckpt_s, spool_s) = (
+        ckpt.to_string_lossy().to_string(),
+        dir.join("spool").to_string_lossy().to_string(),
+    );
+    let ep = bus::free_loopback_endpoint().expect("port");
+    let mut learner_args = vec![
+        "learner",
+        "--skill",
+        "search",
+        "--listen",
+        &ep,
+        "--run",
+        "n1",
+        "--metrics-period-ms",
+        "100",
+        "--checkpoint",
+        &ckpt_s,
+        "--checkpoint-period-s",
+        "0.2",
+    ];
+    let quiet = "info,actor=debug,zenoh=warn,zenoh_transport=warn,zenoh_link_tcp=warn";
+    let mut l1 = tenon_logged(&learner_args, &dir.join("l1.log"), quiet);
+    let watch = Watch::new(&ep, "n1");
+    let actor_args = [
+        "actor",
+        "--connect",
+        &ep,
+        "--run",
+        "n1",
+        "--id",
+        "k1",
+        "--spool",
+        &spool_s,
+    ];
+    let mut a1 = tenon_logged(&actor_args, &dir.join("a1.log"), quiet);
+    watch.until(120, "no episodes before the learner's kill", |m| {
+        m.episodes >= 4
+    });
+    l1.0.kill().expect("SIGKILL the learner");
+    let _ = l1.0.wait();
+    let at_kill = learner::service::Checkpoint::load(&ckpt).expect("newest checkpoint");
+    // The actor goes on without a learner for a while; then the newest checkpoint is found
+    // damaged, and the learner resumes from the one before it.
+    std::thread::sleep(Duration::from_secs(2));
+    let whole = std::fs::read(&ckpt).expect("read");
+    std::fs::write(&ckpt, &whole[..whole.len() - 1000]).expect("truncate");
+    learner_args.push("--resume");
+    let restarted = Instant::now();
+    let mut l2 = tenon_logged(&learner_args, &dir.join("l2.log"), quiet);
+    let before = at_kill.pool.inserted_episodes();
+    watch.until(120, "the actor's episodes after the restart", |m| {
+        m.episodes >= before + 2
+    });
+    eprintln!(
+        "learner restart to episodes flowing again: {:.1} s",
+        restarted.elapsed().as_secs_f64()
+    );
+    a1.0.kill().expect("SIGKILL the actor");
+    let _ = a1.0.wait();
+    // The same actor again, on the same spool: what the killed one left goes first.
+    let mut a2_args = actor_args.to_vec();
+    a2_args.extend(["--episodes", "2"]);
+    let mut a2 = tenon_logged(&a2_args, &dir.join("a2.log"), quiet);
+    let status = wait_exit(&mut a2, 120, "the restarted actor");
+    assert!(status.success(), "{status:?}");
+    // SIGTERM: the learner stops, writing its last checkpoint.
+    let pid = l2.0.id() as libc::pid_t;
+    // SAFETY: kill(2) on the pid of a child this test started and has not reaped.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
+    let status = wait_exit(&mut l2, 60, "the learner after SIGTERM");
+    assert!(status.success(), "{status:?}");
+
+    let l2_log = std::fs::read_to_string(dir.join("l2.log")).expect("learner log");
+    assert!(
+        l2_log.contains("resuming from the one before it"),
+        "{l2_log}"
+    );
+    let a2_log = std::fs::read_to_string(dir.join("a2.log")).expect("actor log");
+    let logged: std::collections::BTreeSet<u64> = completed_in(&dir.join("a1.log"))
+        .into_iter()
+        .chain(completed_in(&dir.join("a2.log")))
+        .collect();
+    let ck = learner::service::Checkpoint::load(&ckpt).expect("final checkpoint");
+    let held: std::collections::BTreeSet<u64> = ck
+        .pool
+        .completed()
+        .filter(|(a, _)| *a == "k1")
+        .flat_map(|(_, s)| s.iter().collect::<Vec<_>>())
+        .collect();
+    let duplicates = ck.refused_by_pool.get("Duplicate").copied().unwrap_or(0);
+    eprintln!(
+        "completed by the actors {}, in the pool {}, counted {}, duplicate chunks refused {duplicates}; spool recovery: {}",
+        logged.len(),
+        held.len(),
+        ck.pool.inserted_episodes(),
+        a2_log
+            .lines()
+            .find(|l| l.contains("earlier run of this actor"))
+            .unwrap_or("nothing left")
+    );
+    let lost: Vec<_> = logged.difference(&held).collect();
+    assert!(lost.is_empty(), "episodes lost: {lost:?}");
+    // A kill between an episode's spool write and its log line leaves one unlogged.
+    assert!(
+        held.len() <= logged.len() + 1,
+        "{held:?} against {logged:?}"
+    );
+    assert_eq!(
+        ck.pool.inserted_episodes(),
+        held.len() as u64,
+        "an episode counted twice"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -11,7 +11,8 @@
 //! - [`trainer`]: the training step without transport (pool, update, rate limiter,
 //!   augmentation, priorities), one type for the service, the benchmark and the studies;
 //! - [`service`]: the [`trainer::Trainer`] fed over Zenoh, with checkpoints; [`config`]: the
-//!   learner's knobs as a preset file and flags give them.
+//!   learner's knobs as a preset file and flags give them (its checkpoint file is
+//!   the `durable` crate's).
 //!
 //! ```
 //! use learner::replay::{ReplayConfig, ReplayPool};

@@ -6,13 +6,15 @@
 //! p = η·max|δ| + (1 − η)·mean|δ| and importance weights (N·P)^−β).
 //!
 //! Chunks are trusted only after [`ExperienceChunk::validate`]; the pool additionally refuses
-//! duplicates, chunks of an episode it already finished, and more pending episodes than it
-//! allows, and counts every refusal by reason.
+//! duplicates (a chunk it holds, or any chunk of an episode it already completed: the pool
+//! keeps the set of every completed episode id per actor, as ranges), and more pending
+//! episodes than it allows, and counts every refusal by reason.
 //!
-//! Contract with the actors: an actor id numbers its episodes increasingly and sends each
-//! episode's chunks in order (Zenoh keeps a publisher's order). An actor that restarts takes a
-//! new id or continues its numbering; an older episode still incomplete when a newer one of
-//! the same actor starts lost a chunk and is abandoned (counted).
+//! Contract with the actors: an actor sends each episode's chunks in order (Zenoh keeps a
+//! publisher's order), and re-sends a whole episode until it is acknowledged (the actor's
+//! outbox), so episodes may arrive again or out of order. An older episode still incomplete
+//! when a newer one of the same actor starts lost a chunk on the way: its chunks are dropped
+//! (counted as abandoned) and its re-sending starts it again.
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
@@ -105,10 +107,9 @@ impl Default for ReplayConfig {
 pub enum Rejection {
     /// Failed [`ExperienceChunk::validate`] (schema, shape, non-finite numbers, ...).
     Invalid,
-    /// The same (actor, episode, chunk) arrived before.
+    /// The same (actor, episode, chunk) arrived before, or the episode is complete already
+    /// (in the pool or evicted from it): a re-sent episode.
     Duplicate,
-    /// A chunk of an episode already complete or evicted.
-    Stale,
     /// Too many incomplete episodes.
     PendingFull,
     /// A chunk for another skill than the pool's.
@@ -240,6 +241,67 @@ impl Sequence {
     }
 }
 
+/// A set of episode ids as disjoint, non-adjacent inclusive ranges: an actor's episodes are
+/// mostly consecutive, so the set stays a few ranges however many episodes it holds.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EpisodeSet {
+    /// start → end, inclusive.
+    ranges: BTreeMap<u64, u64>,
+    len: u64,
+}
+
+impl EpisodeSet {
+    pub fn contains(&self, id: u64) -> bool {
+        self.ranges
+            .range(..=id)
+            .next_back()
+            .is_some_and(|(_, &end)| id <= end)
+    }
+
+    /// Adds `id`; returns whether it was new.
+    pub fn insert(&mut self, id: u64) -> bool {
+        if self.contains(id) {
+            return false;
+        }
+        let before = self
+            .ranges
+            .range(..id)
+            .next_back()
+            .filter(|(_, end)| id > 0 && **end == id - 1)
+            .map(|(&s, _)| s);
+        let after = id
+            .checked_add(1)
+            .and_then(|n| self.ranges.get(&n).map(|&e| (n, e)));
+        let start = before.unwrap_or(id);
+        let mut end = id;
+        if let Some((n, e)) = after {
+            self.ranges.remove(&n);
+            end = e;
+        }
+        self.ranges.insert(start, end);
+        self.len += 1;
+        true
+    }
+
+    /// Episodes held.
+    pub fn len(&self) -> u64 {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Ranges held (its memory).
+    pub fn ranges(&self) -> usize {
+        self.ranges.len()
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = u64> + '_ {
+        self.ranges.iter().flat_map(|(&s, &e)| s..=e)
+    }
+}
+
 /// The pool. It serialises whole (a checkpoint holds it), pending episodes included.
 #[derive(Debug, Serialize, Deserialize)]
 pub struct ReplayPool {
@@ -249,9 +311,9 @@ pub struct ReplayPool {
     episodes: VecDeque<StoredEpisode>,
     steps: usize,
     pending: HashMap<(String, u64), Pending>,
-    /// Finished or evicted episodes by actor: the highest episode id seen complete, so late
-    /// chunks of it are stale. Actors number their episodes increasingly.
-    finished: HashMap<String, u64>,
+    /// Every episode id completed, by actor (evicted ones included): a chunk of one is a
+    /// duplicate.
+    finished: HashMap<String, EpisodeSet>,
     seen: HashMap<(String, u64), Vec<u32>>,
     rejected: HashMap<Rejection, u64>,
     inserted_steps: u64,
@@ -339,12 +401,8 @@ impl ReplayPool {
             return self.refuse(Rejection::WrongSkill);
         }
         let key = (chunk.actor.clone(), chunk.episode);
-        if self
-            .finished
-            .get(&chunk.actor)
-            .is_some_and(|&last| chunk.episode <= last)
-        {
-            return self.refuse(Rejection::Stale);
+        if self.is_complete(&chunk.actor, chunk.episode) {
+            return self.refuse(Rejection::Duplicate);
         }
         if self
             .seen
@@ -389,9 +447,23 @@ impl ReplayPool {
             return Ok(None);
         };
         self.seen.remove(&key);
-        let entry = self.finished.entry(key.0.clone()).or_insert(key.1);
-        *entry = (*entry).max(key.1);
+        self.finished
+            .entry(key.0.clone())
+            .or_default()
+            .insert(key.1);
         Ok(Some(self.store(key, pending)))
+    }
+
+    /// Whether this actor's episode is complete in the pool, or was (evicted since).
+    pub fn is_complete(&self, actor: &str, episode: u64) -> bool {
+        self.finished
+            .get(actor)
+            .is_some_and(|s| s.contains(episode))
+    }
+
+    /// The completed episodes of each actor.
+    pub fn completed(&self) -> impl Iterator<Item = (&str, &EpisodeSet)> {
+        self.finished.iter().map(|(a, s)| (a.as_str(), s))
     }
 
     fn abandon_older(&mut self, actor: &str, episode: u64) {

@@ -12,6 +12,11 @@
 //!   and served on a queryable.
 //! - `metrics/learner`: JSON every metrics period.
 //! - `alive/actor/*`: the actors in view, from their liveliness tokens; `alive/learner` is ours.
+//! - `ack/<actor>`: receipts ([`Ack`]): an episode is *received* once complete in the pool (or
+//!   re-sent after that: a duplicate is acknowledged again), and *durable* once two checkpoints
+//!   hold it, the newest and the previous one `--resume` falls back to (at once when there is
+//!   no checkpoint). Receipts go out after each turn's ingest,
+//!   before training, and after each checkpoint. The actors' outboxes re-send until then.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -27,7 +32,8 @@ use bus::zenoh::sample::{Sample, SampleKind};
 use bus::{BusError, Session, zerr};
 use protocol::rng::SplitMix64;
 use protocol::wire::{
-    Control, ExperienceChunk, Keys, LearnerMetrics, NetworkShape, SCHEMA_VERSION, WeightsMessage,
+    Ack, Control, ExperienceChunk, Keys, LearnerMetrics, NetworkShape, SCHEMA_VERSION,
+    WeightsMessage,
 };
 use protocol::{Skill, codec};
 use skills::EpsilonSchedule;
@@ -120,13 +126,16 @@ pub enum ServiceError {
     Update(#[from] crate::update::UpdateError),
 }
 
-/// Magic first field of a checkpoint file.
-const CHECKPOINT_MAGIC: u64 = 0x7465_6e6f_6e63_6b31; // "tenonck1"
+/// The kind of a checkpoint file ([`crate::durable`]'s header).
+pub const CHECKPOINT_MAGIC: &[u8; 8] = b"TNCKPT02";
 
-/// Everything a learner needs to continue exactly where it was.
+/// Everything a learner needs to continue exactly where it was. On disk it is a
+/// [`crate::durable`] file: checksummed, the previous one kept beside it (`<name>.prev`).
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct Checkpoint {
-    magic: u64,
+    /// The file's sequence number (its header's): checkpoints written by this run so far.
+    #[serde(skip)]
+    pub sequence: u64,
     pub schema: u16,
     pub skill: Skill,
     pub stage: String,
@@ -143,24 +152,65 @@ pub struct Checkpoint {
 }
 
 impl Checkpoint {
-    /// Reads and checks a checkpoint file (untrusted bytes: size-limited, whole-input).
+    /// Decodes and checks a checkpoint's payload (untrusted bytes: size-limited,
+    /// whole-input).
+    fn decode(payload: &[u8]) -> Result<Self, String> {
+        let c: Checkpoint = codec::decode_file(payload).map_err(|e| e.to_string())?;
+        if c.schema != SCHEMA_VERSION {
+            return Err(format!(
+                "schema {} (this build reads {SCHEMA_VERSION})",
+                c.schema
+            ));
+        }
+        Ok(c)
+    }
+
+    /// Reads and checks exactly this checkpoint file: header, length, checksum, decoding.
     pub fn load(path: &std::path::Path) -> Result<Self, ServiceError> {
         let fail = |why: String| ServiceError::Checkpoint {
             path: path.display().to_string(),
             why,
         };
-        let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
-        let c: Checkpoint = codec::decode_file(&bytes).map_err(|e| fail(e.to_string()))?;
-        if c.magic != CHECKPOINT_MAGIC {
-            return Err(fail("not a tenon learner checkpoint".into()));
-        }
-        if c.schema != SCHEMA_VERSION {
-            return Err(fail(format!(
-                "schema {} (this build reads {SCHEMA_VERSION})",
-                c.schema
-            )));
-        }
+        let (sequence, payload) =
+            durable::read(path, CHECKPOINT_MAGIC, codec::MAX_FILE_BYTES).map_err(fail)?;
+        let mut c = Self::decode(&payload).map_err(fail)?;
+        c.sequence = sequence;
         Ok(c)
+    }
+
+    /// The newest whole checkpoint of `path`: the file itself, or, when it is truncated,
+    /// corrupted or missing, the one written before it (`<name>.prev`, or a `<name>.tmp` a
+    /// kill left complete), each refusal logged with its reason. What `--resume` reads.
+    pub fn load_newest(path: &std::path::Path) -> Result<(Self, std::path::PathBuf), ServiceError> {
+        match durable::read_newest(path, CHECKPOINT_MAGIC, codec::MAX_FILE_BYTES, Self::decode) {
+            Ok((mut c, loaded)) => {
+                for (p, why) in &loaded.skipped {
+                    tracing::warn!(file = %p.display(), %why, "checkpoint file refused");
+                }
+                if loaded.from != path {
+                    tracing::warn!(
+                        newest = %path.display(),
+                        using = %loaded.from.display(),
+                        sequence = loaded.sequence,
+                        "the newest checkpoint is unusable: resuming from the one before it"
+                    );
+                }
+                c.sequence = loaded.sequence;
+                Ok((c, loaded.from))
+            }
+            Err(skipped) => Err(ServiceError::Checkpoint {
+                path: path.display().to_string(),
+                why: if skipped.is_empty() {
+                    "no such file, and no previous checkpoint beside it".into()
+                } else {
+                    skipped
+                        .iter()
+                        .map(|(p, why)| format!("{}: {why}", p.display()))
+                        .collect::<Vec<_>>()
+                        .join("; ")
+                },
+            }),
+        }
     }
 }
 
@@ -184,7 +234,6 @@ type Fifo = Subscriber<FifoChannelHandler<Sample>>;
 /// [`Checkpoint`] by reference, for writing without copying the pool.
 #[derive(serde::Serialize)]
 struct CheckpointRef<'a> {
-    magic: u64,
     schema: u16,
     skill: Skill,
     stage: &'a str,
@@ -224,6 +273,25 @@ pub struct LearnerService {
     last_metrics: Instant,
     started: Instant,
     last_checkpoint: Instant,
+    /// Checkpoints written in this run, resumed ones included.
+    checkpoint_sequence: u64,
+    /// Receipts to send, by actor.
+    acks: BTreeMap<String, PendingAck>,
+    /// Episodes completed since the last checkpoint, by actor.
+    since_checkpoint: BTreeMap<String, BTreeSet<u64>>,
+    /// Episodes the newest checkpoint holds and the one before it does not: durable once the
+    /// next is written, so that a damaged newest checkpoint (resumed from the one before it)
+    /// loses none that an actor has forgotten.
+    in_newest: BTreeMap<String, BTreeSet<u64>>,
+    ack_pubs: BTreeMap<String, Publisher<'static>>,
+    session: Session,
+}
+
+/// Receipts not sent yet for one actor.
+#[derive(Default)]
+struct PendingAck {
+    received: BTreeSet<u64>,
+    durable: BTreeSet<u64>,
 }
 
 /// Encodes `msg`, keeps it as the newest for the key's queryable, and publishes it.
@@ -299,6 +367,7 @@ impl LearnerService {
             by_pool: checkpoint.refused_by_pool,
         };
         s.stopping = checkpoint.stopping;
+        s.checkpoint_sequence = checkpoint.sequence;
         // Republish under the checkpoint's version, so actors holding it see nothing new.
         s.version = s.version.saturating_sub(1);
         s.publish_weights()?;
@@ -312,7 +381,8 @@ impl LearnerService {
         Ok(s)
     }
 
-    /// Writes the checkpoint now (atomically: a temporary file renamed over the old one).
+    /// Writes the checkpoint now ([`durable::write`]: flushed to the disk, then renamed
+    /// into place, the one it replaces kept as `<name>.prev`).
     pub fn checkpoint(&mut self) -> Result<(), ServiceError> {
         let Some(path) = self.config.checkpoint.clone() else {
             return Ok(());
@@ -323,7 +393,6 @@ impl LearnerService {
         };
         let state = self.trainer.state();
         let c = CheckpointRef {
-            magic: CHECKPOINT_MAGIC,
             schema: SCHEMA_VERSION,
             skill: self.config.skill,
             stage: &self.config.stage,
@@ -339,13 +408,78 @@ impl LearnerService {
             stopping: self.stopping,
         };
         let bytes = codec::encode_file(&c).map_err(|e| fail(e.to_string()))?;
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| fail(e.to_string()))?;
-        }
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, &bytes).map_err(|e| fail(e.to_string()))?;
-        std::fs::rename(&tmp, &path).map_err(|e| fail(e.to_string()))?;
+        let sequence = self.checkpoint_sequence + 1;
+        durable::write(&path, CHECKPOINT_MAGIC, sequence, &bytes)
+            .map_err(|e| fail(e.to_string()))?;
+        self.checkpoint_sequence = sequence;
         self.last_checkpoint = Instant::now();
+        let held_twice = std::mem::replace(
+            &mut self.in_newest,
+            std::mem::take(&mut self.since_checkpoint),
+        );
+        for (actor, episodes) in held_twice {
+            self.acks.entry(actor).or_default().durable.extend(episodes);
+        }
+        self.send_acks()
+    }
+
+    /// Notes a receipt for `actor`'s `episode`, complete in the pool. It is durable when there
+    /// is no checkpoint, or once two checkpoints hold it (the newest and the one kept before
+    /// it, which `--resume` falls back to).
+    fn receipt(&mut self, actor: &str, episode: u64, completed_now: bool) {
+        let ack = self.acks.entry(actor.to_string()).or_default();
+        ack.received.insert(episode);
+        let waiting = |m: &BTreeMap<String, BTreeSet<u64>>| {
+            m.get(actor).is_some_and(|e| e.contains(&episode))
+        };
+        if self.config.checkpoint.is_none() {
+            ack.durable.insert(episode);
+        } else if completed_now {
+            self.since_checkpoint
+                .entry(actor.to_string())
+                .or_default()
+                .insert(episode);
+        } else if !waiting(&self.since_checkpoint) && !waiting(&self.in_newest) {
+            ack.durable.insert(episode);
+        }
+    }
+
+    /// Publishes the receipts noted, one [`Ack`] per actor.
+    fn send_acks(&mut self) -> Result<(), ServiceError> {
+        for (actor, pending) in std::mem::take(&mut self.acks) {
+            if pending.received.is_empty() && pending.durable.is_empty() {
+                continue;
+            }
+            if !self.ack_pubs.contains_key(&actor) {
+                // The id passed the chunk's validation; a key refused here is logged, not fatal.
+                match self.keys.ack(&actor) {
+                    Ok(key) => {
+                        let p = bus::reliable_publisher(&self.session, key)?;
+                        self.ack_pubs.insert(actor.clone(), p);
+                    }
+                    Err(e) => {
+                        tracing::warn!(%actor, error = %e, "no receipt for this actor id");
+                        continue;
+                    }
+                }
+            }
+            let received: Vec<u64> = pending.received.into_iter().collect();
+            let durable: Vec<u64> = pending.durable.into_iter().collect();
+            let max = protocol::wire::MAX_ACK_EPISODES;
+            let parts = received.len().max(durable.len()).div_ceil(max);
+            let part = |v: &[u64], i: usize| v.iter().skip(i * max).take(max).copied().collect();
+            for i in 0..parts {
+                let ack = Ack {
+                    schema: SCHEMA_VERSION,
+                    actor: actor.clone(),
+                    received: part(&received, i),
+                    durable: part(&durable, i),
+                };
+                if let Some(p) = self.ack_pubs.get(&actor) {
+                    bus::put_bin(p, &ack)?;
+                }
+            }
+        }
         Ok(())
     }
 
@@ -412,6 +546,12 @@ impl LearnerService {
             last_metrics: Instant::now(),
             started: Instant::now(),
             last_checkpoint: Instant::now(),
+            checkpoint_sequence: 0,
+            acks: BTreeMap::new(),
+            since_checkpoint: BTreeMap::new(),
+            in_newest: BTreeMap::new(),
+            ack_pubs: BTreeMap::new(),
+            session: session.clone(),
             config,
         })
     }
@@ -427,6 +567,15 @@ impl LearnerService {
 
     pub fn refusals(&self) -> &Refusals {
         &self.refusals
+    }
+
+    /// Chunks refused as duplicates (re-sent episodes among them).
+    pub fn duplicates(&self) -> u64 {
+        self.refusals
+            .by_pool
+            .get(&format!("{:?}", Rejection::Duplicate))
+            .copied()
+            .unwrap_or(0)
     }
 
     /// Experience payloads received, good or bad.
@@ -536,10 +685,31 @@ impl LearnerService {
                 tracing::warn!(key = %sample.key_expr(), error = %e, "undecodable experience refused");
             }
             Ok(chunk) => {
-                if let Err(why) = self.trainer.insert(chunk) {
-                    *self.refusals.by_pool.entry(format!("{why:?}")).or_insert(0) += 1;
-                    if why != Rejection::Duplicate {
-                        tracing::warn!(key = %sample.key_expr(), ?why, "experience chunk refused");
+                let (actor, episode) = (chunk.actor.clone(), chunk.episode);
+                // An actor publishes under its own key only (the access control of a secured
+                // deployment enforces the key; this, that the chunk names the same actor).
+                let key_actor = sample.key_expr().as_str().rsplit('/').next().unwrap_or("");
+                if key_actor != actor {
+                    *self
+                        .refusals
+                        .by_pool
+                        .entry("KeyMismatch".into())
+                        .or_insert(0) += 1;
+                    tracing::warn!(key = %sample.key_expr(), %actor, "experience chunk under another actor's key refused");
+                    return;
+                }
+                match self.trainer.insert(chunk) {
+                    Ok(Some(_)) => self.receipt(&actor, episode, true),
+                    Ok(None) => {}
+                    Err(why) => {
+                        *self.refusals.by_pool.entry(format!("{why:?}")).or_insert(0) += 1;
+                        if why != Rejection::Duplicate {
+                            tracing::warn!(key = %sample.key_expr(), ?why, "experience chunk refused");
+                        } else if self.pool().is_complete(&actor, episode) {
+                            // A re-sent episode: its receipt was lost, or a new learner's
+                            // actors sent again what they held.
+                            self.receipt(&actor, episode, false);
+                        }
                     }
                 }
             }
@@ -582,6 +752,8 @@ impl LearnerService {
                 _ => break,
             }
         }
+        // Receipts before training, which may take a while in lockstep.
+        self.send_acks()?;
         let trained = self.train()?;
         if trained == 0
             && took == 0
@@ -672,6 +844,8 @@ impl LearnerService {
             weight_version: self.version,
             rejected: self.refusals.total(),
             actors: self.actors.len() as u32,
+            episodes: self.episodes(),
+            duplicates: self.duplicates(),
         };
         bus::put_json(&self.metrics_pub, &m)?;
         self.last_metrics = Instant::now();

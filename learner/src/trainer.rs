@@ -334,7 +334,7 @@ mod tests {
         assert_eq!(t.learner().updates, 8);
         assert!(t.last_stats().is_some());
         // A chunk of an episode the pool has finished is refused, and trains nothing.
-        assert_eq!(t.insert(episode(4, shape)), Err(Rejection::Stale));
+        assert_eq!(t.insert(episode(4, shape)), Err(Rejection::Duplicate));
         assert_eq!(t.train_allowed().unwrap(), 0);
     }
 

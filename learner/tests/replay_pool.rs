@@ -109,7 +109,10 @@ fn duplicates_stale_wrong_and_invalid_chunks_are_counted() {
     p.insert(chunks[0].clone()).unwrap();
     assert_eq!(p.insert(chunks[0].clone()), Err(Rejection::Duplicate));
     p.insert(chunks[1].clone()).unwrap();
-    assert_eq!(p.insert(chunks[1].clone()), Err(Rejection::Stale));
+    // The episode is complete: any of its chunks again is a re-sent duplicate.
+    assert!(p.is_complete("a", 1));
+    assert_eq!(p.insert(chunks[1].clone()), Err(Rejection::Duplicate));
+    assert_eq!(p.insert(chunks[0].clone()), Err(Rejection::Duplicate));
     let mut bad = episode("b", 1, 10, 10).remove(0);
     bad.steps[3].observation[2] = f32::NAN;
     assert_eq!(p.insert(bad), Err(Rejection::Invalid));
@@ -123,8 +126,8 @@ fn duplicates_stale_wrong_and_invalid_chunks_are_counted() {
     let mut late = c.remove(0);
     late.chunk = 5;
     assert_eq!(p.insert(late), Err(Rejection::PastEnd));
-    assert_eq!(p.rejected_total(), 5);
-    assert_eq!(p.rejected(Rejection::Duplicate), 1);
+    assert_eq!(p.rejected_total(), 6);
+    assert_eq!(p.rejected(Rejection::Duplicate), 3);
 }
 
 #[test]
@@ -145,11 +148,33 @@ fn pending_episodes_are_bounded_and_lost_ones_abandoned() {
     assert_eq!(p.abandoned_episodes(), 1);
     assert_eq!(p.pending_episodes(), 3);
     assert_eq!(p.episodes(), 1);
-    // A late chunk of the abandoned episode is stale now.
+    // The abandoned episode re-sent whole (as an actor's outbox does) completes after the
+    // newer one, and then is a duplicate.
+    for c in episode("a", 1, 80, 40) {
+        p.insert(c).unwrap();
+    }
+    assert_eq!(p.episodes(), 2);
+    assert_eq!(p.iter().map(|e| e.episode).collect::<Vec<_>>(), vec![2, 1]);
     assert_eq!(
         p.insert(episode("a", 1, 80, 40).remove(1)),
-        Err(Rejection::Stale)
+        Err(Rejection::Duplicate)
     );
+}
+
+#[test]
+fn the_set_of_completed_episodes_stays_a_few_ranges() {
+    let mut s = learner::replay::EpisodeSet::default();
+    for id in (1000..2000).chain(2001..3000).rev() {
+        assert!(s.insert(id));
+    }
+    assert!(!s.insert(1500), "already held");
+    assert_eq!((s.len(), s.ranges()), (1999, 2));
+    assert!(s.contains(1000) && s.contains(2999) && !s.contains(2000) && !s.contains(999));
+    assert!(s.insert(2000));
+    assert_eq!((s.len(), s.ranges()), (2000, 1));
+    assert!(s.insert(0) && s.insert(u64::MAX) && s.insert(u64::MAX - 1));
+    assert_eq!(s.ranges(), 3);
+    assert_eq!(s.iter().take(3).collect::<Vec<_>>(), vec![0, 1000, 1001]);
 }
 
 #[test]

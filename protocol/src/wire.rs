@@ -349,6 +349,43 @@ pub struct LearnerMetrics {
     /// Experience messages refused so far, all reasons together.
     pub rejected: u64,
     pub actors: u32,
+    /// Episodes completed in the pool since the start, all actors (evicted ones included).
+    #[serde(default)]
+    pub episodes: u64,
+    /// Chunks refused as duplicates (re-sent episodes among them): in `rejected` too.
+    #[serde(default)]
+    pub duplicates: u64,
+}
+
+/// The most episode ids one [`Ack`] carries.
+pub const MAX_ACK_EPISODES: usize = 65_536;
+
+/// The learner's receipt for one actor's episodes, on `ack/<actor>`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Ack {
+    pub schema: u16,
+    pub actor: String,
+    /// Episodes the learner holds complete: the actor stops re-sending them (until a new
+    /// learner appears, which may not have them).
+    pub received: Vec<u64>,
+    /// Episodes in the learner's newest checkpoint and in the one kept before it (with no
+    /// checkpoint, the received ones): the actor may forget them.
+    pub durable: Vec<u64>,
+}
+
+impl Ack {
+    pub fn validate(&self) -> Result<(), WireError> {
+        check_schema(self.schema)?;
+        check_name("actor id", &self.actor)?;
+        if self.received.len() > MAX_ACK_EPISODES || self.durable.len() > MAX_ACK_EPISODES {
+            return Err(WireError::Invalid(format!(
+                "an ack of {} + {} episodes, over {MAX_ACK_EPISODES}",
+                self.received.len(),
+                self.durable.len()
+            )));
+        }
+        Ok(())
+    }
 }
 
 /// The key expressions of one run, all under `tenon/<run>/`.
@@ -394,6 +431,12 @@ impl Keys {
 
     pub fn control(&self) -> String {
         format!("{}/control", self.prefix)
+    }
+
+    /// The learner's receipts for one actor ([`Ack`]).
+    pub fn ack(&self, actor: &str) -> Result<String, WireError> {
+        check_name("actor id", actor)?;
+        Ok(format!("{}/ack/{actor}", self.prefix))
     }
 
     pub fn alive_learner(&self) -> String {

@@ -88,6 +88,10 @@ fn actors_learn_through_the_service_and_stop_on_its_signal() {
             .collect::<Vec<_>>()
     );
     poll_until(&mut svc, "the stage's episodes", |s| s.stopping());
+    // The actors end once the learner has acknowledged what they sent: keep it answering.
+    poll_until(&mut svc, "the actors' end", |_| {
+        handles.iter().all(|h| h.is_finished())
+    });
     let reports: Vec<_> = handles
         .into_iter()
         .map(|h| h.join().expect("actor thread"))
@@ -103,6 +107,12 @@ fn actors_learn_through_the_service_and_stop_on_its_signal() {
     }
     assert_eq!(svc.received(), chunks);
     assert_eq!(svc.refusals().total(), 0, "{:?}", svc.refusals());
+    // Nothing was sent twice, and every episode was acknowledged.
+    for r in &reports {
+        assert_eq!(r.outbox.resent, 0, "{r:?}");
+        assert_eq!(r.unreceived_at_exit, 0, "{r:?}");
+        assert_eq!(r.outbox.received, r.episodes, "{r:?}");
+    }
     assert!(svc.learner().updates > 0, "no update ran");
     assert!(svc.weight_version() > 1, "weights never republished");
     // Both actors left the view once their sessions closed.
@@ -208,6 +218,17 @@ fn garbage_on_the_experience_topic_is_refused_and_counted() {
     );
     assert!(svc.refusals().undecodable > 5000, "{:?}", svc.refusals());
 
+    // A whole chunk naming another actor than its key's is refused as such (a flipped byte
+    // in the actor's name above may have been already).
+    let mismatched = |s: &LearnerService| s.refusals().by_pool.get("KeyMismatch").copied();
+    let before = mismatched(&svc).unwrap_or(0);
+    let mut other = chunks[0].clone();
+    other.actor = "someone-else".into();
+    bus::put_bin(&p, &other).expect("put");
+    poll_until(&mut svc, "the mismatched chunk", |s| {
+        mismatched(s) == Some(before + 1)
+    });
+
     // And the learner still trains: real episodes now arrive and updates run.
     let before = svc.learner().updates;
     for e in 0..3u64 {
@@ -219,7 +240,7 @@ fn garbage_on_the_experience_topic_is_refused_and_counted() {
         );
         let sc = protocol::Scenario::search(protocol::PegPreset::S1, 1e-3, e as u8, 100 + e);
         let rec = skills::run_episode(&mut robot, &spec, &mut policy, &sc).expect("episode");
-        for c in actor::chunk_episode(&rec, policy.chunk_states(), "good", 10 + e, 0, 40)
+        for c in actor::chunk_episode(&rec, policy.chunk_states(), "evil", 10 + e, 0, 40)
             .expect("chunks")
         {
             bus::put_bin(&p, &c).expect("put");
@@ -395,4 +416,102 @@ fn an_episode_that_ends_on_a_failed_cycle_never_reaches_the_pool() {
     }
     assert_eq!(svc.episodes(), report.episodes, "{report:?}");
     assert_eq!(svc.refusals().total(), 0, "{:?}", svc.refusals());
+}
+
+/// Opens a listening session on `ep`, retrying while the port is still held by a session
+/// just closed.
+fn listen_again(ep: &str) -> bus::Session {
+    let start = Instant::now();
+    loop {
+        match bus::open(&Endpoints::listen(ep)) {
+            Ok(s) => return s,
+            Err(e) => assert!(
+                start.elapsed() < Duration::from_secs(20),
+                "cannot listen on {ep} again: {e}"
+            ),
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn a_learner_crash_and_a_damaged_newest_checkpoint_lose_no_episode_and_double_none() {
+    let dir = std::env::temp_dir().join(format!("tenon-exactly-once-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let path = dir.join("learner.ckpt");
+    let config = || {
+        let mut cfg = ServiceConfig::paper("t8", Skill::Search, "search-1mm");
+        cfg.train.replay.min_episodes = 2;
+        cfg.train.batch = 4;
+        cfg.train.updates_per_episode = 1.0;
+        cfg.checkpoint = Some(path.clone());
+        // Checkpoints only when the test writes them.
+        cfg.checkpoint_period = Duration::from_secs(3600);
+        cfg
+    };
+    let (ep, ls) = listener();
+    let init = QNetwork::random(NetworkShape::paper(Skill::Search), 3)
+        .expect("net")
+        .to_flat();
+    let mut a = LearnerService::start(&ls, config(), init).expect("service");
+    let stop = Arc::new(AtomicBool::new(false));
+    let actor = {
+        let (ep, stop) = (ep.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let s = bus::open(&Endpoints::connect(&ep)).expect("actor session");
+            let mut robot = SimRobot::new(SimConfig::default()).expect("robot");
+            let mut cfg = NodeConfig::new("t8", "x1", 5);
+            cfg.max_episodes = Some(12);
+            cfg.outbox.resend_after = Duration::from_secs(1);
+            cfg.linger = Duration::from_secs(30);
+            run_actor(&s, &mut robot, &cfg, &stop).expect("actor")
+        })
+    };
+    // Checkpoint 1 after 3 episodes, checkpoint 2 after 6; the learner dies after 8 with
+    // episodes 7 and 8 in no checkpoint.
+    poll_until(&mut a, "3 episodes", |s| s.episodes() >= 3);
+    a.checkpoint().expect("checkpoint 1");
+    let first = a.episodes();
+    poll_until(&mut a, "6 episodes", |s| s.episodes() >= 6);
+    a.checkpoint().expect("checkpoint 2");
+    poll_until(&mut a, "8 episodes", |s| s.episodes() >= 8);
+    drop(a);
+    drop(ls);
+    // The newest checkpoint is damaged: --resume falls back to checkpoint 1, whose episodes
+    // are the only ones the actor may have forgotten.
+    let whole = std::fs::read(&path).expect("read");
+    std::fs::write(&path, &whole[..whole.len() / 2]).expect("truncate");
+    assert!(learner::service::Checkpoint::load(&path).is_err());
+    let (ck, from) = learner::service::Checkpoint::load_newest(&path).expect("fallback");
+    assert_eq!(from, durable::previous_path(&path));
+    assert_eq!(ck.sequence, 1);
+    assert_eq!(ck.pool.inserted_episodes(), first);
+    let ls = listen_again(&ep);
+    let mut b = LearnerService::resume(&ls, config(), ck).expect("resume");
+    let start = Instant::now();
+    while !actor.is_finished() {
+        b.poll(Duration::from_millis(5)).expect("poll");
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "actor never ended"
+        );
+    }
+    let report = actor.join().expect("actor thread");
+    assert_eq!(report.completed.len(), 12);
+    assert_eq!(report.unreceived_at_exit, 0, "{report:?}");
+    assert!(report.outbox.resent > 0, "nothing was re-sent: {report:?}");
+    // Every episode the actor completed is in the pool exactly once.
+    b.poll(Duration::ZERO).expect("poll");
+    let held: Vec<u64> = b
+        .pool()
+        .completed()
+        .filter(|(actor, _)| *actor == "x1")
+        .flat_map(|(_, set)| set.iter().collect::<Vec<_>>())
+        .collect();
+    assert_eq!(held, report.completed);
+    assert_eq!(b.episodes(), 12, "an episode was counted twice");
+    assert_eq!(b.pool().episodes(), 12);
+    let only_duplicates = b.refusals().total() == b.duplicates();
+    assert!(only_duplicates, "{:?}", b.refusals());
+    let _ = std::fs::remove_dir_all(&dir);
 }

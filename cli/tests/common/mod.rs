@@ -1,5 +1,7 @@
 //! What the process tests share: a child killed when dropped, and `tenon sim-robot` on a free
 //! loopback port.
+// Each test file compiles its own copy of this module and uses only part of it.
+#![allow(dead_code)]
 
 use std::process::{Child, Command, Stdio};
 
