@@ -15,7 +15,7 @@ use bus::zenoh::handlers::FifoChannel;
 use protocol::wire::{Keys, LearnerMetrics};
 
 mod common;
-use common::Proc;
+use common::{Proc, completed_in, wait_exit};
 
 /// `ip` as root, or through `sudo -n`.
 fn ip_command(sudo: bool) -> Command {
@@ -178,22 +178,6 @@ fn wrap_day(dt: f64) -> f64 {
     if dt < -43_200.0 { dt + 86_400.0 } else { dt }
 }
 
-fn completed_in(log: &std::path::Path) -> Vec<u64> {
-    let text = std::fs::read_to_string(log).unwrap_or_default();
-    text.lines()
-        .filter(|l| l.contains("episode completed"))
-        .filter_map(|l| {
-            let at = l.find("episode=")? + "episode=".len();
-            l[at..]
-                .chars()
-                .take_while(char::is_ascii_digit)
-                .collect::<String>()
-                .parse()
-                .ok()
-        })
-        .collect()
-}
-
 #[test]
 fn an_actor_behind_a_router_outlives_a_10_s_cut_of_its_link_and_loses_no_episode() {
     let dir = std::env::temp_dir().join(format!("tenon-netns-{}", std::process::id()));
@@ -306,15 +290,8 @@ fn an_actor_behind_a_router_outlives_a_10_s_cut_of_its_link_and_loses_no_episode
     }
     let first = first_episode.expect("an episode after the restore");
     // The actor ends after its 12 episodes, once the learner has them all.
-    let end = Instant::now() + Duration::from_secs(240);
-    loop {
-        if let Some(status) = actor.0.try_wait().expect("try_wait") {
-            assert!(status.success(), "{status:?}");
-            break;
-        }
-        assert!(Instant::now() < end, "the actor did not end");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let status = wait_exit(&mut actor, 240, "the actor");
+    assert!(status.success(), "{status:?}");
     // SIGTERM (through `ip netns exec`, which ran tenon in its own process): the learner
     // writes its last checkpoint.
     // SAFETY: kill(2) on the pid of a child this test started and has not reaped.
@@ -322,11 +299,7 @@ fn an_actor_behind_a_router_outlives_a_10_s_cut_of_its_link_and_loses_no_episode
         unsafe { libc::kill(learner.0.id() as libc::pid_t, libc::SIGTERM) },
         0
     );
-    let end = Instant::now() + Duration::from_secs(60);
-    while learner.0.try_wait().expect("try_wait").is_none() {
-        assert!(Instant::now() < end, "the learner did not stop");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_exit(&mut learner, 60, "the learner after SIGTERM");
     let logged = completed_in(&dir.join("actor.log"));
     let ck = learner::service::Checkpoint::load(&ckpt).expect("final checkpoint");
     let held: Vec<u64> = ck

@@ -11,7 +11,7 @@ use bus::zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use protocol::wire::{Keys, LearnerMetrics, WeightsMessage};
 
 mod common;
-use common::{Proc, emulator};
+use common::{Proc, completed_in, emulator, wait_exit};
 
 fn tenon(args: &[&str]) -> Proc {
     Proc(
@@ -434,35 +434,6 @@ fn tenon_logged(args: &[&str], log: &std::path::Path, filter: &str) -> Proc {
             .spawn()
             .expect("start tenon"),
     )
-}
-
-/// The episode ids an actor's debug log says it completed.
-fn completed_in(log: &std::path::Path) -> Vec<u64> {
-    let text = std::fs::read_to_string(log).unwrap_or_default();
-    text.lines()
-        .filter(|l| l.contains("episode completed"))
-        .filter_map(|l| {
-            let at = l.find("episode=")? + "episode=".len();
-            l[at..]
-                .chars()
-                .take_while(char::is_ascii_digit)
-                .collect::<String>()
-                .parse()
-                .ok()
-        })
-        .collect()
-}
-
-/// Waits up to `seconds` for a process to end; its exit status.
-fn wait_exit(p: &mut Proc, seconds: u64, what: &str) -> std::process::ExitStatus {
-    let deadline = Instant::now() + Duration::from_secs(seconds);
-    loop {
-        if let Some(status) = p.0.try_wait().expect("try_wait") {
-            return status;
-        }
-        assert!(Instant::now() < deadline, "{what} did not end");
-        std::thread::sleep(Duration::from_millis(50));
-    }
 }
 
 #[test]

@@ -4,6 +4,7 @@
 #![allow(dead_code)]
 
 use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
 /// Kills its process when dropped, so a failing test leaves nothing behind.
 pub struct Proc(pub Child);
@@ -35,4 +36,33 @@ pub fn emulator(args: &[&str]) -> (Proc, String) {
         .unwrap_or_else(|| panic!("{line:?}"))
         .to_string();
     (emulator, addr)
+}
+
+/// The episode ids an actor's debug log says it completed.
+pub fn completed_in(log: &std::path::Path) -> Vec<u64> {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    text.lines()
+        .filter(|l| l.contains("episode completed"))
+        .filter_map(|l| {
+            let at = l.find("episode=")? + "episode=".len();
+            l[at..]
+                .chars()
+                .take_while(char::is_ascii_digit)
+                .collect::<String>()
+                .parse()
+                .ok()
+        })
+        .collect()
+}
+
+/// Waits up to `seconds` for a process to end; its exit status.
+pub fn wait_exit(p: &mut Proc, seconds: u64, what: &str) -> std::process::ExitStatus {
+    let deadline = Instant::now() + Duration::from_secs(seconds);
+    loop {
+        if let Some(status) = p.0.try_wait().expect("try_wait") {
+            return status;
+        }
+        assert!(Instant::now() < deadline, "{what} did not end");
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
