@@ -15,7 +15,7 @@ use bus::zenoh::handlers::FifoChannel;
 use protocol::wire::{Keys, LearnerMetrics};
 
 mod common;
-use common::{Proc, completed_in, wait_exit};
+use common::{Proc, Scratch, completed_in, wait_exit};
 
 /// `ip` as root, or through `sudo -n`.
 fn ip_command(sudo: bool) -> Command {
@@ -180,14 +180,12 @@ fn wrap_day(dt: f64) -> f64 {
 
 #[test]
 fn an_actor_behind_a_router_outlives_a_10_s_cut_of_its_link_and_loses_no_episode() {
-    let dir = std::env::temp_dir().join(format!("tenon-netns-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
-    let ckpt = dir.join("learner.ckpt");
-    let (ckpt_s, spool_s) = (
-        ckpt.to_string_lossy().to_string(),
-        dir.join("spool").to_string_lossy().to_string(),
-    );
+    let Scratch {
+        dir,
+        ckpt,
+        ckpt_s,
+        spool_s,
+    } = Scratch::new("netns");
     let net = Net::create();
     let _router = net.tenon(
         0,

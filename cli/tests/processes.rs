@@ -11,7 +11,7 @@ use bus::zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use protocol::wire::{Keys, LearnerMetrics, WeightsMessage};
 
 mod common;
-use common::{Proc, completed_in, emulator, wait_exit};
+use common::{Proc, Scratch, completed_in, emulator, wait_exit};
 
 fn tenon(args: &[&str]) -> Proc {
     Proc(
@@ -438,14 +438,12 @@ fn tenon_logged(args: &[&str], log: &std::path::Path, filter: &str) -> Proc {
 
 #[test]
 fn a_learner_and_an_actor_killed_in_turn_lose_no_completed_episode() {
-    let dir = std::env::temp_dir().join(format!("tenon-no-loss-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
-    let ckpt = dir.join("learner.ckpt");
-    let (ckpt_s, spool_s) = (
-        ckpt.to_string_lossy().to_string(),
-        dir.join("spool").to_string_lossy().to_string(),
-    );
+    let Scratch {
+        dir,
+        ckpt,
+        ckpt_s,
+        spool_s,
+    } = Scratch::new("no-loss");
     let ep = bus::free_loopback_endpoint().expect("port");
     let mut learner_args = vec![
         "learner",

@@ -66,3 +66,27 @@ pub fn wait_exit(p: &mut Proc, seconds: u64, what: &str) -> std::process::ExitSt
         std::thread::sleep(Duration::from_millis(50));
     }
 }
+
+/// A fresh directory for a test's files, with the learner's checkpoint and the actor's spool
+/// paths in it.
+pub struct Scratch {
+    pub dir: std::path::PathBuf,
+    pub ckpt: std::path::PathBuf,
+    pub ckpt_s: String,
+    pub spool_s: String,
+}
+
+impl Scratch {
+    pub fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("tenon-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("dir");
+        let ckpt = dir.join("learner.ckpt");
+        Self {
+            ckpt_s: ckpt.to_string_lossy().to_string(),
+            spool_s: dir.join("spool").to_string_lossy().to_string(),
+            ckpt,
+            dir,
+        }
+    }
+}
