@@ -15,6 +15,8 @@ use zenoh::qos::CongestionControl;
 pub use zenoh;
 pub use zenoh::Session;
 
+pub mod secure;
+
 /// What can go wrong opening or using a session.
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
@@ -159,7 +161,11 @@ fn file_config(
             .ok()
             .and_then(|j| serde_json::from_str::<Vec<String>>(&j).ok())
             .unwrap_or_default();
-        all.extend(extra.iter().cloned());
+        for e in extra {
+            if !all.contains(e) {
+                all.push(e.clone());
+            }
+        }
         config
             .insert_json5(key, &serde_json::to_string(&all).unwrap_or_default())
             .map_err(|e| BusError::Config {
@@ -415,6 +421,51 @@ mod tests {
             open(&Endpoints::connect("tcp/nonsense")),
             Err(BusError::BadEndpoint { .. })
         ));
+    }
+
+    #[test]
+    fn a_configuration_file_is_the_configuration_and_the_flags_add_endpoints() {
+        let dir = std::env::temp_dir().join(format!("tenon-bus-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let file = dir.join("z.json5");
+        std::fs::write(
+            &file,
+            "{ mode: 'client', connect: { endpoints: ['tcp/10.0.0.1:7447'] }, // a comment\n }",
+        )
+        .expect("write");
+        let both = Endpoints {
+            listen: Vec::new(),
+            connect: vec!["tcp/10.0.0.1:7447".into(), "tls/10.0.0.2:7447".into()],
+        };
+        let c = configure(Mode::Peer, &both, Some(&file)).expect("config");
+        assert_eq!(c.get_json("mode").expect("mode"), "\"client\"");
+        let eps: Vec<String> =
+            serde_json::from_str(&c.get_json("connect/endpoints").expect("endpoints"))
+                .expect("list");
+        assert_eq!(
+            eps,
+            vec!["tcp/10.0.0.1:7447", "tls/10.0.0.2:7447"],
+            "no duplicate"
+        );
+        // A router is a router whatever the file says.
+        let r = configure(Mode::Router, &Endpoints::default(), Some(&file)).expect("config");
+        assert_eq!(r.get_json("mode").expect("mode"), "\"router\"");
+        // A file that does not parse, or is missing, is an error naming it.
+        std::fs::write(&file, "{ mode: ").expect("write");
+        let e = configure(Mode::Peer, &Endpoints::default(), Some(&file)).expect_err("bad");
+        assert!(e.to_string().contains("z.json5"), "{e}");
+        let e = configure(
+            Mode::Peer,
+            &Endpoints::default(),
+            Some(&dir.join("none.json5")),
+        )
+        .expect_err("missing");
+        assert!(e.to_string().contains("none.json5"), "{e}");
+        assert!(matches!(
+            configure(Mode::Peer, &Endpoints::connect("tls/nohost"), Some(&file)),
+            Err(BusError::BadEndpoint { .. })
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
