@@ -475,8 +475,10 @@ fn a_learner_and_an_actor_killed_in_turn_lose_no_completed_episode() {
         &spool_s,
     ];
     let mut a1 = tenon_logged(&actor_args, &dir.join("a1.log"), quiet);
-    watch.until(120, "no episodes before the learner's kill", |m| {
-        m.episodes >= 4
+    // Killed once it trains (past E_threshold), so that its restart's first update measures
+    // the restart, not the filling of the pool.
+    watch.until(180, "no updates before the learner's kill", |m| {
+        m.updates > 0
     });
     l1.0.kill().expect("SIGKILL the learner");
     let _ = l1.0.wait();
@@ -486,6 +488,9 @@ fn a_learner_and_an_actor_killed_in_turn_lose_no_completed_episode() {
     std::thread::sleep(Duration::from_secs(2));
     let whole = std::fs::read(&ckpt).expect("read");
     std::fs::write(&ckpt, &whole[..whole.len() - 1000]).expect("truncate");
+    // What the resumed learner will start from: the checkpoint before the damaged one.
+    let resumed = learner::service::Checkpoint::load(&durable::previous_path(&ckpt))
+        .expect("the previous checkpoint");
     learner_args.push("--resume");
     let restarted = Instant::now();
     let mut l2 = tenon_logged(&learner_args, &dir.join("l2.log"), quiet);
@@ -493,8 +498,14 @@ fn a_learner_and_an_actor_killed_in_turn_lose_no_completed_episode() {
     watch.until(120, "the actor's episodes after the restart", |m| {
         m.episodes >= before + 2
     });
+    let flowing = restarted.elapsed();
+    watch.until(120, "an update after the restart", |m| {
+        m.updates > resumed.learner.updates
+    });
     eprintln!(
-        "learner restart to episodes flowing again: {:.1} s",
+        "learner restart (from {} updates) to episodes flowing again: {:.1} s, to its first update: {:.1} s",
+        resumed.learner.updates,
+        flowing.as_secs_f64(),
         restarted.elapsed().as_secs_f64()
     );
     a1.0.kill().expect("SIGKILL the actor");
