@@ -214,6 +214,12 @@ enum Command {
         #[arg(long)]
         zenoh_config: Option<PathBuf>,
     },
+    /// Write the secured deployment's Zenoh configuration files (docs/SECURITY.md): mutual
+    /// TLS on every link, and the learner's access control (each actor publishes only its own
+    /// experience; only the learner publishes weights and control). Reads CERTS/ca.pem and
+    /// CERTS/<name>.pem and .key for the learner and every actor and monitor; writes
+    /// OUT/learner.json5 and OUT/<name>.json5, for `--zenoh-config`.
+    SecureProfile(Box<service::SecureProfileArgs>),
     /// Measure a component's speed; prints one JSON line.
     Bench {
         #[command(subcommand)]
@@ -882,6 +888,7 @@ fn run() -> Result<()> {
             listen,
             zenoh_config,
         } => service::router(&listen, zenoh_config.as_deref())?,
+        Command::SecureProfile(args) => service::secure_profile(&args)?,
         Command::Bench { what } => bench(what)?,
     }
     Ok(())

@@ -441,3 +441,81 @@ pub fn router(listen: &[String], zenoh_config: Option<&std::path::Path>) -> Resu
     tracing::info!("router stopped");
     Ok(())
 }
+
+/// What `tenon secure-profile` was asked.
+#[derive(clap::Args)]
+pub struct SecureProfileArgs {
+    /// Run name: the keys the access control is written for live under tenon/<run>/.
+    #[arg(long, default_value = "default")]
+    run: String,
+    /// Where the learner listens, e.g. tls/0.0.0.0:7447.
+    #[arg(long)]
+    listen: String,
+    /// Where the actors and monitors reach the learner, e.g. tls/learner.plant:7447 (its
+    /// certificate must name that host).
+    #[arg(long)]
+    connect: String,
+    /// The actors' ids (their certificates' common names), comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    actors: Vec<String>,
+    /// The monitors' names (their certificates' common names), comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    monitors: Vec<String>,
+    /// Directory holding ca.pem and <name>.pem and <name>.key for the learner and every
+    /// member.
+    #[arg(long)]
+    certs: std::path::PathBuf,
+    /// Directory to write the configuration files to.
+    #[arg(long, default_value = ".")]
+    out: std::path::PathBuf,
+}
+
+pub fn secure_profile(args: &SecureProfileArgs) -> Result<()> {
+    let files = |name: &str| -> Result<bus::secure::TlsFiles> {
+        let f = bus::secure::TlsFiles {
+            ca: args.certs.join("ca.pem"),
+            certificate: args.certs.join(format!("{name}.pem")),
+            key: args.certs.join(format!("{name}.key")),
+        };
+        for p in [&f.ca, &f.certificate, &f.key] {
+            if !p.is_file() {
+                bail!(
+                    "{} is missing (--certs holds ca.pem and <name>.pem/.key)",
+                    p.display()
+                );
+            }
+        }
+        Ok(f)
+    };
+    let mut seen = std::collections::BTreeSet::from(["learner"]);
+    for name in args.actors.iter().chain(&args.monitors) {
+        if !seen.insert(name.as_str()) {
+            bail!(
+                "{name} is named twice (the learner is `learner`): each party needs its own name"
+            );
+        }
+    }
+    let members = bus::secure::Members {
+        actors: args.actors.clone(),
+        monitors: args.monitors.clone(),
+    };
+    let learner =
+        bus::secure::learner_config(&args.run, &args.listen, &files("learner")?, &members)
+            .context("writing the learner's configuration")?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let write = |name: &str, text: &str| -> Result<()> {
+        let p = args.out.join(format!("{name}.json5"));
+        std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
+        println!("{}", p.display());
+        Ok(())
+    };
+    write("learner", &learner)?;
+    for name in args.actors.iter().chain(&args.monitors) {
+        write(
+            name,
+            &bus::secure::member_config(&args.connect, &files(name)?),
+        )?;
+    }
+    Ok(())
+}

@@ -1,7 +1,7 @@
-//! The secured deployment profile (`bus::secure`): mutual TLS on every link and the learner's
-//! access control. Certificates are made by the test with the `openssl` command: a CA, the
-//! learner's, two actors' (`cell-1`, `cell-2`), and one from a CA the deployment does not
-//! trust. On loopback only.
+//! The secured deployment profile (`bus::secure`, `tenon secure-profile`): mutual TLS on every
+//! link and the learner's access control. Certificates are made by the tests with the
+//! `openssl` command: a CA, the learner's, two actors' (`cell-1`, `cell-2`), and one from a CA
+//! the deployment does not trust. On loopback only.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -360,5 +360,104 @@ fn only_certified_members_get_in_and_each_publishes_only_its_own_part() {
     assert_eq!(seen, vec![0, 0], "an outsider saw the run");
     let undecodable = svc.refusals().undecodable;
     assert_eq!(undecodable, own_sent, "{:?}", svc.refusals());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tenon_writes_the_profile_and_its_services_run_on_it() {
+    let dir = std::env::temp_dir().join(format!("tenon-secure-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    make_ca(&dir, "ca");
+    for name in ["learner", "cell-1"] {
+        make_cert(&dir, "ca", name);
+    }
+    let port = bus::free_loopback_endpoint().expect("port");
+    let ep = port.replacen("tcp/", "tls/", 1);
+    let tenon = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args(args)
+            .output()
+            .expect("tenon")
+    };
+    let dir_s = dir.to_string_lossy().to_string();
+    let profile = |actors: &str| {
+        tenon(&[
+            "secure-profile",
+            "--run",
+            "s2",
+            "--listen",
+            &ep,
+            "--connect",
+            &ep,
+            "--actors",
+            actors,
+            "--certs",
+            &dir_s,
+            "--out",
+            &dir_s,
+        ])
+    };
+    // A member without its certificate, and a name used twice, are refused clearly.
+    let o = profile("cell-1,cell-9");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cell-9.pem is missing"));
+    let o = profile("cell-1,learner");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("named twice"));
+    let o = profile("cell-1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let cfg = |name: &str| {
+        dir.join(format!("{name}.json5"))
+            .to_string_lossy()
+            .to_string()
+    };
+    let ckpt = dir.join("learner.ckpt").to_string_lossy().to_string();
+    let mut learner = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "learner",
+            "--skill",
+            "search",
+            "--run",
+            "s2",
+            "--zenoh-config",
+            &cfg("learner"),
+            "--checkpoint",
+            &ckpt,
+            "--episodes",
+            "2",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("learner");
+    let actor = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "actor",
+            "--connect",
+            &ep,
+            "--run",
+            "s2",
+            "--id",
+            "cell-1",
+            "--zenoh-config",
+            &cfg("cell-1"),
+            "--no-spool",
+            "--episodes",
+            "2",
+        ])
+        .env("RUST_LOG", "info")
+        .output()
+        .expect("actor");
+    let _ = learner.kill();
+    let _ = learner.wait();
+    let log = String::from_utf8_lossy(&actor.stderr);
+    assert!(actor.status.success(), "{log}");
+    let stopped = log
+        .lines()
+        .find(|l| l.contains("actor stopped"))
+        .unwrap_or_else(|| panic!("{log}"));
+    assert!(stopped.contains(" episodes=2 "), "{stopped}");
+    assert!(stopped.contains("unacknowledged=0"), "{stopped}");
     let _ = std::fs::remove_dir_all(&dir);
 }
