@@ -309,6 +309,7 @@ pub fn run_actor<R: Robot + ?Sized>(
     // episodes this actor finished since are not in the count yet, as far as it knows.
     let mut counted = (u64::MAX, 0u64);
     let mut paused = false;
+    let mut stage_over = false;
     loop {
         delivery.service()?;
         follow.drain(&control_sub, &weights_sub);
@@ -319,6 +320,7 @@ pub fn run_actor<R: Robot + ?Sized>(
             counted = (control.episodes, report.episodes);
         }
         if control.stop || stop.load(Ordering::Relaxed) {
+            stage_over = control.stop;
             break;
         }
         if config.max_episodes.is_some_and(|m| report.episodes >= m) {
@@ -439,14 +441,23 @@ pub fn run_actor<R: Robot + ?Sized>(
         report.successes += success as u64;
         episode_id += 1;
     }
-    // Give the learner the time to say it has what was sent.
+    // Give the learner the time to say it has what was sent (and, at a stage's end, that its
+    // last checkpoints hold it).
     let end = Instant::now();
-    while delivery.outbox.unreceived() > 0 && end.elapsed() < config.linger {
+    while (delivery.outbox.unreceived() > 0 || (stage_over && !delivery.outbox.is_empty()))
+        && end.elapsed() < config.linger
+    {
         delivery.service()?;
         std::thread::sleep(Duration::from_millis(1));
     }
     report.unreceived_at_exit = delivery.outbox.unreceived() as u64;
-    if report.unreceived_at_exit > 0 {
+    if stage_over && report.unreceived_at_exit > 0 {
+        let n = delivery.outbox.discard_unreceived();
+        tracing::info!(
+            episodes = n,
+            "episodes finished after the learner ended the stage: forgotten, not kept for the next stage"
+        );
+    } else if report.unreceived_at_exit > 0 {
         tracing::warn!(
             episodes = report.unreceived_at_exit,
             spool = ?config.outbox.spool,

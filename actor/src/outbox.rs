@@ -75,6 +75,10 @@ pub struct OutboxStats {
     pub refused_files: u64,
     /// Times the outbox was full and the actor paused.
     pub pauses: u64,
+    /// Episodes the learner refused for good (another skill's, invalid): forgotten.
+    pub refused: u64,
+    /// Episodes left when the learner ended the stage (sent after its end): forgotten.
+    pub discarded: u64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -191,15 +195,49 @@ impl Outbox {
             }
         }
         for e in &ack.durable {
-            if self.entries.remove(e).is_some() {
+            if self.forget(*e) {
                 self.stats.durable += 1;
-                if let Some(p) = self.file(*e)
-                    && let Err(err) = std::fs::remove_file(&p)
-                {
-                    tracing::warn!(file = %p.display(), error = %err, "removing a durable episode's spool file");
-                }
             }
         }
+        for e in &ack.refused {
+            if self.forget(*e) {
+                self.stats.refused += 1;
+                tracing::warn!(
+                    episode = e,
+                    "the learner refuses this episode for good (another skill's, or invalid): forgotten"
+                );
+            }
+        }
+    }
+
+    /// Drops an episode and its spool file; whether it was held.
+    fn forget(&mut self, episode: u64) -> bool {
+        if self.entries.remove(&episode).is_none() {
+            return false;
+        }
+        if let Some(p) = self.file(episode)
+            && let Err(err) = std::fs::remove_file(&p)
+        {
+            tracing::warn!(file = %p.display(), error = %err, "removing an episode's spool file");
+        }
+        true
+    }
+
+    /// The learner ended the stage: what it has not received was sent after its end and
+    /// belongs to no stage; forgotten (and counted) rather than sent to the next stage's
+    /// learner.
+    pub fn discard_unreceived(&mut self) -> u64 {
+        let late: Vec<u64> = self
+            .entries
+            .iter()
+            .filter(|(_, e)| !e.received)
+            .map(|(&id, _)| id)
+            .collect();
+        for id in &late {
+            self.forget(*id);
+        }
+        self.stats.discarded += late.len() as u64;
+        late.len() as u64
     }
 
     /// A learner appeared (first seen, restarted, or back after a cut link): everything not
@@ -313,7 +351,34 @@ mod tests {
             actor: "a".into(),
             received: received.to_vec(),
             durable: durable.to_vec(),
+            refused: Vec::new(),
         }
+    }
+
+    #[test]
+    fn refused_and_late_episodes_are_forgotten_with_their_files() {
+        let dir = spool("forget");
+        let cfg = OutboxConfig {
+            spool: Some(dir.clone()),
+            ..Default::default()
+        };
+        let mut o = Outbox::open(cfg, "a").expect("open");
+        for e in 1..=3 {
+            o.add(e, episode("a", e)).expect("add");
+        }
+        let _ = o.due(Instant::now());
+        o.take_ack(&Ack {
+            refused: vec![1],
+            ..ack(&[2], &[])
+        });
+        assert_eq!((o.len(), o.stats.refused), (2, 1));
+        assert!(!dir.join(format!("{:020}.ep", 1)).exists());
+        // The stage ended: 3 was never received, 2 was (kept until durable).
+        assert_eq!(o.discard_unreceived(), 1);
+        assert_eq!((o.len(), o.stats.discarded), (1, 1));
+        assert!(!dir.join(format!("{:020}.ep", 3)).exists());
+        assert!(dir.join(format!("{:020}.ep", 2)).exists());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     fn ids(due: &[&[ExperienceChunk]]) -> Vec<u64> {

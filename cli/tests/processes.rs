@@ -379,8 +379,9 @@ fn a_learner_killed_and_resumed_continues_from_its_checkpoint() {
     while next(deadline).updates == 0 {}
     actor.0.kill().expect("kill actor");
     let _ = actor.0.wait();
-    // Let the learner catch up with what it has and checkpoint it, then SIGKILL it.
-    let deadline = Instant::now() + Duration::from_secs(20);
+    // Let the learner catch up with what it has and checkpoint it, then SIGKILL it. (Its
+    // updates take a while when other tests train beside it.)
+    let deadline = Instant::now() + Duration::from_secs(120);
     let mut last = next(deadline);
     loop {
         std::thread::sleep(Duration::from_millis(300));

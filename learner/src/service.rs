@@ -292,6 +292,7 @@ pub struct LearnerService {
 struct PendingAck {
     received: BTreeSet<u64>,
     durable: BTreeSet<u64>,
+    refused: BTreeSet<u64>,
 }
 
 /// Encodes `msg`, keeps it as the newest for the key's queryable, and publishes it.
@@ -447,7 +448,10 @@ impl LearnerService {
     /// Publishes the receipts noted, one [`Ack`] per actor.
     fn send_acks(&mut self) -> Result<(), ServiceError> {
         for (actor, pending) in std::mem::take(&mut self.acks) {
-            if pending.received.is_empty() && pending.durable.is_empty() {
+            if pending.received.is_empty()
+                && pending.durable.is_empty()
+                && pending.refused.is_empty()
+            {
                 continue;
             }
             if !self.ack_pubs.contains_key(&actor) {
@@ -465,8 +469,13 @@ impl LearnerService {
             }
             let received: Vec<u64> = pending.received.into_iter().collect();
             let durable: Vec<u64> = pending.durable.into_iter().collect();
+            let refused: Vec<u64> = pending.refused.into_iter().collect();
             let max = protocol::wire::MAX_ACK_EPISODES;
-            let parts = received.len().max(durable.len()).div_ceil(max);
+            let parts = received
+                .len()
+                .max(durable.len())
+                .max(refused.len())
+                .div_ceil(max);
             let part = |v: &[u64], i: usize| v.iter().skip(i * max).take(max).copied().collect();
             for i in 0..parts {
                 let ack = Ack {
@@ -474,6 +483,7 @@ impl LearnerService {
                     actor: actor.clone(),
                     received: part(&received, i),
                     durable: part(&durable, i),
+                    refused: part(&refused, i),
                 };
                 if let Some(p) = self.ack_pubs.get(&actor) {
                     bus::put_bin(p, &ack)?;
@@ -703,6 +713,18 @@ impl LearnerService {
                     Ok(None) => {}
                     Err(why) => {
                         *self.refusals.by_pool.entry(format!("{why:?}")).or_insert(0) += 1;
+                        if matches!(
+                            why,
+                            Rejection::Invalid | Rejection::WrongSkill | Rejection::PastEnd
+                        ) {
+                            // Never to be taken: the actor forgets the episode rather than
+                            // sending it again.
+                            self.acks
+                                .entry(actor.clone())
+                                .or_default()
+                                .refused
+                                .insert(episode);
+                        }
                         if why != Rejection::Duplicate {
                             tracing::warn!(key = %sample.key_expr(), ?why, "experience chunk refused");
                         } else if self.pool().is_complete(&actor, episode) {
@@ -873,6 +895,9 @@ impl LearnerService {
             }
         }
         self.stop_actors()?;
+        // Twice: every episode is then in two checkpoints, durable, and the actors may forget
+        // it (a stage's end leaves nothing in their spools for the next stage's learner).
+        self.checkpoint()?;
         self.checkpoint()?;
         self.publish_metrics()
     }

@@ -371,17 +371,19 @@ pub struct Ack {
     /// Episodes in the learner's newest checkpoint and in the one kept before it (with no
     /// checkpoint, the received ones): the actor may forget them.
     pub durable: Vec<u64>,
+    /// Episodes the learner refuses for good (another skill's, invalid): the actor forgets
+    /// them too, instead of sending them again.
+    pub refused: Vec<u64>,
 }
 
 impl Ack {
     pub fn validate(&self) -> Result<(), WireError> {
         check_schema(self.schema)?;
         check_name("actor id", &self.actor)?;
-        if self.received.len() > MAX_ACK_EPISODES || self.durable.len() > MAX_ACK_EPISODES {
+        let n = [&self.received, &self.durable, &self.refused].map(Vec::len);
+        if n.iter().any(|&n| n > MAX_ACK_EPISODES) {
             return Err(WireError::Invalid(format!(
-                "an ack of {} + {} episodes, over {MAX_ACK_EPISODES}",
-                self.received.len(),
-                self.durable.len()
+                "an ack of {n:?} episodes, over {MAX_ACK_EPISODES} in a list"
             )));
         }
         Ok(())

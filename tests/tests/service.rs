@@ -218,6 +218,34 @@ fn garbage_on_the_experience_topic_is_refused_and_counted() {
     );
     assert!(svc.refusals().undecodable > 5000, "{:?}", svc.refusals());
 
+    // A chunk of another skill is refused for good, and the learner says so to its actor (who
+    // then forgets the episode instead of sending it again).
+    let acks = evil
+        .declare_subscriber(keys.ack("evil").expect("key"))
+        .with(bus::zenoh::handlers::FifoChannel::new(1024))
+        .wait()
+        .expect("subscribe");
+    let mut wrong = chunks[0].clone();
+    wrong.episode = 777;
+    wrong.skill = Skill::Insertion;
+    let start = Instant::now();
+    let mut refused = false;
+    while !refused {
+        bus::put_bin(&p, &wrong).expect("put");
+        for _ in 0..20 {
+            svc.poll(Duration::from_millis(5)).expect("poll");
+        }
+        while let Ok(Some(s)) = acks.try_recv() {
+            let a: protocol::wire::Ack =
+                protocol::codec::decode(&s.payload().to_bytes()).expect("an ack");
+            refused |= a.refused.contains(&777);
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "no refusal receipt"
+        );
+    }
+
     // A whole chunk naming another actor than its key's is refused as such (a flipped byte
     // in the actor's name above may have been already).
     let mismatched = |s: &LearnerService| s.refusals().by_pool.get("KeyMismatch").copied();
