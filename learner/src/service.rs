@@ -126,11 +126,11 @@ pub enum ServiceError {
     Update(#[from] crate::update::UpdateError),
 }
 
-/// The kind of a checkpoint file ([`crate::durable`]'s header).
+/// The kind of a checkpoint file ([`durable`]'s header).
 pub const CHECKPOINT_MAGIC: &[u8; 8] = b"TNCKPT02";
 
 /// Everything a learner needs to continue exactly where it was. On disk it is a
-/// [`crate::durable`] file: checksummed, the previous one kept beside it (`<name>.prev`).
+/// [`durable`] file: checksummed, the previous one kept beside it (`<name>.prev`).
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct Checkpoint {
     /// The file's sequence number (its header's): checkpoints written by this run so far.
