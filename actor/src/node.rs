@@ -427,13 +427,16 @@ pub fn run_actor<R: Robot + ?Sized>(
         )?;
         report.chunks += chunks.len() as u64;
         delivery.outbox.add(episode_id, chunks)?;
-        delivery.service()?;
-        report.completed.push(episode_id);
+        // Logged once the outbox (its spool) holds the episode and before anything is sent:
+        // every episode the learner can receive was logged here first, or recovered from a
+        // spool (logged there), which is what an accounting of a run counts.
         tracing::debug!(
             episode = episode_id,
             steps = rec.steps.len(),
             "episode completed"
         );
+        delivery.service()?;
+        report.completed.push(episode_id);
         let success = rec.outcome == EpisodeOutcome::Success;
         let m = metrics_of(rec.steps.len() as u32, rec.reward, success, rec.duration_s);
         bus::put_json(&metrics, &m)?;

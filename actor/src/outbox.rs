@@ -136,6 +136,7 @@ impl Outbox {
                         },
                     );
                     o.stats.recovered += 1;
+                    tracing::debug!(episode, "episode recovered from the spool");
                 }
                 Err(why) => {
                     o.stats.refused_files += 1;
@@ -235,6 +236,7 @@ impl Outbox {
             .collect();
         for id in &late {
             self.forget(*id);
+            tracing::debug!(episode = id, "episode forgotten after the stage's end");
         }
         self.stats.discarded += late.len() as u64;
         late.len() as u64

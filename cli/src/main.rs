@@ -124,6 +124,13 @@ enum Command {
         /// sim-robot configuration in TOML, over the training cell.
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Rotation step Rd of the insertion's rotating actions, degrees (as `tenon train
+        /// --rotation-step-deg`; the learner's skill must have been trained with it).
+        #[arg(long, default_value_t = 0.1)]
+        rotation_step_deg: f64,
+        /// The search's success drop Δzs, mm (as `tenon train --search-drop-mm`).
+        #[arg(long, default_value_t = 0.5)]
+        search_drop_mm: f64,
         /// Where completed episodes wait (one checksummed file each) until the learner's
         /// checkpoint holds them [default: runs/<run>/spool/<id>]. An actor restarted with the
         /// same --id and spool sends what the last one left, so a crash loses no episode.
@@ -303,6 +310,21 @@ struct TrainArgs {
     /// nominal cell. 0: every episode at the cell's friction, as the paper's one robot.
     #[arg(long, default_value_t = 0.0)]
     friction_spread: f64,
+    /// Run each stage's learner and actors as `tenon learner` and `tenon actor` child
+    /// processes, Zenoh clients of a router in this one: the deployment's shape on one
+    /// machine. They are supervised: one that dies is restarted, the learner from its
+    /// checkpoint (--resume, every 5 s), an actor with its id and spool, so no completed
+    /// episode is lost. Their logs, checkpoint and spools are in DIR/processes/<stage>/, and
+    /// summary.json counts each stage's episodes completed against those the learner took.
+    /// Not reproducible from the seed, even with one actor (evaluations take the newest
+    /// published weights).
+    #[arg(long)]
+    processes: bool,
+    /// Fault injection, with --processes: SIGKILL a random actor every this many seconds,
+    /// and the learner once, halfway through the last stage; each is restarted as after a
+    /// crash. summary.json counts the kills (e.g. `--actors 4 --processes --chaos-every-s 20`).
+    #[arg(long, requires = "processes")]
+    chaos_every_s: Option<f64>,
     /// Learner preset in TOML: any of the learner's knobs (the flags under "Learner" name
     /// them, with '_' for '-'), over the embedded defaults (presets/train.toml, themselves
     /// over the paper's); the flags override it.
@@ -572,10 +594,17 @@ fn train_command(args: TrainArgs) -> Result<()> {
         no_calibration,
         policy,
         friction_spread,
+        processes,
+        chaos_every_s,
         learner_config,
         knobs,
         config,
     } = args;
+    let chaos_every = match chaos_every_s {
+        Some(s) if (0.5..=86_400.0).contains(&s) => Some(std::time::Duration::from_secs_f64(s)),
+        Some(s) => bail!("--chaos-every-s {s}: from 0.5 to 86400 seconds"),
+        None => None,
+    };
     // The embedded defaults, a preset file over them, the flags over both.
     let mut learner = train_preset()?;
     learner.override_with(&load_learner_preset(learner_config.as_ref())?);
@@ -599,6 +628,8 @@ fn train_command(args: TrainArgs) -> Result<()> {
         keep,
         policy,
         friction_spread,
+        processes,
+        chaos_every,
     };
     let summary = train::run(&opts)?;
     println!(
@@ -805,6 +836,8 @@ fn run() -> Result<()> {
             search_policy,
             no_calibration,
             config,
+            rotation_step_deg,
+            search_drop_mm,
             spool,
             no_spool,
             spool_max_episodes,
@@ -819,6 +852,14 @@ fn run() -> Result<()> {
             }
             if !(resend_after_s.is_finite() && resend_after_s > 0.0) {
                 bail!("--resend-after-s {resend_after_s}: must be a positive number of seconds");
+            }
+            for (flag, v) in [
+                ("--rotation-step-deg", rotation_step_deg),
+                ("--search-drop-mm", search_drop_mm),
+            ] {
+                if !(v.is_finite() && v > 0.0 && v < 10.0) {
+                    bail!("{flag} {v}: must be a positive number below 10");
+                }
             }
             let outbox = actor::outbox::OutboxConfig {
                 spool: (!no_spool).then(|| {
@@ -839,6 +880,8 @@ fn run() -> Result<()> {
                 search_weights,
                 search_symmetric: search_policy.symmetric(),
                 calibrate_orientation: !no_calibration,
+                rotation_step_rad: rotation_step_deg.to_radians(),
+                search_drop_m: search_drop_mm * 1e-3,
                 sim,
             })?
         }

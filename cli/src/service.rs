@@ -298,6 +298,10 @@ pub struct ActorArgs {
     pub search_symmetric: bool,
     /// Calibrate the peg's orientation on the plate before each search.
     pub calibrate_orientation: bool,
+    /// The insertion's rotation step Rd, radians.
+    pub rotation_step_rad: f64,
+    /// The search's success drop Δzs, metres.
+    pub search_drop_m: f64,
     pub sim: SimConfig,
     /// Where completed episodes wait for the learner's receipts.
     pub outbox: actor::outbox::OutboxConfig,
@@ -310,6 +314,8 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     // The state's moment about the peg tip, as `tenon train` learns it.
     cfg.skill_params.moment_reference_m = args.sim.sensor_height_mm * 1e-3;
     cfg.skill_params.calibrate_orientation = args.calibrate_orientation;
+    cfg.skill_params.rotation_step_rad = args.rotation_step_rad;
+    cfg.skill_params.search_drop_m = args.search_drop_m;
     // The skill first: a bad file is refused before anything connects.
     if let Some(p) = &args.search_weights {
         let net = deploy::load_skill(p, Skill::Search)?;

@@ -566,3 +566,65 @@ fn a_learner_and_an_actor_killed_in_turn_lose_no_completed_episode() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Issue 18's chaos run, shortened: `tenon train --processes` with two actor processes, one
+/// of them SIGKILLed at random every 2 s and the learner once halfway through, each restarted
+/// by the supervisor (the learner from its checkpoint, an actor on its spool). The stage
+/// still ends, and every episode an actor completed is in the learner's pool exactly once, or
+/// was finished after the stage's end and forgotten by its actor.
+#[test]
+fn tenon_train_through_killed_actors_and_learner_loses_and_doubles_no_episode() {
+    let out = std::env::temp_dir().join(format!("tenon-chaos-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "train",
+            "--actors",
+            "2",
+            "--processes",
+            "--chaos-every-s",
+            "2",
+        ])
+        .args(["--stages", "search-1mm", "--episodes", "16"])
+        .args(["--eval-every", "8", "--eval-episodes", "2"])
+        .args(["--updates-per-episode", "2", "--batch", "4"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run tenon train");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    let summary: serde_json::Value = serde_json::from_str(&text).expect("summary.json is JSON");
+    let stage = &summary["stages"][0];
+    let a = &stage["accounting"];
+    let n = |k: &str| a[k].as_u64().unwrap_or_else(|| panic!("{k} in {a}"));
+    let f = |k: &str| {
+        a["faults"][k]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{k} in {a}"))
+    };
+    eprintln!("accounting: {a}");
+    assert!(f("actors_killed") >= 2, "{a}");
+    assert_eq!(f("learner_killed"), 1, "{a}");
+    assert_eq!(f("crashes"), 0, "nothing died but what was killed: {a}");
+    assert_eq!(
+        (n("lost"), n("unaccounted"), n("in_spools")),
+        (0, 0, 0),
+        "{a}"
+    );
+    assert!(n("ingested") >= 16, "{a}");
+    assert_eq!(n("completed"), n("ingested") + n("after_the_end"), "{a}");
+    assert_eq!(stage["episodes"].as_u64(), Some(n("ingested")), "{a}");
+    assert!(stdout.contains("accounting:"), "{stdout}");
+    // The learner came back from its checkpoint, or from the stage's start when it was
+    // killed before its first one.
+    let log = std::fs::read_to_string(out.join("processes/search-1mm/learner.log"))
+        .expect("the learner's log");
+    assert_eq!(log.matches("learner listening").count(), 2, "{log}");
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -184,6 +184,15 @@ fn bad_arguments_are_clear_errors() {
     let o = run(&["train", "--friction-spread", "0.3"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--friction-spread 0.3"));
+    let o = run(&["train", "--chaos-every-s", "5"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--processes"));
+    let o = run(&["train", "--processes", "--chaos-every-s", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--chaos-every-s 0"));
+    let o = run(&["train", "--processes", "--per-configuration"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--per-configuration"));
     let o = run(&["train", "--stages", "dance"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no stage selected"));

@@ -40,9 +40,11 @@ use sim_robot::SimConfig;
 mod eval;
 mod log;
 mod priority;
+mod processes;
 mod progress;
 mod report;
 mod results;
+mod services;
 mod stage;
 mod stage_loop;
 
@@ -86,6 +88,12 @@ pub struct TrainOptions {
     /// The actors' cells draw friction from `sim.friction ± this` per episode (domain
     /// randomisation); evaluations and the report stay on `sim`.
     pub friction_spread: f64,
+    /// Run each stage's learner and actors as `tenon learner` and `tenon actor` child
+    /// processes (supervised, on a router in this process) instead of in this process.
+    pub processes: bool,
+    /// With `processes`: SIGKILL a random actor this often, and the learner once, halfway
+    /// through the last stage.
+    pub chaos_every: Option<std::time::Duration>,
 }
 
 /// Which weights a stage ends with, saves and hands on.
@@ -135,6 +143,14 @@ impl TrainOptions {
             .map_err(|e| anyhow::anyhow!("learner settings (preset and flags): {e}"))?;
         if self.actors == 0 || self.actors > 64 {
             bail!("--actors {}: choose 1 to 64 simulated robots", self.actors);
+        }
+        if self.processes && self.per_configuration {
+            bail!(
+                "--processes runs the curriculum's stages (search-1mm, search-3mm, insertion); --per-configuration's run in this process only"
+            );
+        }
+        if self.chaos_every.is_some() && !self.processes {
+            bail!("--chaos-every-s kills child processes: add --processes");
         }
         self.sim.validate()?;
         self.actor_cell().validate().map_err(|e| {
@@ -194,6 +210,10 @@ struct StageSummary {
     greedy_mean_time_s_by_case: BTreeMap<&'static str, f64>,
     updates: u64,
     wall_s: f64,
+    /// With `--processes`: the actors' completed episodes against the learner's pool, and
+    /// the kills and restarts.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    accounting: Option<processes::Accounting>,
 }
 
 #[derive(Serialize)]
@@ -220,13 +240,14 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     let mut trained = Vec::new();
     let mut search_weights: Option<Vec<f32>> = None;
     let mut case = None;
-    for stage in &stages {
+    for (i, stage) in stages.iter().enumerate() {
         // One skill per configuration: a new case starts from fresh weights.
         if stage.case != case {
             search_weights = None;
             case = stage.case;
         }
-        let done = run.stage(stage, search_weights.as_deref(), tty)?;
+        let last = i + 1 == stages.len();
+        let done = run.stage(stage, search_weights.as_deref(), tty, last)?;
         if stage.spec.skill == Skill::Search {
             search_weights = Some(done.net.to_flat());
         }

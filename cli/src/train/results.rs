@@ -84,6 +84,7 @@ mod tests {
                 .collect::<BTreeMap<_, _>>(),
             updates: 0,
             wall_s: 0.0,
+            accounting: None,
         }
     }
 

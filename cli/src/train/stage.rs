@@ -20,7 +20,9 @@ use skills::network::QNetwork;
 
 use super::eval::{EvalSetup, Evaluator};
 use super::log::Log;
+use super::processes::{ChaosPlan, Launch, Remote};
 use super::progress::Progress;
+use super::services::Services;
 use super::stage_loop::{StageDone, StageLoop};
 use super::{RUN, TrainOptions};
 
@@ -28,9 +30,11 @@ use super::{RUN, TrainOptions};
 const METRICS_FIFO: usize = 65_536;
 
 /// What the stages share: the options, the learner's listening session and one connecting
-/// session per actor, the episode metrics, the log and the run's seeded draws.
+/// session per actor (or, with `--processes`, the router the children connect to), the
+/// episode metrics, the log and the run's seeded draws.
 pub struct Run<'a> {
     opts: &'a TrainOptions,
+    endpoint: String,
     session: bus::Session,
     actor_sessions: Vec<bus::Session>,
     episodes: bus::Inbox,
@@ -45,19 +49,31 @@ impl<'a> Run<'a> {
     pub fn open(opts: &'a TrainOptions, rng: SplitMix64) -> Result<Self> {
         let log = Log::create(&opts.out)?;
         let endpoint = bus::free_loopback_endpoint()?;
-        let session = bus::open(&Endpoints::listen(&endpoint))
-            .with_context(|| format!("opening the learner's session on {endpoint}"))?;
+        // Child processes are Zenoh clients (as `tenon learner --connect` and `tenon actor`
+        // are), and clients meet only through a router.
+        let session = if opts.processes {
+            bus::open_as(bus::Mode::Router, &Endpoints::listen(&endpoint), None)
+                .with_context(|| format!("opening the run's router on {endpoint}"))?
+        } else {
+            bus::open(&Endpoints::listen(&endpoint))
+                .with_context(|| format!("opening the learner's session on {endpoint}"))?
+        };
         let episodes = bus::subscribe(&session, Keys::new(RUN)?.metrics_episode(), METRICS_FIFO)
             .context("subscribing to episode metrics")?;
-        let actor_sessions = (0..opts.actors)
-            .map(|_| bus::open(&Endpoints::connect(&endpoint)))
-            .collect::<Result<_, _>>()?;
+        let actor_sessions = if opts.processes {
+            Vec::new()
+        } else {
+            (0..opts.actors)
+                .map(|_| bus::open(&Endpoints::connect(&endpoint)))
+                .collect::<Result<_, _>>()?
+        };
         let eval_threads = std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1)
             .min(8);
         Ok(Self {
             opts,
+            endpoint,
             session,
             actor_sessions,
             episodes,
@@ -68,17 +84,30 @@ impl<'a> Run<'a> {
     }
 
     /// Runs one stage: a search stage starts from `search_weights` when there are some.
+    /// `last`: the run's last stage (where `--chaos-every-s` kills the learner).
     pub fn stage(
         &mut self,
         stage: &Stage,
         search_weights: Option<&[f32]>,
         tty: bool,
+        last: bool,
     ) -> Result<StageDone> {
         let started = Instant::now();
-        let svc = self.start_learner(stage, search_weights)?;
+        let (init, cfg) = self.learner_setup(stage, search_weights)?;
         let search = self.search_in_place(stage, search_weights)?;
         let stop = Arc::new(AtomicBool::new(false));
-        let actors = self.spawn_actors(search.as_ref(), &stop);
+        let svc = if self.opts.processes {
+            let remote = self.start_processes(stage, init, &cfg, search.as_ref(), last)?;
+            Services::Processes(Box::new(remote))
+        } else {
+            let svc = LearnerService::start(&self.session, cfg, init)
+                .context("starting the learner service")?;
+            let actors = self.spawn_actors(search.as_ref(), &stop);
+            Services::Here {
+                svc: Box::new(svc),
+                actors,
+            }
+        };
         let opts = self.opts;
         let setup = EvalSetup {
             sim: opts.sim.clone(),
@@ -106,15 +135,8 @@ impl<'a> Run<'a> {
             (&mut self.log, &self.episodes),
             started,
         );
-        l.train(&actors)?;
-        let mut episodes_run = 0u64;
-        for h in actors {
-            let report = h
-                .join()
-                .map_err(|_| anyhow!("an actor thread panicked"))??;
-            episodes_run += report.episodes;
-        }
-        l.drain(episodes_run)?;
+        l.train()?;
+        l.drain()?;
         let final_seed = self.rng.next_u64();
         l.finish(EvalSetup {
             seed: final_seed,
@@ -122,13 +144,13 @@ impl<'a> Run<'a> {
         })
     }
 
-    /// The stage's learner service: the stage's ε schedule and length, the preset's knobs,
-    /// lockstep with one actor; fresh weights, or the search's to go on from.
-    fn start_learner(
+    /// The stage's learner: the stage's ε schedule and length, the preset's knobs, lockstep
+    /// with one actor; fresh weights, or the search's to go on from.
+    fn learner_setup(
         &mut self,
         stage: &Stage,
         search_weights: Option<&[f32]>,
-    ) -> Result<LearnerService> {
+    ) -> Result<(Vec<f32>, ServiceConfig)> {
         let opts = self.opts;
         let shape = NetworkShape::paper(stage.spec.skill);
         let init = match (stage.spec.skill, search_weights) {
@@ -149,7 +171,54 @@ impl<'a> Run<'a> {
         }
         cfg.lockstep = opts.actors == 1;
         cfg.train.seed = self.rng.next_u64();
-        LearnerService::start(&self.session, cfg, init).context("starting the learner service")
+        Ok((init, cfg))
+    }
+
+    /// The stage as child processes: `tenon learner` with the stage's settings (the same
+    /// knobs, seed and lockstep written to its preset), `tenon actor` per robot.
+    fn start_processes(
+        &mut self,
+        stage: &Stage,
+        init: Vec<f32>,
+        cfg: &ServiceConfig,
+        search: Option<&SearchInPlace>,
+        last: bool,
+    ) -> Result<Remote> {
+        let opts = self.opts;
+        let mut learner = opts.learner.clone();
+        learner.publish_every = Some(cfg.publish_every);
+        learner.lockstep = Some(cfg.lockstep);
+        learner.seed = Some(cfg.train.seed);
+        let exe = std::env::current_exe().context("finding the tenon binary to run")?;
+        let chaos = opts.chaos_every.map(|every| ChaosPlan {
+            every,
+            learner_at: last.then_some(opts.episodes as u64 / 2),
+            // Not from the run's draws: a run with chaos evaluates on the same scenarios as
+            // one without.
+            seed: opts.seed ^ protocol::wire::fnv1a64(stage.name.as_bytes()),
+        });
+        Remote::start(
+            &self.session,
+            Launch {
+                exe: &exe,
+                dir: opts.out.join("processes").join(stage.name),
+                endpoint: &self.endpoint,
+                run: RUN,
+                skill: stage.spec.skill,
+                stage: stage.name,
+                episodes: opts.episodes as u64,
+                learner,
+                init: QNetwork::from_flat(cfg.shape, &init)?,
+                actors: opts.actors,
+                actor_seed: self.rng.next_u64(),
+                cell: opts.actor_cell(),
+                rotation_step_deg: opts.rotation_step_deg,
+                search_drop_mm: opts.search_drop_mm,
+                calibrate_orientation: opts.calibrate_orientation,
+                search: search.map(|s| s.net.clone()),
+                chaos,
+            },
+        )
     }
 
     /// Insertion starts where the trained search leaves the peg (the paper's "search skill

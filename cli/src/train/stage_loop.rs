@@ -1,18 +1,16 @@
 //! The loop of one stage: the learner's turns, the training episodes' metrics into the log
 //! and the progress, the periodic evaluations submitted and taken, and the stage's end.
 
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use actor::curriculum::Stage;
-use actor::node::ActorReport;
 use anyhow::{Context, Result};
-use learner::service::LearnerService;
 use protocol::wire::EpisodeMetrics;
 
 use super::eval::{EvalResult, EvalSetup, Evaluated, Evaluator, evaluate};
 use super::log::{LearnerAt, Log};
 use super::progress::Progress;
+use super::services::Services;
 use super::{Keep, StageSummary, TrainOptions};
 
 /// How long the end of a stage may wait for its last chunks and metrics.
@@ -37,7 +35,7 @@ fn rank(e: &EvalResult) -> Option<(usize, f64)> {
 pub struct StageLoop<'r> {
     opts: &'r TrainOptions,
     stage: &'r Stage,
-    svc: LearnerService,
+    svc: Services,
     eval: Evaluator,
     progress: Progress,
     log: &'r mut Log,
@@ -55,7 +53,7 @@ impl<'r> StageLoop<'r> {
     pub fn new(
         opts: &'r TrainOptions,
         stage: &'r Stage,
-        svc: LearnerService,
+        svc: Services,
         eval: Evaluator,
         progress: Progress,
         (log, episodes): (&'r mut Log, &'r bus::Inbox),
@@ -81,7 +79,7 @@ impl<'r> StageLoop<'r> {
 
     /// Trains until the learner has sent stop and done every update the episodes allow, or
     /// every actor has ended.
-    pub fn train(&mut self, actors: &[JoinHandle<Result<ActorReport>>]) -> Result<()> {
+    pub fn train(&mut self) -> Result<()> {
         let mut redrawn = Instant::now();
         loop {
             let running = self.svc.poll(Duration::from_millis(2))?;
@@ -98,12 +96,12 @@ impl<'r> StageLoop<'r> {
             }
             if redrawn.elapsed() >= Duration::from_millis(500) {
                 // The stage's mean: in lockstep, updates come in bursts after each episode.
-                let ups = self.svc.learner().updates as f64 / self.started.elapsed().as_secs_f64();
+                let ups = self.svc.updates() as f64 / self.started.elapsed().as_secs_f64();
                 self.progress.set_updates_per_s(ups);
                 self.progress.show(self.svc.episodes(), false);
                 redrawn = Instant::now();
             }
-            if actors.iter().all(|h| h.is_finished()) {
+            if self.svc.actors_finished() {
                 if !self.svc.stopping() {
                     // Every actor ended before the stage did (an actor's error, surfaced by the
                     // join): stop rather than wait for episodes that will not come.
@@ -127,7 +125,7 @@ impl<'r> StageLoop<'r> {
             }
             self.progress.record(m.success, m.epsilon as f64);
             let (loss, mean_q) = self.svc.last_stats();
-            let updates = self.svc.learner().updates;
+            let updates = self.svc.updates();
             let at = LearnerAt {
                 updates,
                 loss,
@@ -144,7 +142,7 @@ impl<'r> StageLoop<'r> {
     fn submit_due(&mut self) -> Result<()> {
         while self.svc.episodes() as usize >= self.next_eval && self.next_eval <= self.opts.episodes
         {
-            let updates = self.svc.learner().updates;
+            let updates = self.svc.updates();
             self.eval
                 .submit(self.next_eval, self.svc.network()?, updates)?;
             self.next_eval += self.opts.eval_every;
@@ -173,18 +171,33 @@ impl<'r> StageLoop<'r> {
         self.log.eval(self.stage.name, at, &e)
     }
 
-    /// The last chunks and metrics of the stage, and the updates an episode that was in flight
-    /// when the stop went out allows (so updates = what the episodes allow); then the
-    /// evaluations left for those last updates.
-    pub fn drain(&mut self, episodes_run: u64) -> Result<()> {
+    /// The actors ended, then the last chunks and metrics of the stage, and the updates an
+    /// episode that was in flight when the stop went out allows (so updates = what the
+    /// episodes allow); then the evaluations left for those last updates.
+    pub fn drain(&mut self) -> Result<()> {
+        let episodes_run = self.svc.join_actors()?;
+        // Child actors killed between an episode and its metrics leave fewer lines: their
+        // metrics get a moment, not the deadline.
+        let lines = if self.svc.metrics_complete() {
+            episodes_run
+        } else {
+            0
+        };
         let deadline = Instant::now() + DRAIN_DEADLINE;
         while (self.svc.episodes() < episodes_run
-            || self.log.train_lines() < episodes_run
+            || self.log.train_lines() < lines
             || !self.svc.finished())
             && Instant::now() < deadline
         {
             self.svc.poll(Duration::from_millis(2))?;
             self.drain_episodes()?;
+        }
+        if !self.svc.metrics_complete() {
+            let grace = Instant::now() + Duration::from_millis(500);
+            while Instant::now() < grace {
+                std::thread::sleep(Duration::from_millis(20));
+                self.drain_episodes()?;
+            }
         }
         self.submit_due()?;
         while self.eval.pending() > 0 {
@@ -226,8 +239,31 @@ impl<'r> StageLoop<'r> {
             self.episodes_to_95
                 .map_or("not reached".to_string(), |e| e.to_string()),
         );
-        if self.svc.refusals().total() > 0 {
-            tracing::warn!(refusals = ?self.svc.refusals(), "experience refused during the stage");
+        let (refused, why) = self.svc.refusals();
+        if refused > 0 {
+            tracing::warn!(refused, refusals = %why, "experience refused during the stage");
+        }
+        let accounting = self.svc.accounting()?;
+        if let Some(a) = &accounting {
+            println!(
+                "stage {name} accounting: {} episodes completed by the actors, {} in the learner's pool, {} after the stage's end, {} lost, {} duplicate chunks dropped; {} actor and {} learner kills, {} crashes, {} restarts",
+                a.completed,
+                a.ingested,
+                a.after_the_end,
+                a.lost,
+                a.duplicate_chunks,
+                a.faults.actors_killed,
+                a.faults.learner_killed,
+                a.faults.crashes,
+                a.faults.restarts
+            );
+            if a.lost > 0 || a.unaccounted > 0 {
+                tracing::error!(
+                    lost = a.lost,
+                    unaccounted = a.unaccounted,
+                    "completed episodes lost, or pool episodes no actor logged"
+                );
+            }
         }
         let summary = StageSummary {
             stage: name,
@@ -239,8 +275,9 @@ impl<'r> StageLoop<'r> {
             greedy_success_by_case: by_case,
             greedy_mean_time_s: final_eval.mean_time_s,
             greedy_mean_time_s_by_case: final_eval.case_times(),
-            updates: self.svc.learner().updates,
+            updates: self.svc.updates(),
             wall_s,
+            accounting,
         };
         Ok(StageDone { summary, net })
     }
