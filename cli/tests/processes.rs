@@ -628,3 +628,64 @@ fn tenon_train_through_killed_actors_and_learner_loses_and_doubles_no_episode() 
     assert_eq!(log.matches("learner listening").count(), 2, "{log}");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// `tenon train --processes` killed outright (SIGKILL: no handler, no drop runs) leaves no
+/// child behind: each was started to receive SIGTERM when its parent dies, and stops.
+#[test]
+fn no_child_outlives_tenon_train_killed_outright() {
+    let out = std::env::temp_dir().join(format!("tenon-orphans-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let mut train = Proc(
+        Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args(["train", "--actors", "2", "--processes"])
+            .args(["--stages", "search-1mm", "--episodes", "100000"])
+            .args(["--eval-every", "50000", "--eval-episodes", "1"])
+            .arg("--out")
+            .arg(&out)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start tenon train"),
+    );
+    let pid = train.0.id();
+    let children = || -> Vec<u32> {
+        std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+            .unwrap_or_default()
+            .split_whitespace()
+            .filter_map(|p| p.parse().ok())
+            .collect()
+    };
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let logs =
+        ["learner", "sim-0", "sim-1"].map(|n| out.join(format!("processes/search-1mm/{n}.log")));
+    while children().len() < 3
+        || !logs.iter().all(|l| {
+            std::fs::read_to_string(l)
+                .is_ok_and(|t| t.contains("started") || t.contains("listening"))
+        })
+    {
+        assert!(Instant::now() < deadline, "the children did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let kids = children();
+    assert_eq!(kids.len(), 3, "a learner and two actors: {kids:?}");
+    train.0.kill().expect("SIGKILL tenon train");
+    train.0.wait().expect("reap tenon train");
+    let alive = |p: &u32| {
+        std::fs::read_to_string(format!("/proc/{p}/stat")).is_ok_and(|s| {
+            s.rsplit(')')
+                .next()
+                .is_some_and(|r| !r.trim_start().starts_with('Z'))
+        })
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while kids.iter().any(alive) {
+        assert!(
+            Instant::now() < deadline,
+            "children still running 30 s after tenon train died: {:?}",
+            kids.iter().filter(|p| alive(p)).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -112,13 +112,26 @@ impl Proc {
                 "info,actor::node=debug,actor::outbox=debug,zenoh=warn,zenoh_transport=warn,zenoh_link_tcp=warn",
             );
         #[cfg(target_os = "linux")]
-        if self.nice {
+        {
             use std::os::unix::process::CommandExt;
+            let nice = self.nice;
+            // SAFETY: getpid(2) has no preconditions.
+            let parent = unsafe { libc::getpid() };
             // SAFETY: runs in the child between fork and exec, where only async-signal-safe
-            // calls are allowed: nice(2) is one; it changes only the child's own priority.
+            // calls are allowed: prctl(2), getppid(2) and nice(2) are; each changes only the
+            // child itself. The child gets SIGTERM (and stops as after Ctrl-C) when the
+            // training process dies however it dies, so no child outlives it; if that
+            // happened before the prctl, it does not start at all.
             unsafe {
-                cmd.pre_exec(|| {
-                    libc::nice(10);
+                cmd.pre_exec(move || {
+                    if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0
+                        || libc::getppid() != parent
+                    {
+                        return Err(std::io::Error::other("the training process has ended"));
+                    }
+                    if nice {
+                        libc::nice(10);
+                    }
                     Ok(())
                 });
             }
