@@ -314,8 +314,9 @@ struct TrainArgs {
     /// processes, Zenoh clients of a router in this one: the deployment's shape on one
     /// machine. They are supervised: one that dies is restarted, the learner from its
     /// checkpoint (--resume, every 5 s), an actor with its id and spool, so no completed
-    /// episode is lost. Their logs, checkpoint and spools are in DIR/processes/<stage>/, and
-    /// summary.json counts each stage's episodes completed against those the learner took.
+    /// episode is lost. Their logs, checkpoint and spools are in DIR/processes/<stage>/
+    /// (cleared when the stage starts), and summary.json counts each stage's episodes
+    /// completed against those the learner took.
     /// Not reproducible from the seed, even with one actor (evaluations take the newest
     /// published weights).
     #[arg(long)]

@@ -85,15 +85,12 @@ struct Proc {
 impl Proc {
     fn spawn(&mut self, exe: &Path) -> Result<()> {
         let args = match &self.resume {
-            Some((args, ckpt))
-                if ckpt.exists()
-                    || durable::previous_path(ckpt).exists()
-                    || durable::temporary_path(ckpt).exists() =>
-            {
-                args
-            }
-            // Killed before its first checkpoint: it starts again from the stage's weights
-            // (the actors send everything again).
+            // A checkpoint or the one before it (a kill between the renames leaves the newer
+            // as the temporary file beside the previous, which `--resume` reads).
+            Some((args, ckpt)) if ckpt.exists() || durable::previous_path(ckpt).exists() => args,
+            // Killed before its first checkpoint was in place (at most a temporary file, which
+            // a fresh start overwrites): it starts again from the stage's weights, and the
+            // actors send everything again.
             _ => &self.args,
         };
         let log = OpenOptions::new()
