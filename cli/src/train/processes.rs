@@ -76,10 +76,7 @@ struct Proc {
     /// Actors yield the cores to the learner, as `tenon train`'s actor threads do.
     nice: bool,
     child: Option<Child>,
-    /// How it ended on its own.
-    ended: Option<ExitStatus>,
     failures: u32,
-    restarts: u32,
 }
 
 impl Proc {
@@ -302,9 +299,7 @@ impl Remote {
             resume,
             nice,
             child: None,
-            ended: None,
             failures: 0,
-            restarts: 0,
         };
         let mut learner = proc(
             s("learner"),
@@ -420,7 +415,6 @@ impl Remote {
     fn supervise(&mut self) -> Result<()> {
         if let Some(st) = self.learner.exited()? {
             if st.success() {
-                self.learner.ended = Some(st);
                 self.read_end()?;
             } else {
                 self.restart_learner(st)?;
@@ -433,7 +427,6 @@ impl Remote {
             };
             let a = &mut self.actors[i];
             if st.success() || over {
-                a.ended = Some(st);
                 if !st.success() {
                     tracing::warn!(actor = %a.name, status = %st, log = %a.log.display(), "an actor failed at the stage's end");
                 }
@@ -450,7 +443,6 @@ impl Remote {
                 );
             }
             tracing::warn!(actor = %a.name, status = %st, "an actor died: restarting it on its spool");
-            a.restarts += 1;
             self.faults.restarts += 1;
             a.spawn(&self.exe)?;
         }
@@ -536,7 +528,6 @@ impl Remote {
             tracing::info!(actor = %a.name, "chaos: SIGKILL to an actor");
             a.kill();
             self.faults.actors_killed += 1;
-            a.restarts += 1;
             self.faults.restarts += 1;
             a.spawn(&self.exe)?;
         }
@@ -544,27 +535,28 @@ impl Remote {
     }
 
     fn restart_learner_now(&mut self) -> Result<()> {
-        self.learner.restarts += 1;
         self.faults.restarts += 1;
         self.last = None;
         self.learner.spawn(&self.exe)
     }
 
-    /// Episodes in the learner's pool, as it last said.
-    pub fn episodes(&self) -> u64 {
+    /// A count the learner keeps: from its last checkpoint once it has ended, else as its
+    /// metrics last said (0 before any).
+    fn count(&self, at_end: fn(&End) -> u64, live: fn(&LearnerMetrics) -> u64) -> u64 {
         match (&self.end, &self.last) {
-            (Some(e), _) => e.episodes,
-            (None, Some(m)) => m.episodes,
+            (Some(e), _) => at_end(e),
+            (None, Some(m)) => live(m),
             (None, None) => 0,
         }
     }
 
+    /// Episodes in the learner's pool.
+    pub fn episodes(&self) -> u64 {
+        self.count(|e| e.episodes, |m| m.episodes)
+    }
+
     pub fn updates(&self) -> u64 {
-        match (&self.end, &self.last) {
-            (Some(e), _) => e.updates,
-            (None, Some(m)) => m.updates,
-            (None, None) => 0,
-        }
+        self.count(|e| e.updates, |m| m.updates)
     }
 
     pub fn last_stats(&self) -> (f64, f64) {
@@ -595,11 +587,7 @@ impl Remote {
     }
 
     pub fn refused(&self) -> u64 {
-        match (&self.end, &self.last) {
-            (Some(e), _) => e.refused,
-            (None, Some(m)) => m.rejected,
-            (None, None) => 0,
-        }
+        self.count(|e| e.refused, |m| m.rejected)
     }
 
     /// Every actor has ended (they end after the learner's stop).
