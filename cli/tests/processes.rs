@@ -568,7 +568,7 @@ fn a_learner_and_an_actor_killed_in_turn_lose_no_completed_episode() {
 }
 
 /// Issue 18's chaos run, shortened: `tenon train --processes` with two actor processes, one
-/// of them SIGKILLed at random every 2 s and the learner once halfway through, each restarted
+/// of them SIGKILLed at random every half second and the learner once halfway through, each restarted
 /// by the supervisor (the learner from its checkpoint, an actor on its spool). The stage
 /// still ends, and every episode an actor completed is in the learner's pool exactly once, or
 /// was finished after the stage's end and forgotten by its actor.
@@ -583,9 +583,9 @@ fn tenon_train_through_killed_actors_and_learner_loses_and_doubles_no_episode() 
             "2",
             "--processes",
             "--chaos-every-s",
-            "2",
+            "0.5",
         ])
-        .args(["--stages", "search-1mm", "--episodes", "16"])
+        .args(["--stages", "search-1mm", "--episodes", "24"])
         .args(["--eval-every", "8", "--eval-episodes", "2"])
         .args(["--updates-per-episode", "2", "--batch", "4"])
         .arg("--out")
@@ -609,6 +609,8 @@ fn tenon_train_through_killed_actors_and_learner_loses_and_doubles_no_episode() 
             .unwrap_or_else(|| panic!("{k} in {a}"))
     };
     eprintln!("accounting: {a}");
+    // The stage lasts about 3 s (untrained searches of 100 steps): a kill every 2 s reached
+    // one actor in CI, every 0.5 s four on the Xeon. The learner's kill is set by episodes.
     assert!(f("actors_killed") >= 2, "{a}");
     assert_eq!(f("learner_killed"), 1, "{a}");
     assert_eq!(f("crashes"), 0, "nothing died but what was killed: {a}");
@@ -617,7 +619,7 @@ fn tenon_train_through_killed_actors_and_learner_loses_and_doubles_no_episode() 
         (0, 0, 0),
         "{a}"
     );
-    assert!(n("ingested") >= 16, "{a}");
+    assert!(n("ingested") >= 24, "{a}");
     assert_eq!(n("completed"), n("ingested") + n("after_the_end"), "{a}");
     assert_eq!(stage["episodes"].as_u64(), Some(n("ingested")), "{a}");
     assert!(stdout.contains("accounting:"), "{stdout}");
