@@ -130,6 +130,11 @@ struct Follow {
     control: Option<Control>,
     weights: Option<(u64, protocol::Skill, QNetwork)>,
     bad_weights: u64,
+    /// A learner appeared since the last weights were taken: the next valid weights count
+    /// whatever their version. A learner restarted from its checkpoint numbers its weights from
+    /// the checkpoint's version, one restarted afresh from 1: both below what the actor held,
+    /// which newer-only would ignore until the new learner had caught up with the old count.
+    any_version: bool,
 }
 
 impl Follow {
@@ -159,15 +164,29 @@ impl Follow {
             tracing::warn!(error = %e, "invalid weights ignored");
             return;
         }
-        if self
-            .weights
-            .as_ref()
-            .is_some_and(|(v, skill, _)| *skill == msg.skill && *v >= msg.version)
+        if !self.any_version
+            && self
+                .weights
+                .as_ref()
+                .is_some_and(|(v, skill, _)| *skill == msg.skill && *v >= msg.version)
         {
             return;
         }
         match QNetwork::from_safetensors(msg.shape, &msg.safetensors) {
-            Ok(net) => self.weights = Some((msg.version, msg.skill, net)),
+            Ok(net) => {
+                if let Some((v, skill, _)) = &self.weights
+                    && *skill == msg.skill
+                    && *v > msg.version
+                {
+                    tracing::info!(
+                        held = *v,
+                        taken = msg.version,
+                        "weights of a restarted learner taken in place of the newer-numbered ones held"
+                    );
+                }
+                self.any_version = false;
+                self.weights = Some((msg.version, msg.skill, net));
+            }
             Err(e) => {
                 self.bad_weights += 1;
                 tracing::warn!(error = %e, "weights that do not load ignored");
@@ -193,6 +212,8 @@ struct Delivery<'a> {
     experience: bus::zenoh::pubsub::Publisher<'a>,
     actor: String,
     bad_acks: u64,
+    /// A learner's token appeared since the actor's loop last looked.
+    learner_appeared: bool,
 }
 
 impl Delivery<'_> {
@@ -202,6 +223,7 @@ impl Delivery<'_> {
             if s.kind() == bus::zenoh::sample::SampleKind::Put {
                 tracing::info!("a learner is in view: sending every episode not yet durable");
                 self.outbox.learner_appeared();
+                self.learner_appeared = true;
             } else {
                 tracing::warn!("the learner left: episodes wait in the outbox");
             }
@@ -269,6 +291,7 @@ pub fn run_actor<R: Robot + ?Sized>(
         experience,
         actor: config.actor.clone(),
         bad_acks: 0,
+        learner_appeared: false,
     };
     let control_sub = session
         .declare_subscriber(keys.control())
@@ -284,6 +307,7 @@ pub fn run_actor<R: Robot + ?Sized>(
         control: None,
         weights: None,
         bad_weights: 0,
+        any_version: false,
     };
     // A late joiner asks for what it missed.
     let start = Instant::now();
@@ -313,6 +337,17 @@ pub fn run_actor<R: Robot + ?Sized>(
     loop {
         delivery.service()?;
         follow.drain(&control_sub, &weights_sub);
+        if std::mem::take(&mut delivery.learner_appeared) {
+            // Whatever the old learner sent has been drained above; from here on the weights
+            // are the new learner's, and its newest are asked for at once.
+            follow.any_version = true;
+            if let Some(skill) = follow.weights.as_ref().map(|w| w.1)
+                && let Some(bytes) =
+                    bus::get_raw(session, &keys.weights(skill), Duration::from_millis(300))?
+            {
+                follow.take_weights(&bytes);
+            }
+        }
         let Some(control) = follow.control.clone() else {
             break;
         };
@@ -433,6 +468,7 @@ pub fn run_actor<R: Robot + ?Sized>(
         tracing::debug!(
             episode = episode_id,
             steps = rec.steps.len(),
+            weights = version,
             "episode completed"
         );
         delivery.service()?;

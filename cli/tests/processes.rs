@@ -631,6 +631,100 @@ fn tenon_train_through_killed_actors_and_learner_loses_and_doubles_no_episode() 
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// A learner SIGKILLed and replaced by a fresh one numbers its weights from 1 again: the actor
+/// takes them (it acts on the learner in view, not on the highest number it has seen), instead
+/// of acting on the dead learner's weights until the new one has caught up with their count.
+#[test]
+fn an_actor_takes_the_weights_of_a_restarted_learner_whatever_their_version() {
+    let run = "p5";
+    let ep = bus::free_loopback_endpoint().expect("port");
+    let dir = Scratch::new("restarted-learner");
+    // Each learner its own checkpoint: the second starts afresh, its weights numbered from 1.
+    // The first publishes after every update, the second only at its start (the actor re-sends
+    // it every episode not yet durable, so it trains at once): its version stays below the
+    // first's for the test's length, and an actor taking only higher versions never acts on it.
+    let start = |n: u32, publish_every: &str| {
+        let ckpt = dir.dir.join(format!("learner-{n}.ckpt"));
+        tenon(&[
+            "learner",
+            "--skill",
+            "search",
+            "--listen",
+            &ep,
+            "--run",
+            run,
+            "--metrics-period-ms",
+            "100",
+            "--publish-every",
+            publish_every,
+            "--checkpoint",
+            &ckpt.to_string_lossy(),
+        ])
+    };
+    let mut first = start(1, "1");
+    // Up once it publishes metrics: the actor's session is then sure to connect.
+    let watch = Watch::new(&ep, run);
+    watch.until(30, "the learner never published metrics", |_| true);
+    let log = dir.dir.join("actor.log");
+    let actor = tenon_logged(
+        &[
+            "actor",
+            "--connect",
+            &ep,
+            "--run",
+            run,
+            "--id",
+            "a5",
+            "--no-spool",
+        ],
+        &log,
+        "actor::node=debug",
+    );
+    // The weight version of the actor's newest completed episode (its log's `weights=`), once
+    // `done` holds for it.
+    let until = |seconds: u64, what: &str, done: &dyn Fn(u64) -> bool| -> u64 {
+        let deadline = Instant::now() + Duration::from_secs(seconds);
+        loop {
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            let newest = text
+                .lines()
+                .rev()
+                .filter(|l| l.contains("episode completed"))
+                .find_map(|l| {
+                    let at = l.find("weights=")? + "weights=".len();
+                    l[at..]
+                        .chars()
+                        .take_while(char::is_ascii_digit)
+                        .collect::<String>()
+                        .parse::<u64>()
+                        .ok()
+                });
+            if let Some(v) = newest
+                && done(v)
+            {
+                return v;
+            }
+            assert!(Instant::now() < deadline, "{what}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    let held = until(120, "the actor never acted on trained weights", &|v| {
+        v >= 50
+    });
+    first.0.kill().expect("SIGKILL the learner");
+    let _ = first.0.wait();
+    let second = start(2, "100000");
+    let taken = until(
+        60,
+        &format!("the actor kept the dead learner's weights (version {held} or later)"),
+        &|v| v < held,
+    );
+    eprintln!("held version {held}, then the restarted learner's {taken}");
+    assert!(taken >= 1);
+    drop((actor, second));
+    let _ = std::fs::remove_dir_all(&dir.dir);
+}
+
 /// `tenon train --processes` killed outright (SIGKILL: no handler, no drop runs) leaves no
 /// child behind: each was started to receive SIGTERM when its parent dies, and stops.
 #[test]
