@@ -47,6 +47,66 @@ impl Policy for FollowTipMoment {
     }
 }
 
+/// Like [`FollowTipMoment`], but reading only the moment a slide leaves clean. A peg sliding
+/// along x on the plate carries the friction μ·Fz at its face against the wrist's lateral
+/// force at the grip: a couple about y, which the face's centre of pressure takes up, so the
+/// tip's My then says how the peg slid, not where the hole is (docs/RESULTS.md, "two
+/// Gauss–Seidel sweeps": ±0.14–0.17 N·m against the offset's 0.01 N·m). Mx, about the axis
+/// of the slide, carries no such couple and still points at the hole across it. So the
+/// policy moves along x and y in turn, each step along the axis its previous slide did not
+/// corrupt, in the direction of z × M_tip's component there; the first step as
+/// [`FollowTipMoment`]. One bit of memory (the last axis); no position.
+#[derive(Clone, Copy, Debug)]
+pub struct FollowMomentAcrossSlide {
+    /// Sensor origin above the peg tip, metres.
+    pub sensor_height_m: f64,
+    /// The axis of the previous step's slide: Some(true) x, Some(false) y.
+    last_x: Option<bool>,
+}
+
+impl FollowMomentAcrossSlide {
+    pub fn new(sensor_height_m: f64) -> Self {
+        Self {
+            sensor_height_m,
+            last_x: None,
+        }
+    }
+}
+
+impl Policy for FollowMomentAcrossSlide {
+    fn begin_episode(&mut self) {
+        self.last_x = None;
+    }
+
+    fn act(&mut self, o: &Observation) -> usize {
+        use crate::observation::{FORCE_SCALE_N, MOMENT_SCALE_NM};
+        let k = (self.sensor_height_m * FORCE_SCALE_N / MOMENT_SCALE_NM) as f32;
+        let (mx, my) = (o[3] - k * o[1], o[4] + k * o[0]);
+        // z × M = (−My, Mx) points at the hole.
+        let (hx, hy) = (-my, mx);
+        let a = match self.last_x {
+            None => FollowMoment.act(&[o[0], o[1], o[2], mx, my, o[5], o[6]]),
+            // After a slide along x, Mx is clean: move along y.
+            Some(true) => {
+                if hy > 0.0 {
+                    2
+                } else {
+                    3
+                }
+            }
+            Some(false) => {
+                if hx > 0.0 {
+                    0
+                } else {
+                    1
+                }
+            }
+        };
+        self.last_x = Some(a < 2);
+        a
+    }
+}
+
 /// Insertion by compliance (the remote-centre-compliance idea, Whitney 1982, as a policy):
 /// while the moment about the tip exceeds `threshold` (in the state's scaled units, M / 0.2
 /// N·m), rotate about the axis of its larger component so as to unload it (−Rd where M > 0);
@@ -131,6 +191,21 @@ mod tests {
         // Hole at −x: offset +x gives My > 0, z × M = (−My, Mx) = −x.
         assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0]), 1);
         // Hole at +y: offset −y gives Mx > 0.
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.5, 0.1, 0.0, 0.0]), 2);
+    }
+
+    #[test]
+    fn across_the_slide_alternates_axes_and_reads_the_clean_component() {
+        let mut p = FollowMomentAcrossSlide::new(0.0);
+        p.begin_episode();
+        // First step as FollowMoment: hole at −x (My > 0).
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.1, 0.5, 0.0, 0.0]), 1);
+        // After an x-slide only Mx counts, however large My is: Mx < 0, hole at −y.
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, -0.01, 0.9, 0.0, 0.0]), 3);
+        // After a y-slide only My counts: My < 0, hole at +x.
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.9, -0.01, 0.0, 0.0]), 0);
+        // A new episode starts without memory.
+        p.begin_episode();
         assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.5, 0.1, 0.0, 0.0]), 2);
     }
 

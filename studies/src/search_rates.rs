@@ -1,12 +1,13 @@
 //! Success rates of scripted search policies on the simulated cell: following the moment
-//! (`FollowMoment`), the moment about the tip (`FollowTipMoment`), and random actions, 48
+//! (`FollowMoment`), the moment about the tip (`FollowTipMoment`), the tip's moment across
+//! the slide (`FollowMomentAcrossSlide`), and random actions, 48
 //! episodes each, on a cell with the given knobs.
 
 use anyhow::Result;
 use protocol::Scenario;
 use protocol::rng::SplitMix64;
 use sim_robot::{SimConfig, SimRobot};
-use skills::baseline::{FollowMoment, FollowTipMoment};
+use skills::baseline::{FollowMoment, FollowMomentAcrossSlide, FollowTipMoment};
 use skills::{EpisodeOutcome, Policy, SkillSpec, run_episode};
 
 use crate::common::RandomActions;
@@ -34,6 +35,9 @@ pub struct Args {
     /// Plate tilt, degrees (S2 when above 0, S1 at 0).
     #[arg(long, default_value_t = 0.0)]
     tilt_deg: f64,
+    /// Gauss–Seidel sweeps of rapier's contact solver per substep (`SimConfig::pgs_iterations`).
+    #[arg(long, default_value_t = 1)]
+    pgs_iterations: usize,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -45,6 +49,7 @@ pub fn run(a: Args) -> Result<()> {
         wrist_rot_stiffness_nm_rad: a.wrist_rot_stiffness,
         wrist_rot_damping_nm_s_rad: 2.0 * (a.wrist_rot_stiffness / 8000.0f64).sqrt(),
         robot_accuracy_mm: a.accuracy_mm,
+        pgs_iterations: a.pgs_iterations,
         ..SimConfig::default()
     };
     cfg.validate()?;
@@ -53,7 +58,7 @@ pub fn run(a: Args) -> Result<()> {
     let tip = FollowTipMoment {
         sensor_height_m: cfg.sensor_height_mm * 1e-3,
     };
-    for name in ["moment", "tip-moment", "random"] {
+    for name in ["moment", "tip-moment", "across-slide", "random"] {
         let (mut ok, mut steps) = (0, 0);
         for e in 0..48u64 {
             let sc = Scenario::search(peg, a.d0_mm * 1e-3, (e % 16) as u8, 1000 + e)
@@ -61,6 +66,7 @@ pub fn run(a: Args) -> Result<()> {
             let mut policy: Box<dyn Policy> = match name {
                 "moment" => Box::new(FollowMoment),
                 "tip-moment" => Box::new(tip),
+                "across-slide" => Box::new(FollowMomentAcrossSlide::new(tip.sensor_height_m)),
                 _ => Box::new(RandomActions(SplitMix64::new(e, 3), 4)),
             };
             let rec = run_episode(&mut r, &spec, policy.as_mut(), &sc)?;
@@ -70,7 +76,7 @@ pub fn run(a: Args) -> Result<()> {
             }
         }
         println!(
-            "{name}: {ok}/48 succeed, mean steps {:.1} (wrist {} N·m/rad, accuracy {} mm, chamfers {}/{} mm, lateral gain {}, d0 {} mm, tilt {}°)",
+            "{name}: {ok}/48 succeed, mean steps {:.1} (wrist {} N·m/rad, accuracy {} mm, chamfers {}/{} mm, lateral gain {}, d0 {} mm, tilt {}°, {} sweeps)",
             steps as f64 / ok.max(1) as f64,
             a.wrist_rot_stiffness,
             a.accuracy_mm,
@@ -78,7 +84,8 @@ pub fn run(a: Args) -> Result<()> {
             a.peg_chamfer_mm,
             a.lateral_gain,
             a.d0_mm,
-            a.tilt_deg
+            a.tilt_deg,
+            a.pgs_iterations
         );
     }
     Ok(())

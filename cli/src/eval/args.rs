@@ -35,6 +35,11 @@ pub enum Program {
     Spiral,
     /// Follow the moment about the tip toward the hole (`skills::baseline::FollowTipMoment`).
     Moment,
+    /// Follow the tip's moment across the slide: x and y in turn, each step reading only the
+    /// component the previous slide's friction couple leaves clean
+    /// (`skills::baseline::FollowMomentAcrossSlide`; for a cell whose contacts are converged,
+    /// `pgs_iterations = 2`, where the friction couple masks the offset's moment along the slide).
+    AcrossSlide,
 }
 
 /// What `tenon baseline` was asked.

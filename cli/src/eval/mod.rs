@@ -21,7 +21,7 @@ pub use report::{TABLE_HEADER, histogram_name};
 mod stats;
 mod trial;
 
-use skills::baseline::{ComplyWithMoment, FollowTipMoment, SquareSpiral};
+use skills::baseline::{ComplyWithMoment, FollowMomentAcrossSlide, FollowTipMoment, SquareSpiral};
 use skills::symmetry::Greedy;
 use skills::{Policy, SkillSpec};
 use trial::{Case, Trace, Trial};
@@ -221,6 +221,7 @@ fn programs(
             Program::Moment => Box::new(FollowTipMoment {
                 sensor_height_m: 0.0,
             }),
+            Program::AcrossSlide => Box::new(FollowMomentAcrossSlide::new(0.0)),
         };
         (search, Box::new(ComplyWithMoment { threshold }))
     };
@@ -232,6 +233,10 @@ fn programs(
         Program::Moment => (
             "moment",
             serde_json::json!({"search": "follow the moment about the tip"}),
+        ),
+        Program::AcrossSlide => (
+            "across-slide",
+            serde_json::json!({"search": "follow the tip's moment across the slide, x and y in turn"}),
         ),
     };
     let threshold = threshold.to_string().parse::<f64>().unwrap_or(f64::NAN);
