@@ -11,7 +11,7 @@ use bus::zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use protocol::wire::{Keys, LearnerMetrics, WeightsMessage};
 
 mod common;
-use common::{Proc, Scratch, completed_in, emulator, wait_exit};
+use common::{Proc, Scratch, completed_in, emulator, number_after, wait_exit};
 
 fn tenon(args: &[&str]) -> Proc {
     Proc(
@@ -46,19 +46,7 @@ fn search_learner(run: &str) -> (String, Learner) {
     let checkpoint =
         std::env::temp_dir().join(format!("tenon-test-{run}-{}.ckpt", std::process::id()));
     let _ = std::fs::remove_file(&checkpoint);
-    let learner = tenon(&[
-        "learner",
-        "--skill",
-        "search",
-        "--listen",
-        &ep,
-        "--run",
-        run,
-        "--metrics-period-ms",
-        "100",
-        "--checkpoint",
-        &checkpoint.to_string_lossy(),
-    ]);
+    let learner = listening_search_learner(&ep, run, &checkpoint, &[]);
     (
         ep,
         Learner {
@@ -66,6 +54,32 @@ fn search_learner(run: &str) -> (String, Learner) {
             checkpoint,
         },
     )
+}
+
+/// `tenon learner --skill search` listening on `ep` for run `run`, metrics every 100 ms,
+/// checkpointing to `checkpoint`, with `extra` arguments.
+fn listening_search_learner(
+    ep: &str,
+    run: &str,
+    checkpoint: &std::path::Path,
+    extra: &[&str],
+) -> Proc {
+    let checkpoint = checkpoint.to_string_lossy();
+    let mut args = vec![
+        "learner",
+        "--skill",
+        "search",
+        "--listen",
+        ep,
+        "--run",
+        run,
+        "--metrics-period-ms",
+        "100",
+        "--checkpoint",
+        &checkpoint,
+    ];
+    args.extend_from_slice(extra);
+    tenon(&args)
 }
 
 /// A session watching a run's learner metrics.
@@ -645,21 +659,7 @@ fn an_actor_takes_the_weights_of_a_restarted_learner_whatever_their_version() {
     // first's for the test's length, and an actor taking only higher versions never acts on it.
     let start = |n: u32, publish_every: &str| {
         let ckpt = dir.dir.join(format!("learner-{n}.ckpt"));
-        tenon(&[
-            "learner",
-            "--skill",
-            "search",
-            "--listen",
-            &ep,
-            "--run",
-            run,
-            "--metrics-period-ms",
-            "100",
-            "--publish-every",
-            publish_every,
-            "--checkpoint",
-            &ckpt.to_string_lossy(),
-        ])
+        listening_search_learner(&ep, run, &ckpt, &["--publish-every", publish_every])
     };
     let mut first = start(1, "1");
     // Up once it publishes metrics: the actor's session is then sure to connect.
@@ -690,15 +690,7 @@ fn an_actor_takes_the_weights_of_a_restarted_learner_whatever_their_version() {
                 .lines()
                 .rev()
                 .filter(|l| l.contains("episode completed"))
-                .find_map(|l| {
-                    let at = l.find("weights=")? + "weights=".len();
-                    l[at..]
-                        .chars()
-                        .take_while(char::is_ascii_digit)
-                        .collect::<String>()
-                        .parse::<u64>()
-                        .ok()
-                });
+                .find_map(|l| number_after(l, "weights="));
             if let Some(v) = newest
                 && done(v)
             {

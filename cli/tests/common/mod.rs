@@ -43,16 +43,19 @@ pub fn completed_in(log: &std::path::Path) -> Vec<u64> {
     let text = std::fs::read_to_string(log).unwrap_or_default();
     text.lines()
         .filter(|l| l.contains("episode completed"))
-        .filter_map(|l| {
-            let at = l.find("episode=")? + "episode=".len();
-            l[at..]
-                .chars()
-                .take_while(char::is_ascii_digit)
-                .collect::<String>()
-                .parse()
-                .ok()
-        })
+        .filter_map(|l| number_after(l, "episode="))
         .collect()
+}
+
+/// The number a log line gives after `key` (e.g. `episode=`), if any.
+pub fn number_after(line: &str, key: &str) -> Option<u64> {
+    let at = line.find(key)? + key.len();
+    line[at..]
+        .chars()
+        .take_while(char::is_ascii_digit)
+        .collect::<String>()
+        .parse()
+        .ok()
 }
 
 /// Waits up to `seconds` for a process to end; its exit status.
