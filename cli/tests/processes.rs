@@ -582,10 +582,10 @@ fn a_learner_and_an_actor_killed_in_turn_lose_no_completed_episode() {
 }
 
 /// Issue 18's chaos run, shortened: `tenon train --processes` with two actor processes, one
-/// of them SIGKILLed at random every half second and the learner once halfway through, each restarted
-/// by the supervisor (the learner from its checkpoint, an actor on its spool). The stage
-/// still ends, and every episode an actor completed is in the learner's pool exactly once, or
-/// was finished after the stage's end and forgotten by its actor.
+/// of them SIGKILLed at random every half second and the learner once halfway through, each
+/// restarted by the supervisor (the learner from its checkpoint, an actor on its spool). The
+/// stage still ends, and every episode an actor completed is in the learner's pool exactly
+/// once, or was finished after the stage's end and forgotten by its actor.
 #[test]
 fn tenon_train_through_killed_actors_and_learner_loses_and_doubles_no_episode() {
     let out = std::env::temp_dir().join(format!("tenon-chaos-{}", std::process::id()));

@@ -37,13 +37,22 @@ pub struct FollowTipMoment {
     pub sensor_height_m: f64,
 }
 
-impl Policy for FollowTipMoment {
-    fn act(&mut self, o: &Observation) -> usize {
+impl FollowTipMoment {
+    /// The state `o` with its moment taken about the tip: M − r × F, r × F = (h·Fy, −h·Fx, 0)
+    /// in the scaled units of the state.
+    fn about_tip(&self, o: &Observation) -> Observation {
         use crate::observation::{FORCE_SCALE_N, MOMENT_SCALE_NM};
         let k = (self.sensor_height_m * FORCE_SCALE_N / MOMENT_SCALE_NM) as f32;
-        // r × F = (h·Fy, −h·Fx, 0) in the scaled units of the state.
-        let (mx, my) = (o[3] - k * o[1], o[4] + k * o[0]);
-        FollowMoment.act(&[o[0], o[1], o[2], mx, my, o[5], o[6]])
+        let mut t = *o;
+        t[3] = o[3] - k * o[1];
+        t[4] = o[4] + k * o[0];
+        t
+    }
+}
+
+impl Policy for FollowTipMoment {
+    fn act(&mut self, o: &Observation) -> usize {
+        FollowMoment.act(&self.about_tip(o))
     }
 }
 
@@ -58,16 +67,17 @@ impl Policy for FollowTipMoment {
 /// [`FollowTipMoment`]. One bit of memory (the last axis); no position.
 #[derive(Clone, Copy, Debug)]
 pub struct FollowMomentAcrossSlide {
-    /// Sensor origin above the peg tip, metres.
-    pub sensor_height_m: f64,
+    /// The moment about the tip, and the first step.
+    pub tip: FollowTipMoment,
     /// The axis of the previous step's slide: Some(true) x, Some(false) y.
     last_x: Option<bool>,
 }
 
 impl FollowMomentAcrossSlide {
+    /// `sensor_height_m`: the sensor origin above the peg tip, metres.
     pub fn new(sensor_height_m: f64) -> Self {
         Self {
-            sensor_height_m,
+            tip: FollowTipMoment { sensor_height_m },
             last_x: None,
         }
     }
@@ -79,13 +89,11 @@ impl Policy for FollowMomentAcrossSlide {
     }
 
     fn act(&mut self, o: &Observation) -> usize {
-        use crate::observation::{FORCE_SCALE_N, MOMENT_SCALE_NM};
-        let k = (self.sensor_height_m * FORCE_SCALE_N / MOMENT_SCALE_NM) as f32;
-        let (mx, my) = (o[3] - k * o[1], o[4] + k * o[0]);
+        let t = self.tip.about_tip(o);
         // z × M = (−My, Mx) points at the hole.
-        let (hx, hy) = (-my, mx);
+        let (hx, hy) = (-t[4], t[3]);
         let a = match self.last_x {
-            None => FollowMoment.act(&[o[0], o[1], o[2], mx, my, o[5], o[6]]),
+            None => FollowMoment.act(&t),
             // After a slide along x, Mx is clean: move along y.
             Some(true) => {
                 if hy > 0.0 {
