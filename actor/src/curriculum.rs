@@ -229,12 +229,39 @@ impl Stage {
         policy: &mut P,
         d: &Draw,
     ) -> Result<(EpisodeRecord, bool), EpisodeError> {
+        let found = self.search_in_place(robot, search, d)?;
+        self.insertion_after(robot, policy, d, &found)
+    }
+
+    /// The first half of an insertion after a search in place: the trained search, run
+    /// greedily from its d0 in draw `d`'s case and direction. It depends on the draw and the
+    /// search's weights only, so a caller that runs the same draws again (the periodic
+    /// evaluations of a stage) may keep the cell where it ended and go on with
+    /// [`Stage::insertion_after`].
+    pub fn search_in_place<R: Robot + ?Sized>(
+        &self,
+        robot: &mut R,
+        search: &SearchInPlace,
+        d: &Draw,
+    ) -> Result<EpisodeRecord, EpisodeError> {
         let start = Scenario::search(d.peg, search.spec.d0_m, d.direction, d.seed)
             .with_tilt(d.plate_tilt_rad, d.tilt_axis_rad);
         let mut greedy = Greedy::new(search.net.clone(), Skill::Search, search.symmetric);
-        let found = run_episode(robot, &search.spec, &mut greedy, &start)?;
+        run_episode(robot, &search.spec, &mut greedy, &start)
+    }
+
+    /// The second half: the insertion from where the search `found` left the cell when it
+    /// succeeded, else from the simulator's placement just inside the mouth (which resets the
+    /// cell). Returns the insertion's record and whether the search handed over.
+    pub fn insertion_after<R: Robot + ?Sized, P: Policy + ?Sized>(
+        &self,
+        robot: &mut R,
+        policy: &mut P,
+        d: &Draw,
+        found: &EpisodeRecord,
+    ) -> Result<(EpisodeRecord, bool), EpisodeError> {
         if found.outcome == EpisodeOutcome::Success {
-            Ok((continue_episode(robot, &self.spec, policy, &found)?, true))
+            Ok((continue_episode(robot, &self.spec, policy, found)?, true))
         } else {
             let placed = run_episode(robot, &self.spec, policy, &self.scenario_of(d))?;
             Ok((placed, false))

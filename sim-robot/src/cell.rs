@@ -171,6 +171,60 @@ pub struct SimRobot {
     contact_buf: Vec<crate::contact::PegPlateContact>,
 }
 
+/// A copy of the cell as it stands, mid-episode included: stepping the copy gives what
+/// stepping the original would, to the bit (tested). The bodies, colliders, joints, islands,
+/// broad phase and narrow phase (its contact manifolds, whose impulses warm-start the solver)
+/// are copied; rapier's pipelines hold only workspace and counters, so the copy gets fresh
+/// ones. `tenon train`'s evaluations keep the cell where the trained search left it.
+impl Clone for SimRobot {
+    fn clone(&self) -> Self {
+        let w = &self.world;
+        let world = PhysicsWorld {
+            gravity: w.gravity,
+            integration_parameters: w.integration_parameters,
+            physics_pipeline: PhysicsPipeline::new(),
+            collision_pipeline: CollisionPipeline::new(),
+            islands: w.islands.clone(),
+            broad_phase: w.broad_phase.clone(),
+            narrow_phase: w.narrow_phase.clone(),
+            bodies: w.bodies.clone(),
+            colliders: w.colliders.clone(),
+            impulse_joints: w.impulse_joints.clone(),
+            multibody_joints: w.multibody_joints.clone(),
+            soft_bodies: w.soft_bodies.clone(),
+            ccd_solver: w.ccd_solver.clone(),
+        };
+        Self {
+            config: self.config.clone(),
+            geometry: self.geometry,
+            world,
+            peg: self.peg,
+            flange: self.flange,
+            plate_pose: self.plate_pose,
+            peg_mass: self.peg_mass,
+            peg_com_local: self.peg_com_local,
+            anchor_flange: self.anchor_flange,
+            anchor_peg: self.anchor_peg,
+            flange_set: self.flange_set,
+            hold: self.hold,
+            flange_prev: self.flange_prev,
+            robot_error: self.robot_error,
+            friction: self.friction,
+            active: self.active,
+            pending: self.pending,
+            rotation_cycles_left: self.rotation_cycles_left,
+            latest: self.latest,
+            cycle: self.cycle,
+            noise: self.noise.clone(),
+            ready: self.ready,
+            physics_steps: self.physics_steps,
+            substeps: self.substeps,
+            watch: self.watch,
+            contact_buf: Vec::new(),
+        }
+    }
+}
+
 impl SimRobot {
     /// A cell with the given configuration; call [`Robot::reset`] before use.
     pub fn new(config: SimConfig) -> Result<Self, RobotError> {

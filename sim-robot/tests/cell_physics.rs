@@ -855,3 +855,48 @@ fn statics_the_sensor_reads_the_wrench_the_contacts_apply_at_two_and_four_sweeps
         }
     }
 }
+
+/// A cell copied mid-episode steps as the original does, to the bit: in contact on the
+/// mouth of the tilted plate (solver warm start, sensor noise and robot error included), under
+/// a command the copy did not see issued and one it did.
+#[test]
+fn a_copied_cell_continues_exactly_as_the_original() {
+    let scenario = Scenario::search(PegPreset::S2, 1e-3, 3, 77).with_tilt(1.6f64.to_radians(), 0.4);
+    let mut original = SimRobot::new(SimConfig::default()).expect("cell");
+    original.reset(&scenario).expect("reset");
+    let slide = Command {
+        force_n: [20.0, 0.0, -20.0],
+        rotation_rad: [0.0, 0.0],
+    };
+    for _ in 0..5 {
+        step(&mut original, &slide);
+    }
+    // A command pending (issued, not yet in effect) when the copy is taken.
+    original.send(&PRESS).expect("command");
+    let mut copy = original.clone();
+    let turn = Command {
+        force_n: [0.0, -20.0, -20.0],
+        rotation_rad: [1e-3, 0.0],
+    };
+    let mut first = None;
+    let mut last = [0.0; 3];
+    for (k, c) in [PRESS, turn, slide, turn]
+        .iter()
+        .cycle()
+        .take(12)
+        .enumerate()
+    {
+        let (a, b) = if k == 0 {
+            (original.poll().expect("poll"), copy.poll().expect("poll"))
+        } else {
+            (step(&mut original, c), step(&mut copy, c))
+        };
+        assert_eq!(a, b, "step {k}: the copy left the original");
+        first.get_or_insert(a[0].tip_position_m);
+        last = a[SAMPLES_PER_STEP - 1].tip_position_m;
+    }
+    // The comparison saw the peg move (it slid over the plate, not sat still).
+    let first = first.expect("steps ran");
+    let moved = ((last[0] - first[0]).powi(2) + (last[1] - first[1]).powi(2)).sqrt();
+    assert!(moved > 1e-4, "the peg moved only {moved:e} m");
+}

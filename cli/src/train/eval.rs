@@ -2,14 +2,15 @@
 //! on the evaluator's own cells, and the thread that runs them as the weights come.
 
 use std::collections::BTreeMap;
-use std::sync::{Mutex, mpsc};
+use std::sync::{Arc, Mutex, mpsc};
 
-use actor::curriculum::{CASE_NAMES, SearchInPlace, Stage};
+use actor::curriculum::{CASE_NAMES, SearchInPlace, Stage, StageEpisode};
 use anyhow::{Context, Result, anyhow};
+use protocol::Skill;
 use protocol::rng::SplitMix64;
 use sim_robot::{SimConfig, SimRobot};
-use skills::EpisodeOutcome;
 use skills::network::{GreedyPolicy, QNetwork};
+use skills::{EpisodeOutcome, EpisodeRecord};
 
 /// What an evaluation runs on: the cells, the stage, how many episodes from which seed, over
 /// how many threads, and the search skill an insertion starts from.
@@ -53,6 +54,9 @@ pub struct EvalResult {
     pub by_case: [CaseTally; 3],
     /// The learner's update count of the evaluated weights (periodic evaluations).
     pub updates: Option<u64>,
+    /// Given up once it could no longer reach this many successes, those of the best
+    /// evaluation run whole before it (`--keep best`): its weights could not be kept.
+    pub below_best: Option<usize>,
 }
 
 impl EvalResult {
@@ -109,6 +113,7 @@ impl EvalResult {
             failures: all.run - all.ok,
             by_case,
             updates: None,
+            below_best: None,
         }
     }
 }
@@ -126,6 +131,91 @@ fn failures_before(outcomes: &[Option<Outcome>], j: usize) -> usize {
     outcomes[..j].iter().flatten().filter(|o| !o.ok).count()
 }
 
+/// Where the trained search left the cell in each episode of a stage's periodic
+/// evaluations. Episode j's draw and the search's weights are the same in every evaluation of
+/// the stage, so its search runs once: later evaluations go on from a copy of the cell as it
+/// ended (`SimRobot`'s clone steps as the original would, to the bit), and only the insertion,
+/// whose weights changed, runs again. An insertion stage's evaluations spend a quarter of
+/// their simulated time in the search otherwise.
+pub struct Handovers {
+    slots: Mutex<Vec<Option<Arc<Handover>>>>,
+}
+
+/// Episode j's search: its record, and the cell after it where it succeeded (the insertion
+/// continues there; where it failed, the insertion resets the cell to its placement).
+struct Handover {
+    found: EpisodeRecord,
+    cell: Option<SimRobot>,
+}
+
+impl Handovers {
+    pub fn new(episodes: usize) -> Self {
+        Self {
+            slots: Mutex::new(vec![None; episodes]),
+        }
+    }
+
+    fn get(&self, j: usize) -> Result<Option<Arc<Handover>>> {
+        let slots = self
+            .slots
+            .lock()
+            .map_err(|_| anyhow!("an evaluation thread panicked"))?;
+        Ok(slots.get(j).cloned().flatten())
+    }
+
+    fn put(&self, j: usize, h: Arc<Handover>) -> Result<()> {
+        let mut slots = self
+            .slots
+            .lock()
+            .map_err(|_| anyhow!("an evaluation thread panicked"))?;
+        if let Some(slot) = slots.get_mut(j) {
+            *slot = Some(h);
+        }
+        Ok(())
+    }
+
+    /// Episodes whose search is kept.
+    #[cfg(test)]
+    fn kept(&self) -> usize {
+        self.slots.lock().map_or(0, |s| s.iter().flatten().count())
+    }
+}
+
+/// Episode j of an insertion stage's evaluation with its search in place, the search taken
+/// from `handovers` once it has run.
+fn insertion_episode(
+    setup: &EvalSetup,
+    search: &SearchInPlace,
+    (robot, policy): (&mut SimRobot, &mut GreedyPolicy),
+    (j, rng): (usize, &mut SplitMix64),
+    handovers: &Handovers,
+) -> Result<StageEpisode> {
+    let stage = &setup.stage;
+    let d = stage.draw(rng);
+    let h = match handovers.get(j)? {
+        Some(h) => h,
+        None => {
+            let found = stage.search_in_place(robot, search, &d)?;
+            let cell = (found.outcome == EpisodeOutcome::Success).then(|| robot.clone());
+            let h = Arc::new(Handover { found, cell });
+            handovers.put(j, Arc::clone(&h))?;
+            h
+        }
+    };
+    let (record, handed) = match &h.cell {
+        Some(cell) => {
+            let mut cell = cell.clone();
+            stage.insertion_after(&mut cell, policy, &d, &h.found)?
+        }
+        None => stage.insertion_after(robot, policy, &d, &h.found)?,
+    };
+    Ok(StageEpisode {
+        record,
+        case: d.case,
+        handed_over: Some(handed),
+    })
+}
+
 /// One evaluation thread's share: episodes t, t + threads, … Episode j's scenario comes from
 /// its own stream, so every evaluation of a stage sees the same scenarios and two evaluations
 /// differ only by their weights. With `give_up_after`, a thread skips episode j once more
@@ -136,7 +226,7 @@ fn evaluate_share(
     net: &QNetwork,
     (t, threads): (usize, usize),
     outcomes: &Mutex<Vec<Option<Outcome>>>,
-    give_up_after: Option<usize>,
+    (give_up_after, handovers): (Option<usize>, Option<&Handovers>),
 ) -> Result<()> {
     super::priority::yield_to_learner();
     let mut robot = SimRobot::new(setup.sim.clone())?;
@@ -156,9 +246,14 @@ fn evaluate_share(
             break;
         }
         let mut rng = SplitMix64::new(setup.seed, 0xe7a1_0000 + j as u64);
-        let ep = setup
-            .stage
-            .run(&mut robot, setup.search.as_ref(), &mut policy, &mut rng)?;
+        let ep = match (&setup.search, handovers) {
+            (Some(search), Some(h)) if setup.stage.spec.skill == Skill::Insertion => {
+                insertion_episode(setup, search, (&mut robot, &mut policy), (j, &mut rng), h)?
+            }
+            _ => setup
+                .stage
+                .run(&mut robot, setup.search.as_ref(), &mut policy, &mut rng)?,
+        };
         lock()?[j] = Some(Outcome {
             case: ep.case,
             ok: ep.record.outcome == EpisodeOutcome::Success,
@@ -171,11 +266,14 @@ fn evaluate_share(
 /// Greedy episodes that feed nothing back, spread over `setup.threads` cells. With
 /// `give_up_after` failures allowed, the evaluation ends at the failure one past it (in
 /// episode order): it can no longer reach the threshold, and `episodes_to_95` only asks
-/// whether it did. The result does not depend on the threads' timing.
+/// whether it did. With `handovers` (evaluations of the same `setup` again and again), an
+/// insertion's search runs once per episode. The result does not depend on the threads'
+/// timing, nor on `handovers`.
 pub fn evaluate(
     setup: &EvalSetup,
     net: &QNetwork,
     give_up_after: Option<usize>,
+    handovers: Option<&Handovers>,
 ) -> Result<EvalResult> {
     let threads = setup.threads.clamp(1, setup.episodes.max(1));
     let outcomes = Mutex::new(vec![None; setup.episodes]);
@@ -184,7 +282,13 @@ pub fn evaluate(
             .map(|t| {
                 let outcomes = &outcomes;
                 scope.spawn(move || {
-                    evaluate_share(setup, net, (t, threads), outcomes, give_up_after)
+                    evaluate_share(
+                        setup,
+                        net,
+                        (t, threads),
+                        outcomes,
+                        (give_up_after, handovers),
+                    )
                 })
             })
             .collect();
@@ -224,18 +328,38 @@ pub struct Evaluator {
 }
 
 impl Evaluator {
-    pub fn start(setup: EvalSetup, give_up_after: Option<usize>) -> Self {
+    /// With `below_best` (`--keep best`, and `give_up_after` set), an evaluation also ends
+    /// once it can no longer reach the successes of the best evaluation run whole before it:
+    /// its weights could not be kept (fewer successes lose; as many run whole and compare
+    /// times), and `episodes_to_95` was set by that best or earlier. Which weights a stage
+    /// keeps, and its `episodes_to_95`, are then what they would be with every evaluation
+    /// run to its 95 % threshold; such an evaluation reports no rate.
+    pub fn start(setup: EvalSetup, give_up_after: Option<usize>, below_best: bool) -> Self {
         let (tx, jobs) = mpsc::channel::<Job>();
         let (done, rx) = mpsc::channel();
         let handle = std::thread::spawn(move || {
+            let handovers = Handovers::new(setup.episodes);
+            let mut best: Option<usize> = None;
             for (at, net, updates) in jobs {
-                let r = evaluate(&setup, &net, give_up_after).map(|e| Evaluated {
-                    at,
-                    result: EvalResult {
-                        updates: Some(updates),
-                        ..e
-                    },
-                    net,
+                let beat = best.filter(|_| below_best);
+                let allowed = give_up_after
+                    .map(|g| beat.map_or(g, |b| g.min(setup.episodes.saturating_sub(b))));
+                let r = evaluate(&setup, &net, allowed, Some(&handovers)).map(|e| {
+                    if e.rate.is_some() {
+                        best = best.max(Some(e.successes()));
+                    }
+                    let below_best = (e.rate.is_none() && allowed < give_up_after)
+                        .then_some(beat)
+                        .flatten();
+                    Evaluated {
+                        at,
+                        result: EvalResult {
+                            updates: Some(updates),
+                            below_best,
+                            ..e
+                        },
+                        net,
+                    }
                 });
                 if done.send(r).is_err() {
                     break;
@@ -295,6 +419,105 @@ impl Drop for Evaluator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use actor::curriculum::curriculum;
+    use skills::SkillParams;
+
+    /// A trained skill of `testdata/skills/`.
+    fn trained(file: &str, skill: Skill) -> QNetwork {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../testdata/skills")
+            .join(file);
+        deploy::load_skill(&path, skill).expect("a trained skill")
+    }
+
+    /// Stage `i` of the curriculum as `tenon train` runs it (the skills of `testdata/skills/`
+    /// were trained so), with episodes of at most `k_max` steps (short, for a test).
+    fn short_stage(i: usize, k_max: usize) -> Stage {
+        let params = SkillParams {
+            moment_reference_m: SimConfig::default().sensor_height_mm * 1e-3,
+            calibrate_orientation: true,
+            ..SkillParams::default()
+        };
+        let mut stage = curriculum(&params).swap_remove(i);
+        stage.spec.k_max = k_max;
+        stage
+    }
+
+    fn setup(stage: Stage, search: Option<SearchInPlace>, episodes: usize) -> EvalSetup {
+        EvalSetup {
+            sim: SimConfig::default(),
+            stage,
+            episodes,
+            seed: 11,
+            threads: 2,
+            search,
+        }
+    }
+
+    #[test]
+    fn an_insertion_evaluation_from_kept_searches_is_the_evaluation_that_runs_them() {
+        // Searches of at most 20 steps: some hand over, some fail (the insertion then starts
+        // from the placement).
+        let search_spec = short_stage(0, 20).spec;
+        let search = SearchInPlace {
+            spec: search_spec,
+            net: trained("search.safetensors", Skill::Search),
+            symmetric: false,
+        };
+        let setup = setup(short_stage(2, 80), Some(search), 8);
+        let net = trained("insertion.safetensors", Skill::Insertion);
+        let plain = evaluate(&setup, &net, None, None).expect("evaluation");
+        let handovers = Handovers::new(setup.episodes);
+        let first = evaluate(&setup, &net, None, Some(&handovers)).expect("evaluation");
+        assert_eq!(handovers.kept(), 8);
+        let entered = handovers
+            .slots
+            .lock()
+            .expect("slots")
+            .iter()
+            .flatten()
+            .filter(|h| h.cell.is_some())
+            .count();
+        assert!(
+            (1..8).contains(&entered),
+            "{entered} of 8 searches handed over: the test wants both kinds"
+        );
+        let again = evaluate(&setup, &net, None, Some(&handovers)).expect("evaluation");
+        for r in [&first, &again] {
+            assert_eq!(r.rate, plain.rate);
+            assert_eq!(r.mean_time_s, plain.mean_time_s);
+            assert_eq!(r.by_case, plain.by_case);
+        }
+        assert!(plain.successes() > 0, "{plain:?}");
+    }
+
+    #[test]
+    fn below_the_best_an_evaluation_ends_once_it_cannot_match_the_best() {
+        let setup = setup(short_stage(0, 40), None, 8);
+        let good = trained("search.safetensors", Skill::Search);
+        let bad = QNetwork::random(protocol::wire::NetworkShape::paper(Skill::Search), 3)
+            .expect("network");
+        let run = |below_best: bool| {
+            let mut e = Evaluator::start(setup.clone(), Some(8), below_best);
+            e.submit(0, good.clone(), 0).expect("submit");
+            e.submit(10, bad.clone(), 0).expect("submit");
+            let best = e.take().expect("evaluation").result;
+            (best, e.take().expect("evaluation").result)
+        };
+        let (best, worse) = run(true);
+        let s = best.successes();
+        assert!(best.rate.is_some() && s > 0, "{best:?}");
+        assert_eq!(worse.below_best, Some(s), "{worse:?}");
+        assert_eq!(worse.failures, 8 - s + 1, "{worse:?}");
+        assert!(worse.rate.is_none());
+        // Without the rule the same weights run whole (8 failures allowed of 8).
+        let (_, whole) = run(false);
+        assert!(
+            whole.rate.is_some() && whole.below_best.is_none(),
+            "{whole:?}"
+        );
+        assert!(whole.successes() < s, "{whole:?}");
+    }
 
     fn outcomes(oks: &[bool]) -> Vec<Option<Outcome>> {
         oks.iter()

@@ -24,7 +24,7 @@ use super::processes::{ChaosPlan, Launch, Remote};
 use super::progress::Progress;
 use super::services::Services;
 use super::stage_loop::{StageDone, StageLoop};
-use super::{RUN, TrainOptions};
+use super::{Keep, RUN, TrainOptions};
 
 /// Room for episode metrics between two turns of the loop.
 const METRICS_FIFO: usize = 65_536;
@@ -130,7 +130,7 @@ impl<'a> Run<'a> {
             opts,
             stage,
             svc,
-            Evaluator::start(setup.clone(), give_up),
+            Evaluator::start(setup.clone(), give_up, opts.keep == Keep::Best),
             Progress::new(stage.name, opts.episodes, stage.schedule.epsilon(0), tty),
             (&mut self.log, &self.episodes),
             started,

@@ -159,7 +159,13 @@ impl<'r> StageLoop<'r> {
                 }
                 format!("{:.0}% @{at}", 100.0 * rate)
             }
-            None => format!("<95% @{at} ({} failed of {})", e.failures, e.episodes_run),
+            None => match e.below_best {
+                Some(best) => format!(
+                    "below the best ({best}) @{at} ({} failed of {})",
+                    e.failures, e.episodes_run
+                ),
+                None => format!("<95% @{at} ({} failed of {})", e.failures, e.episodes_run),
+            },
         };
         if let Some(score) = rank(&e)
             && self.best.as_ref().is_none_or(|b| score >= b.1)
@@ -218,7 +224,7 @@ impl<'r> StageLoop<'r> {
             (Keep::Best, Some((at, _, net))) => (Some(at), net),
             _ => (None, self.svc.network()?),
         };
-        let final_eval = evaluate(&last, &net, None)?;
+        let final_eval = evaluate(&last, &net, None, None)?;
         let rate = final_eval.rate.unwrap_or(0.0);
         self.progress.finish(self.svc.episodes());
         let weights = opts.out.join(format!("{name}.safetensors"));
@@ -295,6 +301,7 @@ mod tests {
             failures,
             by_case: Default::default(),
             updates: None,
+            below_best: None,
         }
     }
 
