@@ -135,8 +135,7 @@ fn failures_before(outcomes: &[Option<Outcome>], j: usize) -> usize {
 /// evaluations. Episode j's draw and the search's weights are the same in every evaluation of
 /// the stage, so its search runs once: later evaluations go on from a copy of the cell as it
 /// ended (`SimRobot`'s clone steps as the original would, to the bit), and only the insertion,
-/// whose weights changed, runs again. An insertion stage's evaluations spend a quarter of
-/// their simulated time in the search otherwise.
+/// whose weights changed, runs again.
 pub struct Handovers {
     slots: Mutex<Vec<Option<Arc<Handover>>>>,
 }
