@@ -1,7 +1,8 @@
 //! The paper's curriculum (docs/PAPER.md, "Learning"): search at d0 = 1 mm from ε = 1.0; search at
 //! d0 = 3 mm from those weights with ε restarting at 0.5; insertion with the search skill in
 //! place. By default each episode draws its case from Table II's: 10 µm clearance at 0°, and
-//! 20 µm at 1.6° about a random horizontal axis (the 3 mm case for the 3 mm stage).
+//! 20 µm at 1.6° about a random horizontal axis (the 3 mm case for the 3 mm stage; with
+//! `SkillParams::rehearse`, the 1 mm cases too, each from 1 mm).
 
 use protocol::rng::SplitMix64;
 use protocol::{PegPreset, Robot, Scenario, Skill};
@@ -26,9 +27,15 @@ pub struct Stage {
     pub name: &'static str,
     pub spec: SkillSpec,
     pub schedule: EpsilonSchedule,
-    /// Which of [`CASES`] the stage draws from.
+    /// Which of [`CASES`] the stage draws from, searched from `d0_m`.
     pub cases: &'static [usize],
     pub d0_m: f64,
+    /// Cases a search stage also draws, each searched from 1 mm with the search spec for
+    /// 1 mm (its grid c = 3 mm, Fig. 3): rehearsal, so that a stage whose weights serve those
+    /// cases too is trained and judged on them (a network trained on one task only forgets
+    /// another: catastrophic interference, McCloskey & Cohen 1989). Drawn as often as each
+    /// case of `cases`.
+    pub rehearse: &'static [usize],
     /// The Table II case this stage alone trains (`per_configuration`), or `None` for the
     /// default stages that draw from several.
     pub case: Option<&'static str>,
@@ -62,6 +69,7 @@ pub fn curriculum(params: &SkillParams) -> Vec<Stage> {
             schedule: EpsilonSchedule::paper(),
             cases: &[0, 2],
             d0_m: 1e-3,
+            rehearse: &[],
             case: None,
         },
         Stage {
@@ -70,6 +78,9 @@ pub fn curriculum(params: &SkillParams) -> Vec<Stage> {
             schedule: EpsilonSchedule::later_stage(),
             cases: &[1],
             d0_m: 3e-3,
+            // Its weights are the search for every case (the insertion stage's search in
+            // place, `tenon eval`), so with rehearsal it keeps the 1 mm cases in training.
+            rehearse: if params.rehearse { &[0, 2] } else { &[] },
             case: None,
         },
         Stage {
@@ -78,6 +89,7 @@ pub fn curriculum(params: &SkillParams) -> Vec<Stage> {
             schedule: EpsilonSchedule::paper(),
             cases: &[0, 1, 2],
             d0_m: 0.0,
+            rehearse: &[],
             case: None,
         },
     ]
@@ -98,6 +110,8 @@ pub fn per_configuration(params: &SkillParams) -> Vec<Stage> {
                     1 => &[1],
                     _ => &[2],
                 },
+                // One configuration's skill serves its case alone.
+                rehearse: &[],
                 case: Some(CASE_NAMES[case]),
                 ..s.clone()
             })
@@ -127,12 +141,22 @@ pub struct Draw {
     pub tilt_axis_rad: f64,
     pub direction: u8,
     pub seed: u64,
+    /// The search's start offset d0, metres: the stage's, or 1 mm for a rehearsed case.
+    pub d0_m: f64,
 }
 
+/// The start offset of a rehearsed case ([`Stage::rehearse`]): the paper's 1 mm.
+pub const REHEARSAL_D0_M: f64 = 1e-3;
+
 impl Stage {
-    /// Draws an episode: case, tilt axis, seed and the direction of the offset (one of 16).
+    /// Draws an episode: case (and its d0), tilt axis, seed and the direction of the offset
+    /// (one of 16).
     pub fn draw(&self, rng: &mut SplitMix64) -> Draw {
-        let case = self.cases[rng.below(self.cases.len())];
+        let i = rng.below(self.cases.len() + self.rehearse.len());
+        let (case, d0_m) = match self.cases.get(i) {
+            Some(&c) => (c, self.d0_m),
+            None => (self.rehearse[i - self.cases.len()], REHEARSAL_D0_M),
+        };
         let (peg, tilt_deg) = CASES[case];
         let tilt_axis_rad = rng.uniform() * std::f64::consts::TAU;
         let seed = rng.next_u64();
@@ -143,6 +167,22 @@ impl Stage {
             tilt_axis_rad,
             direction: rng.below(16) as u8,
             seed,
+            d0_m,
+        }
+    }
+
+    /// The skill as it runs draw `d`: the stage's spec, or for a rehearsed case the same
+    /// search from its d0 with that d0's grid (Fig. 3).
+    pub fn spec_of(&self, d: &Draw) -> SkillSpec {
+        if self.spec.skill == Skill::Search && d.d0_m != self.spec.d0_m {
+            let from_d0 = SkillSpec::search(d.d0_m);
+            SkillSpec {
+                d0_m: from_d0.d0_m,
+                grid_m: from_d0.grid_m,
+                ..self.spec.clone()
+            }
+        } else {
+            self.spec.clone()
         }
     }
 
@@ -150,18 +190,12 @@ impl Stage {
     /// just inside the mouth for insertion.
     pub fn scenario_of(&self, d: &Draw) -> Scenario {
         match self.spec.skill {
-            Skill::Search => Scenario::search(d.peg, self.d0_m, d.direction, d.seed)
+            Skill::Search => Scenario::search(d.peg, d.d0_m, d.direction, d.seed)
                 .with_tilt(d.plate_tilt_rad, d.tilt_axis_rad),
             Skill::Insertion => {
                 Scenario::insertion(d.peg, d.plate_tilt_rad, d.tilt_axis_rad, d.seed)
             }
         }
-    }
-
-    /// Draws an episode's scenario.
-    pub fn scenario(&self, rng: &mut SplitMix64) -> Scenario {
-        let d = self.draw(rng);
-        self.scenario_of(&d)
     }
 }
 
@@ -209,7 +243,7 @@ impl Stage {
                 (record, Some(handed))
             }
             _ => (
-                run_episode(robot, &self.spec, policy, &self.scenario_of(&d))?,
+                run_episode(robot, &self.spec_of(&d), policy, &self.scenario_of(&d))?,
                 None,
             ),
         };
@@ -311,6 +345,7 @@ mod per_configuration_tests {
             moment_reference_m: 0.1,
             search_drop_m: 0.6e-3,
             calibrate_orientation: true,
+            rehearse: true,
         };
         for s in curriculum(&p).into_iter().chain(per_configuration(&p)) {
             assert_eq!(s.spec.moment_reference_m, 0.1, "{}", s.name);
@@ -329,6 +364,57 @@ mod per_configuration_tests {
             !d.spec.calibrate_orientation,
             "the paper's vertical peg by default"
         );
+    }
+
+    #[test]
+    fn with_rehearsal_the_search_from_3_mm_draws_every_case_from_its_own_d0() {
+        let p = SkillParams {
+            rehearse: true,
+            ..SkillParams::default()
+        };
+        let s = stage("search-3mm", &p).unwrap();
+        let mut rng = SplitMix64::new(7, 1);
+        let mut seen = [0usize; 3];
+        for _ in 0..300 {
+            let d = s.draw(&mut rng);
+            seen[d.case] += 1;
+            let spec = s.spec_of(&d);
+            let sc = s.scenario_of(&d);
+            // paper-A from 3 mm on the 5 mm grid; paper-1 and paper-B from 1 mm on 3 mm.
+            let (d0, grid) = if d.case == 1 {
+                (3e-3, 5e-3)
+            } else {
+                (1e-3, 3e-3)
+            };
+            assert_eq!((d.d0_m, spec.d0_m, spec.grid_m), (d0, d0, grid), "{d:?}");
+            match sc.kind {
+                protocol::ScenarioKind::Search { offset_m, .. } => {
+                    assert_eq!(offset_m, d0, "the search starts d0 from the hole")
+                }
+                other => panic!("a search stage's scenario: {other:?}"),
+            }
+            // Everything else is the stage's.
+            assert_eq!(
+                (spec.search_drop_m, spec.k_max, spec.calibrate_orientation),
+                (
+                    s.spec.search_drop_m,
+                    s.spec.k_max,
+                    s.spec.calibrate_orientation
+                )
+            );
+        }
+        assert!(seen.iter().all(|&n| n > 70), "each case a third: {seen:?}");
+        // Without it, the paper's stage: the 3 mm case only.
+        let paper = stage("search-3mm", &SkillParams::default()).unwrap();
+        for _ in 0..50 {
+            let d = paper.draw(&mut rng);
+            assert_eq!((d.case, d.d0_m), (1, 3e-3));
+            assert_eq!(paper.spec_of(&d), paper.spec);
+        }
+        // No other stage rehearses.
+        for s in curriculum(&p).into_iter().chain(per_configuration(&p)) {
+            assert_eq!(s.rehearse.is_empty(), s.name != "search-3mm", "{}", s.name);
+        }
     }
 
     #[test]

@@ -121,6 +121,10 @@ enum Command {
         /// plate before each search (as `tenon train --no-calibration`).
         #[arg(long)]
         no_calibration: bool,
+        /// The search from 3 mm on the 3 mm case only, the paper's stage (as `tenon train
+        /// --no-rehearsal`).
+        #[arg(long)]
+        no_rehearsal: bool,
         /// sim-robot configuration in TOML, over the training cell.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -297,6 +301,14 @@ struct TrainArgs {
     /// straddling it (docs/RESULTS.md, "the orientation calibration").
     #[arg(long)]
     no_calibration: bool,
+    /// Train the search from 3 mm on the 3 mm case only, as the paper's stage did. By
+    /// default that stage (whose weights are the search of every case: the insertion
+    /// stage's search in place, report.md, `tenon eval`) also draws the 1 mm cases, each
+    /// from 1 mm, a third of its episodes each, and is judged on all three: trained on the
+    /// flat 3 mm case alone it forgot part of the 1.6° search (seed 2: 100 → 92 of 100
+    /// paper-B searches; docs/RESULTS.md, "rehearsal").
+    #[arg(long)]
+    no_rehearsal: bool,
     /// How the trained skills act in report.md, as deployed (`tenon eval --policy`):
     /// `symmetric` (beyond the paper) takes the action of the largest Q averaged over the
     /// cell's eight symmetric frames, the frames training augments with, so no start
@@ -595,6 +607,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         rotation_step_deg,
         search_drop_mm,
         no_calibration,
+        no_rehearsal,
         policy,
         friction_spread,
         processes,
@@ -626,6 +639,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         rotation_step_deg,
         search_drop_mm,
         calibrate_orientation: !no_calibration,
+        rehearse: !no_rehearsal,
         full_evaluations,
         per_configuration,
         keep,
@@ -838,6 +852,7 @@ fn run() -> Result<()> {
             search_weights,
             search_policy,
             no_calibration,
+            no_rehearsal,
             config,
             rotation_step_deg,
             search_drop_mm,
@@ -883,6 +898,7 @@ fn run() -> Result<()> {
                 search_weights,
                 search_symmetric: search_policy.symmetric(),
                 calibrate_orientation: !no_calibration,
+                rehearse: !no_rehearsal,
                 rotation_step_rad: rotation_step_deg.to_radians(),
                 search_drop_m: search_drop_mm * 1e-3,
                 sim,

@@ -298,6 +298,8 @@ pub struct ActorArgs {
     pub search_symmetric: bool,
     /// Calibrate the peg's orientation on the plate before each search.
     pub calibrate_orientation: bool,
+    /// The search from 3 mm rehearses the 1 mm cases (`SkillParams::rehearse`).
+    pub rehearse: bool,
     /// The insertion's rotation step Rd, radians.
     pub rotation_step_rad: f64,
     /// The search's success drop Δzs, metres.
@@ -314,6 +316,7 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     // The state's moment about the peg tip, as `tenon train` learns it.
     cfg.skill_params.moment_reference_m = args.sim.sensor_height_mm * 1e-3;
     cfg.skill_params.calibrate_orientation = args.calibrate_orientation;
+    cfg.skill_params.rehearse = args.rehearse;
     cfg.skill_params.rotation_step_rad = args.rotation_step_rad;
     cfg.skill_params.search_drop_m = args.search_drop_m;
     // The skill first: a bad file is refused before anything connects.

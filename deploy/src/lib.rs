@@ -200,6 +200,7 @@ pub fn specs(
         moment_reference_m: sensor_height_mm * 1e-3,
         search_drop_m: search_drop_mm * 1e-3,
         calibrate_orientation: calibrate,
+        ..SkillParams::default()
     };
     let specs = (search_spec(&params, offset_m), insertion_spec(&params));
     specs.0.validate()?;

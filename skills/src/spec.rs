@@ -222,17 +222,23 @@ pub struct SkillParams {
     /// Calibrate the peg's orientation on the plate before each search
     /// (`skills::SkillSpec::calibrate_orientation`).
     pub calibrate_orientation: bool,
+    /// The search from 3 mm also draws the cases searched from 1 mm, each from 1 mm
+    /// (`actor::curriculum::Stage::rehearse`), so that the one search skill the curriculum
+    /// ends with is trained and chosen on every case it serves. Off: the paper's stage, on the
+    /// 3 mm case only.
+    pub rehearse: bool,
 }
 
 impl Default for SkillParams {
     /// Rd = 0.1° (`skills::SkillSpec::rotation_rad`), moments about the sensor's origin, the
-    /// paper's Δzs = 0.5 mm.
+    /// paper's Δzs = 0.5 mm, no calibration, the paper's search from 3 mm (no rehearsal).
     fn default() -> Self {
         Self {
             rotation_step_rad: 0.1f64.to_radians(),
             moment_reference_m: 0.0,
             search_drop_m: 0.5e-3,
             calibrate_orientation: false,
+            rehearse: false,
         }
     }
 }

@@ -156,7 +156,8 @@ pub fn run(args: Args) -> Result<()> {
             repeat_max: args.repeat,
             held: None,
         };
-        let rec = run_episode(&mut robot, &st.spec, &mut p, &st.scenario(&mut rng))?;
+        let d = st.draw(&mut rng);
+        let rec = run_episode(&mut robot, &st.spec_of(&d), &mut p, &st.scenario_of(&d))?;
         successes += (rec.outcome == EpisodeOutcome::Success) as usize;
         let states = vec![vec![0.0; shape.state_len()]; rec.steps.len().div_ceil(40)];
         for c in actor::chunk_episode(&rec, &states, "study", e as u64 + 1, 0, 40)? {

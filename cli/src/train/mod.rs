@@ -74,6 +74,8 @@ pub struct TrainOptions {
     pub search_drop_mm: f64,
     /// Calibrate the peg's orientation on the plate before each search.
     pub calibrate_orientation: bool,
+    /// The search from 3 mm rehearses the 1 mm cases (`SkillParams::rehearse`).
+    pub rehearse: bool,
     /// Run every periodic evaluation to the end, even once 95 % is out of reach.
     pub full_evaluations: bool,
     /// One skill per Table II configuration, as the paper trained them (seven stages),
@@ -115,6 +117,7 @@ impl TrainOptions {
             moment_reference_m: self.sim.sensor_height_mm * 1e-3,
             search_drop_m: self.search_drop_mm * 1e-3,
             calibrate_orientation: self.calibrate_orientation,
+            rehearse: self.rehearse,
         }
     }
 

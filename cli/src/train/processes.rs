@@ -61,6 +61,8 @@ pub struct Launch<'a> {
     pub rotation_step_deg: f64,
     pub search_drop_mm: f64,
     pub calibrate_orientation: bool,
+    /// The search from 3 mm rehearses the 1 mm cases.
+    pub rehearse: bool,
     /// The trained search an insertion episode starts from.
     pub search: Option<QNetwork>,
     pub chaos: Option<ChaosPlan>,
@@ -331,6 +333,9 @@ impl Remote {
                 ];
                 if !l.calibrate_orientation {
                     a.push(s("--no-calibration"));
+                }
+                if !l.rehearse {
+                    a.push(s("--no-rehearsal"));
                 }
                 if let Some(p) = &search {
                     // As the in-process stage runs it: the network's own argmax.

@@ -215,6 +215,7 @@ impl<'a> Run<'a> {
                 rotation_step_deg: opts.rotation_step_deg,
                 search_drop_mm: opts.search_drop_mm,
                 calibrate_orientation: opts.calibrate_orientation,
+                rehearse: opts.rehearse,
                 search: search.map(|s| s.net.clone()),
                 chaos,
             },
