@@ -305,8 +305,9 @@ struct TrainArgs {
     /// default that stage (whose weights are the search of every case: the insertion
     /// stage's search in place, report.md, `tenon eval`) also draws the 1 mm cases, each
     /// from 1 mm, a third of its episodes each, and is judged on all three: trained on the
-    /// flat 3 mm case alone it forgot part of the 1.6° search (seed 2: 100 → 92 of 100
-    /// paper-B searches; docs/RESULTS.md, "rehearsal").
+    /// flat 3 mm case alone it forgot part of the 1.6° search (seed 2's paper-B end to end:
+    /// 98 % with the 1 mm stage's search, 92 % with the 3 mm stage's; docs/RESULTS.md,
+    /// "rehearsal").
     #[arg(long)]
     no_rehearsal: bool,
     /// How the trained skills act in report.md, as deployed (`tenon eval --policy`):
