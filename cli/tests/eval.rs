@@ -185,8 +185,8 @@ fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
     assert_eq!(r["search_entered"], 2);
     assert!(out.join("hist-baseline-moment-paper-1.png").exists());
     assert_eq!(
-        r["program"]["insertion"]["comply_with_moment"]["threshold"], 0.5,
-        "the tuned threshold is the default"
+        r["program"]["insertion"]["comply_with_moment"]["threshold"], 5.0,
+        "the threshold tuned for a calibrated peg is the default"
     );
     let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
         .args(["baseline", "--search", "spiral", "--spiral-leg-steps", "0"])
@@ -207,6 +207,9 @@ fn the_tilted_case_is_calibrated_unless_told_not_to() {
         let r = moment_baseline("paper-B", &out, flag);
         let c = &r["time_s"]["calibration"];
         let md = std::fs::read_to_string(out.join("baseline-moment-paper-B.md")).expect("md");
+        // The insertion's threshold is the one tuned for the peg the search hands over.
+        let threshold = &r["program"]["insertion"]["comply_with_moment"]["threshold"];
+        assert_eq!(*threshold, if calibrated { 5.0 } else { 0.5 }, "{r}");
         if calibrated {
             let mean = c["mean"].as_f64().expect("the calibration's time");
             assert!(mean > 0.0 && mean <= 64.0 * 0.04, "{mean}");

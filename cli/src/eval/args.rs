@@ -54,10 +54,12 @@ pub struct BaselineArgs {
     #[arg(long, default_value_t = 1)]
     pub spiral_leg_steps: usize,
     /// The insertion's moment threshold, in state units (0.2 N·m per unit): below it, push;
-    /// above it, rotate to unload the larger moment component. The default is the one tuned on
-    /// paper-1 (0.2, 0.5 and 1.0 tried: 0.5 inserted fastest).
-    #[arg(long, default_value_t = super::BASELINE_THRESHOLD)]
-    pub comply_threshold: f32,
+    /// above it, rotate to unload the larger moment component [default: 5 with the orientation
+    /// calibrated, 0.5 with --no-calibration: the quickest of 0.5, 1, 2, 5 and 10 on 100
+    /// trials of each case. A calibrated peg meets the bore aligned, and pushing straight
+    /// inserts it quickest; the paper's vertical peg on the 1.6° plate needs turning].
+    #[arg(long)]
+    pub comply_threshold: Option<f32>,
     #[command(flatten)]
     pub run: CaseArgs,
 }

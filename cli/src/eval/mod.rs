@@ -245,8 +245,15 @@ fn programs(
 }
 
 /// The moment baseline's insertion threshold, `tenon baseline`'s default and what `tenon train`
-/// compares with (docs/RESULTS.md: the best of 0.2, 0.5 and 1.0 on the flat case).
-pub const BASELINE_THRESHOLD: f32 = 0.5;
+/// compares with: the quickest of 0.5, 1, 2, 5 and 10 on 100 trials of each case (docs/RESULTS.md,
+/// "the baseline's insertion"). With the orientation calibrated (the default) the peg meets the
+/// bore aligned and pushing straight inserts every entered peg: 5 (1 N·m) never turns it and
+/// is as successful as any and the quickest on every case (paper-1 1.40 s against 1.80 s at
+/// 0.5). The paper's vertical peg on the 1.6° plate needs turning: there 0.5 inserts 8 of 50
+/// and 5 none.
+pub fn baseline_threshold(calibrated: bool) -> f32 {
+    if calibrated { 5.0 } else { 0.5 }
+}
 
 /// `tenon train`'s last measurement: its skills, and the moment baseline beside them, on a
 /// Table II case, `trials` trials from `seed` (streams no stage drew from); writes
@@ -286,7 +293,8 @@ pub fn after_training(
         "eval",
         program,
     )?;
-    let (policies, name, described) = programs(Program::Moment, 1, BASELINE_THRESHOLD);
+    let threshold = baseline_threshold(calibrate);
+    let (policies, name, described) = programs(Program::Moment, 1, threshold);
     let (baseline, _) = args.measured(
         args.setup(sim.clone())?,
         &policies,
@@ -323,15 +331,14 @@ pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
             args.spiral_leg_steps
         );
     }
-    if !(args.comply_threshold.is_finite() && args.comply_threshold > 0.0) {
-        bail!(
-            "--comply-threshold {}: must be a positive number",
-            args.comply_threshold
-        );
+    let threshold = args
+        .comply_threshold
+        .unwrap_or_else(|| baseline_threshold(!args.run.no_calibration));
+    if !(threshold.is_finite() && threshold > 0.0) {
+        bail!("--comply-threshold {threshold}: must be a positive number");
     }
     let setup = args.run.setup(sim)?;
-    let (policies, name, described) =
-        programs(args.search, args.spiral_leg_steps, args.comply_threshold);
+    let (policies, name, described) = programs(args.search, args.spiral_leg_steps, threshold);
     args.run
         .measure(setup, &policies, &format!("baseline-{name}"), described)
 }
