@@ -55,9 +55,10 @@ pub struct BaselineArgs {
     pub spiral_leg_steps: usize,
     /// The insertion's moment threshold, in state units (0.2 N·m per unit): below it, push;
     /// above it, rotate to unload the larger moment component [default: 5 with the orientation
-    /// calibrated, 0.5 with --no-calibration: the quickest of 0.5, 1, 2, 5 and 10 on 100
-    /// trials of each case. A calibrated peg meets the bore aligned, and pushing straight
-    /// inserts it quickest; the paper's vertical peg on the 1.6° plate needs turning].
+    /// calibrated, the quickest of 0.5, 1, 2, 5 and 10 on 100 trials of each case: a
+    /// calibrated peg meets the bore aligned, and pushing straight inserts it quickest; 0.5
+    /// with --no-calibration, where the paper's vertical peg on the 1.6° plate needs turning
+    /// (paper-B: 8 of 50 at 0.5, none at 5)].
     #[arg(long)]
     pub comply_threshold: Option<f32>,
     #[command(flatten)]
