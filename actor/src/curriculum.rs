@@ -346,6 +346,7 @@ mod per_configuration_tests {
             search_drop_m: 0.6e-3,
             calibrate_orientation: true,
             rehearse: true,
+            rotation_cost: 0.004,
         };
         for s in curriculum(&p).into_iter().chain(per_configuration(&p)) {
             assert_eq!(s.spec.moment_reference_m, 0.1, "{}", s.name);
@@ -353,8 +354,12 @@ mod per_configuration_tests {
                 Skill::Search => {
                     assert_eq!(s.spec.search_drop_m, 0.6e-3, "{}", s.name);
                     assert!(s.spec.calibrate_orientation, "{}", s.name);
+                    assert_eq!(s.spec.step_cost(1), 0.0, "the search has no effort cost");
                 }
-                Skill::Insertion => assert_eq!(s.spec.rotation_rad, 0.2f64.to_radians()),
+                Skill::Insertion => {
+                    assert_eq!(s.spec.rotation_rad, 0.2f64.to_radians());
+                    assert_eq!(s.spec.rotation_cost, 0.004, "{}", s.name);
+                }
             }
         }
         // The paper's Δzs by default.

@@ -129,9 +129,14 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
         /// Rotation step Rd of the insertion's rotating actions, degrees (as `tenon train
-        /// --rotation-step-deg`; the learner's skill must have been trained with it).
-        #[arg(long, default_value_t = 0.1)]
-        rotation_step_deg: f64,
+        /// --rotation-step-deg`; the learner's skill must have been trained with it)
+        /// [default: 0.02; 0.1 with --no-calibration].
+        #[arg(long)]
+        rotation_step_deg: Option<f64>,
+        /// The insertion's cost of a turning step (as `tenon train --rotation-cost`; 0: the
+        /// paper's rewards).
+        #[arg(long, default_value_t = skills::DEFAULT_ROTATION_COST)]
+        rotation_cost: f64,
         /// The search's success drop Δzs, mm (as `tenon train --search-drop-mm`).
         #[arg(long, default_value_t = 0.5)]
         search_drop_mm: f64,
@@ -284,11 +289,20 @@ struct TrainArgs {
     /// --per-configuration also a case's own, e.g. paper-B_insertion).
     #[arg(long, value_delimiter = ',')]
     stages: Vec<String>,
-    /// Rotation step Rd of the insertion's rotating actions, degrees (the paper leaves it
-    /// open; the 1.6° case needs the peg turned to the plate's tilt, and much smaller steps
-    /// cannot do it within kmax: see `skills::SkillSpec`).
-    #[arg(long, default_value_t = 0.1)]
-    rotation_step_deg: f64,
+    /// Rotation step Rd of the insertion's rotating actions, degrees, which the paper leaves
+    /// open [default: 0.02; 0.1 with --no-calibration]. A calibrated peg inserts by pushing,
+    /// and a 0.1° turn wedges the 10 µm peg after about 6 mm of depth; an uncalibrated peg
+    /// must be turned 1.6° to the tilted plate, which 0.02° steps cannot do within kmax
+    /// (docs/RESULTS.md, "a smaller rotation step").
+    #[arg(long)]
+    rotation_step_deg: Option<f64>,
+    /// The insertion's reward for a step that turns the peg and does not end the episode is
+    /// minus this: an effort cost beyond the paper, whose only reward is eq. 5 or 7 at the end
+    /// (one step's share of eq. 5 is 1/kmax = 0.0033). Without it the learned insertion turns
+    /// the calibrated peg where pushing alone is quickest (docs/RESULTS.md, "an effort cost
+    /// for turning"). 0: the paper's rewards.
+    #[arg(long, default_value_t = skills::DEFAULT_ROTATION_COST)]
+    rotation_cost: f64,
     /// The search's success drop Δzs, mm: the search succeeds once Pz has fallen this far
     /// (the paper's 0.5 mm). On the 1.6° plate a vertical peg straddling the mouth falls
     /// R·tan θ = 0.49 mm without entering (docs/RESULTS.md, "the 1.6° hand-over").
@@ -591,6 +605,28 @@ fn training_cell() -> SimConfig {
     }
 }
 
+/// Refuses skill settings no skill can use, naming the flag.
+fn check_skill_flags(
+    rotation_step_deg: f64,
+    search_drop_mm: f64,
+    rotation_cost: f64,
+) -> Result<()> {
+    for (flag, v) in [
+        ("--rotation-step-deg", rotation_step_deg),
+        ("--search-drop-mm", search_drop_mm),
+    ] {
+        if !(v.is_finite() && v > 0.0 && v < 10.0) {
+            bail!("{flag} {v}: must be a positive number below 10");
+        }
+    }
+    if !(rotation_cost.is_finite() && (0.0..=0.1).contains(&rotation_cost)) {
+        bail!(
+            "--rotation-cost {rotation_cost}: must lie in [0, 0.1] (one step's share of eq. 5 is 1/300)"
+        );
+    }
+    Ok(())
+}
+
 /// `tenon train`: the embedded learner defaults, a preset file over them, the flags over
 /// both; the training cell with a sim-robot file over it.
 fn train_command(args: TrainArgs) -> Result<()> {
@@ -606,6 +642,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         keep,
         stages,
         rotation_step_deg,
+        rotation_cost,
         search_drop_mm,
         no_calibration,
         no_rehearsal,
@@ -627,6 +664,9 @@ fn train_command(args: TrainArgs) -> Result<()> {
     learner.override_with(&load_learner_preset(learner_config.as_ref())?);
     learner.override_with(&knobs);
     let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+    let rotation_step_deg =
+        rotation_step_deg.unwrap_or_else(|| skills::default_rotation_step_deg(!no_calibration));
+    check_skill_flags(rotation_step_deg, search_drop_mm, rotation_cost)?;
     let opts = train::TrainOptions {
         out,
         actors,
@@ -638,6 +678,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         learner,
         stages,
         rotation_step_deg,
+        rotation_cost,
         search_drop_mm,
         calibrate_orientation: !no_calibration,
         rehearse: !no_rehearsal,
@@ -856,6 +897,7 @@ fn run() -> Result<()> {
             no_rehearsal,
             config,
             rotation_step_deg,
+            rotation_cost,
             search_drop_mm,
             spool,
             no_spool,
@@ -872,14 +914,9 @@ fn run() -> Result<()> {
             if !(resend_after_s.is_finite() && resend_after_s > 0.0) {
                 bail!("--resend-after-s {resend_after_s}: must be a positive number of seconds");
             }
-            for (flag, v) in [
-                ("--rotation-step-deg", rotation_step_deg),
-                ("--search-drop-mm", search_drop_mm),
-            ] {
-                if !(v.is_finite() && v > 0.0 && v < 10.0) {
-                    bail!("{flag} {v}: must be a positive number below 10");
-                }
-            }
+            let rotation_step_deg = rotation_step_deg
+                .unwrap_or_else(|| skills::default_rotation_step_deg(!no_calibration));
+            check_skill_flags(rotation_step_deg, search_drop_mm, rotation_cost)?;
             let outbox = actor::outbox::OutboxConfig {
                 spool: (!no_spool).then(|| {
                     spool.unwrap_or_else(|| PathBuf::from(format!("runs/{run}/spool/{id}")))
@@ -901,6 +938,7 @@ fn run() -> Result<()> {
                 calibrate_orientation: !no_calibration,
                 rehearse: !no_rehearsal,
                 rotation_step_rad: rotation_step_deg.to_radians(),
+                rotation_cost,
                 search_drop_m: search_drop_mm * 1e-3,
                 sim,
             })?

@@ -302,6 +302,8 @@ pub struct ActorArgs {
     pub rehearse: bool,
     /// The insertion's rotation step Rd, radians.
     pub rotation_step_rad: f64,
+    /// The insertion's cost of a turning step (`skills::SkillSpec::rotation_cost`).
+    pub rotation_cost: f64,
     /// The search's success drop Δzs, metres.
     pub search_drop_m: f64,
     pub sim: SimConfig,
@@ -318,6 +320,7 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     cfg.skill_params.calibrate_orientation = args.calibrate_orientation;
     cfg.skill_params.rehearse = args.rehearse;
     cfg.skill_params.rotation_step_rad = args.rotation_step_rad;
+    cfg.skill_params.rotation_cost = args.rotation_cost;
     cfg.skill_params.search_drop_m = args.search_drop_m;
     // The skill first: a bad file is refused before anything connects.
     if let Some(p) = &args.search_weights {

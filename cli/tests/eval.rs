@@ -198,7 +198,8 @@ fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
 }
 
 /// On the 1.6° plate the robot calibrates its orientation before each search by default, and
-/// the report gives that time apart; `--no-calibration` searches with the paper's vertical peg.
+/// the report gives that time apart; `--no-calibration` searches with the paper's vertical peg,
+/// and the insertion's defaults (the baseline's threshold, Rd) follow.
 #[test]
 fn the_tilted_case_is_calibrated_unless_told_not_to() {
     let dir = skills_dir("calibration");
@@ -210,6 +211,9 @@ fn the_tilted_case_is_calibrated_unless_told_not_to() {
         // The insertion's threshold is the one tuned for the peg the search hands over.
         let threshold = &r["program"]["insertion"]["comply_with_moment"]["threshold"];
         assert_eq!(*threshold, if calibrated { 5.0 } else { 0.5 }, "{r}");
+        // So is the rotation step Rd (`skills::default_rotation_step_deg`).
+        let rd = if calibrated { 0.02 } else { 0.1 };
+        assert_eq!(r["rotation_step_deg"], rd, "{r}");
         if calibrated {
             let mean = c["mean"].as_f64().expect("the calibration's time");
             assert!(mean > 0.0 && mean <= 64.0 * 0.04, "{mean}");

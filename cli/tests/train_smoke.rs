@@ -67,6 +67,12 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
     assert!(status.success());
     let summary: serde_json::Value = read_summary(&out);
     assert_eq!(summary["actors"], 1);
+    // The skill settings it trained with: the defaults, Rd following the calibration.
+    let skills = &summary["skills"];
+    assert_eq!(skills["rotation_step_deg"], 0.02, "{summary}");
+    assert_eq!(skills["calibrate_orientation"], true, "{summary}");
+    assert_eq!(skills["search_drop_mm"], 0.5, "{summary}");
+    assert_eq!(skills["rotation_cost"], 0.01, "{summary}");
     let stage = &summary["stages"][0];
     assert_eq!(stage["stage"], "search-1mm");
     assert_eq!(stage["episodes"], 12);
@@ -193,6 +199,18 @@ fn bad_arguments_are_clear_errors() {
     let o = run(&["train", "--processes", "--per-configuration"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--per-configuration"));
+    for (flag, v) in [
+        ("--rotation-cost", "NaN"),
+        ("--rotation-cost", "0.5"),
+        ("--rotation-step-deg", "0"),
+    ] {
+        let o = run(&["train", flag, v]);
+        assert_eq!(o.status.code(), Some(2), "{flag} {v}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(&format!("{flag} {v}")), "{flag} {v}: {err}");
+        let o = run(&["actor", flag, v, "--episodes", "1"]);
+        assert_eq!(o.status.code(), Some(2), "actor {flag} {v}");
+    }
     let o = run(&["train", "--stages", "dance"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no stage selected"));
@@ -501,10 +519,10 @@ fn the_run_ends_with_table_ii_measured_end_to_end() {
 /// the simulator's placement just inside the mouth) lift its greedy success on the
 /// evaluation's 20 scenarios well above what the same network reached untrained on them.
 ///
-/// The greedy policy this early swings from weight version to version (docs/RESULTS.md): with
-/// the cell as of 2026-12-17 (the mouth's split dividing the substeps) seeds 1, 2 and 3 reached
-/// 0, 15 and 11 of 20 after 60 episodes (0 of 20 untrained each); seed 1 had reached 10 of 20
-/// with the split before. Seed 2 is the one run here.
+/// The greedy policy this early swings from weight version to version (docs/RESULTS.md). With
+/// the defaults as of 2026-12-20 (Rd 0.02°, a turning step's effort cost 0.01) seeds 1, 2
+/// and 3 reached 20 of 20 after 60 episodes (0 of 20 untrained each); at Rd 0.1° without the
+/// cost (2026-12-17) they had reached 0, 15 and 11 of 20. Seed 2 is the one run here.
 #[test]
 fn the_insertion_learns_what_its_untrained_network_cannot() {
     let out = std::env::temp_dir().join(format!("tenon-train-learns-{}", std::process::id()));

@@ -165,9 +165,10 @@ pub struct DeployArgs {
     /// The search's success drop Δzs, mm (the paper's 0.5), as the skill was trained.
     #[arg(long, default_value_t = 0.5)]
     pub search_drop_mm: f64,
-    /// Rotation step Rd of the insertion, degrees, as the skill was trained.
-    #[arg(long, default_value_t = 0.1)]
-    pub rotation_step_deg: f64,
+    /// Rotation step Rd of the insertion, degrees, as the skill was trained [default: 0.02;
+    /// 0.1 with --no-calibration, as `tenon train`'s].
+    #[arg(long)]
+    pub rotation_step_deg: Option<f64>,
     /// Search with the paper's vertical peg, without the orientation calibration on the
     /// plate before each search (as `tenon train --no-calibration` trained it).
     #[arg(long)]
@@ -230,7 +231,8 @@ impl DeployArgs {
             (
                 sensor_height_mm,
                 self.search_drop_mm,
-                self.rotation_step_deg,
+                self.rotation_step_deg
+                    .unwrap_or_else(|| skills::default_rotation_step_deg(!self.no_calibration)),
                 !self.no_calibration,
             ),
         )?;

@@ -231,10 +231,17 @@ fn episode_from<R: Robot + ?Sized, P: Policy + ?Sized>(
         let k = steps.len() + 1;
         let next = observe(spec, &samples).ok_or(EpisodeError::BadReading { step: k })?;
         let r = episode.step(&samples);
+        // An effort cost on the steps between (`SkillSpec::rotation_cost`); the end's reward
+        // stays eq. (5) or (7), inside the paper's [−1, 1].
+        let reward = if r.done {
+            r.reward
+        } else {
+            r.reward - spec.step_cost(action)
+        };
         steps.push(Step {
             observation,
             action,
-            reward: r.reward,
+            reward,
             next_observation: next,
             done: r.done,
         });
@@ -335,6 +342,80 @@ mod tests {
         let mut e = Episode::new(spec, &at([0.0; 3]));
         let r = e.step(&[at([0.0, 0.0, -1e-3])]);
         assert!(r.reward < 1.0 && r.reward >= -1.0);
+    }
+
+    /// A robot whose peg goes 1 mm down each step, whatever it is told.
+    struct Descending(f64);
+
+    impl Robot for Descending {
+        fn reset(&mut self, _: &Scenario) -> Result<(), RobotError> {
+            self.0 = 0.0;
+            Ok(())
+        }
+        fn send(&mut self, _: &protocol::Command) -> Result<(), RobotError> {
+            Ok(())
+        }
+        fn poll(&mut self) -> Result<[SensorSample; protocol::SAMPLES_PER_STEP], RobotError> {
+            self.0 -= 1e-3;
+            Ok([at([0.0, 0.0, self.0]); protocol::SAMPLES_PER_STEP])
+        }
+    }
+
+    /// Turns on every step.
+    struct Turning;
+
+    impl Policy for Turning {
+        fn act(&mut self, _: &Observation) -> usize {
+            3
+        }
+    }
+
+    #[test]
+    fn a_turning_step_costs_the_rotation_cost_and_the_end_keeps_eq_5() {
+        let scenario = Scenario::insertion(protocol::PegPreset::S1, 0.0, 0.0, 1);
+        for (cost, policy) in [
+            (0.0, &mut Turning as &mut dyn Policy),
+            (0.004, &mut Turning),
+            (0.004, &mut Pushing),
+        ] {
+            let spec = SkillSpec {
+                rotation_cost: cost,
+                ..SkillSpec::insertion()
+            };
+            let r = run_episode(&mut Descending(0.0), &spec, policy, &scenario).unwrap();
+            assert_eq!(r.outcome, EpisodeOutcome::Success);
+            // 19 mm at 1 mm a step: the 19th step ends it with eq. (5).
+            assert_eq!(r.steps.len(), 19);
+            let turned = r.steps[0].action != 0;
+            for s in &r.steps[..18] {
+                let expected = if turned { -cost } else { 0.0 };
+                assert_eq!(s.reward, expected, "cost {cost}, action {}", s.action);
+            }
+            assert!((r.steps[18].reward - (1.0 - 19.0 / 300.0)).abs() < 1e-12);
+            assert_eq!(r.reward, r.steps[18].reward);
+        }
+        // The search has no turning actions and pays nothing.
+        let spec = SkillSpec {
+            rotation_cost: 0.004,
+            ..SkillSpec::search(1e-3)
+        };
+        assert!((0..4).all(|a| spec.step_cost(a) == 0.0));
+        for bad in [f64::NAN, -0.001, 0.2] {
+            let spec = SkillSpec {
+                rotation_cost: bad,
+                ..SkillSpec::insertion()
+            };
+            assert!(spec.validate().is_err(), "rotation_cost {bad}");
+        }
+    }
+
+    /// Pushes on every step.
+    struct Pushing;
+
+    impl Policy for Pushing {
+        fn act(&mut self, _: &Observation) -> usize {
+            0
+        }
     }
 
     #[test]

@@ -39,5 +39,6 @@ pub use observation::{
     FORCE_SCALE_N, MOMENT_SCALE_NM, OBSERVATION_DIM, Observation, grid_round, observe,
 };
 pub use spec::{
-    EpsilonSchedule, Skill, SkillError, SkillParams, SkillSpec, insertion_spec, search_spec,
+    DEFAULT_ROTATION_COST, EpsilonSchedule, Skill, SkillError, SkillParams, SkillSpec,
+    default_rotation_step_deg, insertion_spec, search_spec,
 };

@@ -23,8 +23,10 @@ pub struct SkillSpec {
     /// Desired force magnitude Fd of every action, N (20 in the paper: Fig. 8 study).
     pub force_n: f64,
     /// Rotation step Rd of the insertion's rotating actions, radians. Left open by the paper;
-    /// 0.1°. The 1.6° case needs the peg turned to the plate's tilt: complying with the
-    /// moment (`baseline::ComplyWithMoment`) inserts 12 of 12 tilted S2 pegs at 0.1° and 0.2°
+    /// 0.1° here, and a run's from `default_rotation_step_deg` (0.02° for a calibrated peg)
+    /// unless it sets one. For the vertical, uncalibrated peg the 1.6° case needs the peg
+    /// turned to the plate's tilt: complying with the moment (`baseline::ComplyWithMoment`)
+    /// inserts 12 of 12 tilted S2 pegs at 0.1° and 0.2°
     /// (161 and 109 steps), 10 of 12 at 0.05° (267 steps) and none at 0.02°; with only random
     /// actions 10 of 12 tilted and 12 of 12 flat insert at 0.1°, 10 and 10 at 0.2°, 0 and 12
     /// at 0.05° (docs/RESULTS.md, "the cell's limits").
@@ -57,6 +59,12 @@ pub struct SkillSpec {
     /// the paper's vertical peg, which on the 1.6° plate straddles the mouth.
     #[serde(default)]
     pub calibrate_orientation: bool,
+    /// Insertion: the reward of a step that turns the peg (actions 1–4) and does not end the
+    /// episode is −this (an effort cost, beyond the paper, whose only reward is eq. 5 or 7 at
+    /// the end). The robot knows its own action, so the rule uses nothing it cannot see. 0:
+    /// the paper's rewards. Terminal steps keep eq. (5) or (7) unchanged.
+    #[serde(default)]
+    pub rotation_cost: f64,
 }
 
 impl SkillSpec {
@@ -75,6 +83,7 @@ impl SkillSpec {
             goal_depth_m: 19e-3,
             moment_reference_m: 0.0,
             calibrate_orientation: false,
+            rotation_cost: 0.0,
         }
     }
 
@@ -92,6 +101,7 @@ impl SkillSpec {
             goal_depth_m: 19e-3,
             moment_reference_m: 0.0,
             calibrate_orientation: false,
+            rotation_cost: 0.0,
         }
     }
 
@@ -122,6 +132,12 @@ impl SkillSpec {
                 self.rotation_rad
             ));
         }
+        if !(self.rotation_cost.is_finite() && (0.0..=0.1).contains(&self.rotation_cost)) {
+            return bad(format!(
+                "rotation_cost = {} must lie in [0, 0.1] (a step's share of eq. 5 is 1/kmax)",
+                self.rotation_cost
+            ));
+        }
         if !(self.d0_m.is_finite() && self.d0_m >= 0.0 && self.d0_m < self.safe_boundary_m) {
             return bad(format!(
                 "d0_m = {} must be at least 0 and inside the safe boundary {}",
@@ -135,6 +151,15 @@ impl SkillSpec {
             .validate()
             .map_err(|e| SkillError::Invalid(e.to_string()))?;
         Ok(())
+    }
+
+    /// The effort cost of taking `action` on a step that does not end the episode
+    /// (`rotation_cost` for the insertion's turning actions, else 0).
+    pub fn step_cost(&self, action: usize) -> f64 {
+        match (self.skill, action) {
+            (Skill::Insertion, 1..=4) => self.rotation_cost,
+            _ => 0.0,
+        }
     }
 
     /// Number of actions: 4 for search, 5 for insertion.
@@ -227,18 +252,41 @@ pub struct SkillParams {
     /// ends with is trained and chosen on every case it serves. Off: the paper's stage, on the
     /// 3 mm case only.
     pub rehearse: bool,
+    /// The insertion's cost of a turning step (`SkillSpec::rotation_cost`); 0: the paper's.
+    pub rotation_cost: f64,
+}
+
+/// `tenon train`'s effort cost of a turning step in the insertion (`SkillSpec::rotation_cost`):
+/// three steps' share of eq. (5). With the paper's rewards the learned insertion turns the
+/// calibrated peg for most of its first 20 steps (at Rd 0.02°), where pushing alone is
+/// quickest; with 1/kmax per turn it turned 3–9 times a trial, with 0.01 once or twice, at the
+/// start, and the flat insertions took 1.40–1.44 s against pushing's 1.40 s (seeds 1 and 3,
+/// docs/RESULTS.md, "an effort cost for turning").
+pub const DEFAULT_ROTATION_COST: f64 = 0.01;
+
+/// The default rotation step Rd, degrees: 0.02° when the peg's orientation is calibrated before
+/// the search, 0.1° without. With the calibration every peg that enters the bore inserts by
+/// pushing alone, and a 0.1° turn wedges the 10 µm peg after about 6 mm of depth (the tilt
+/// limit c/L); a 0.02° turn would wedge only past 29 mm, deeper than the bore, and the learned
+/// flat insertions take 1.45 s at 0.02° against 1.71 s at 0.1° (seeds 1–3, docs/RESULTS.md
+/// 2026-12-19). Without the calibration the vertical peg must be turned 1.6° to the tilted
+/// plate, 16 steps of 0.1° but 80 of 0.02°: too slow within kmax.
+pub fn default_rotation_step_deg(calibrated: bool) -> f64 {
+    if calibrated { 0.02 } else { 0.1 }
 }
 
 impl Default for SkillParams {
-    /// Rd = 0.1° (`skills::SkillSpec::rotation_rad`), moments about the sensor's origin, the
-    /// paper's Δzs = 0.5 mm, no calibration, the paper's search from 3 mm (no rehearsal).
+    /// Rd = 0.1° (`skills::SkillSpec::rotation_rad`, the uncalibrated default), moments about
+    /// the sensor's origin, the paper's Δzs = 0.5 mm, no calibration, the paper's search from
+    /// 3 mm (no rehearsal), the paper's rewards.
     fn default() -> Self {
         Self {
-            rotation_step_rad: 0.1f64.to_radians(),
+            rotation_step_rad: default_rotation_step_deg(false).to_radians(),
             moment_reference_m: 0.0,
             search_drop_m: 0.5e-3,
             calibrate_orientation: false,
             rehearse: false,
+            rotation_cost: 0.0,
         }
     }
 }
@@ -258,6 +306,7 @@ pub fn insertion_spec(params: &SkillParams) -> SkillSpec {
     SkillSpec {
         rotation_rad: params.rotation_step_rad,
         moment_reference_m: params.moment_reference_m,
+        rotation_cost: params.rotation_cost,
         ..SkillSpec::insertion()
     }
 }

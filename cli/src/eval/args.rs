@@ -106,9 +106,10 @@ pub struct CaseArgs {
     /// plate before each search (as `tenon train --no-calibration` trained it).
     #[arg(long)]
     pub no_calibration: bool,
-    /// Rotation step Rd of the insertion, degrees, as the skill was trained.
-    #[arg(long, default_value_t = 0.1)]
-    pub rotation_step_deg: f64,
+    /// Rotation step Rd of the insertion, degrees, as the skill was trained [default: 0.02;
+    /// 0.1 with --no-calibration, as `tenon train`'s].
+    #[arg(long)]
+    pub rotation_step_deg: Option<f64>,
     /// sim-robot configuration in TOML (any `SimConfig` field, sensor noise and bias
     /// included), over the training cell.
     #[arg(long)]
@@ -116,6 +117,12 @@ pub struct CaseArgs {
 }
 
 impl CaseArgs {
+    /// Rd, degrees: `--rotation-step-deg`, else the default that follows the calibration.
+    pub fn rotation_step_deg(&self) -> f64 {
+        self.rotation_step_deg
+            .unwrap_or_else(|| skills::default_rotation_step_deg(!self.no_calibration))
+    }
+
     /// The case the options describe, checked.
     pub fn case(&self, sim: &SimConfig) -> Result<Case> {
         let (name, clearance_um, tilt_deg, offset_mm) = self
@@ -184,7 +191,7 @@ mod tests {
             out: PathBuf::from("unused"),
             search_drop_mm: 0.5,
             no_calibration: false,
-            rotation_step_deg: 0.1,
+            rotation_step_deg: None,
             config: None,
         }
     }

@@ -128,7 +128,7 @@ impl CaseArgs {
             (
                 sim.sensor_height_mm,
                 self.search_drop_mm,
-                self.rotation_step_deg,
+                self.rotation_step_deg(),
                 !self.no_calibration,
             ),
         )?;
@@ -157,7 +157,7 @@ impl CaseArgs {
                 .into_iter()
                 .unzip();
         let name = format!("{prefix}-{}", setup.case.name);
-        let settings = (self.seed, self.search_drop_mm, self.rotation_step_deg);
+        let settings = (self.seed, self.search_drop_mm, self.rotation_step_deg());
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating the output folder {}", self.out.display()))?;
         write_trials(
@@ -279,7 +279,7 @@ pub fn after_training(
         out: out.to_path_buf(),
         search_drop_mm,
         no_calibration: !calibrate,
-        rotation_step_deg,
+        rotation_step_deg: Some(rotation_step_deg),
         config: None,
     };
     let program = serde_json::json!({

@@ -70,6 +70,9 @@ pub struct TrainOptions {
     pub stages: Vec<String>,
     /// Rotation step Rd of the insertion's rotating actions, degrees (left open by the paper).
     pub rotation_step_deg: f64,
+    /// The insertion's cost of a turning step (`skills::SkillSpec::rotation_cost`; 0: the
+    /// paper's rewards).
+    pub rotation_cost: f64,
     /// The search's success drop Δzs, mm (the paper's 0.5).
     pub search_drop_mm: f64,
     /// Calibrate the peg's orientation on the plate before each search.
@@ -118,6 +121,7 @@ impl TrainOptions {
             search_drop_m: self.search_drop_mm * 1e-3,
             calibrate_orientation: self.calibrate_orientation,
             rehearse: self.rehearse,
+            rotation_cost: self.rotation_cost,
         }
     }
 
@@ -223,7 +227,19 @@ struct StageSummary {
 struct Summary {
     wall_s: f64,
     actors: usize,
+    /// The skill settings the run trained with, which `tenon eval`, `tenon actor` and `tenon
+    /// deploy` must be given again where they differ from those tools' defaults.
+    skills: SkillSettings,
     stages: Vec<StageSummary>,
+}
+
+#[derive(Serialize)]
+struct SkillSettings {
+    rotation_step_deg: f64,
+    rotation_cost: f64,
+    search_drop_mm: f64,
+    calibrate_orientation: bool,
+    rehearse: bool,
 }
 
 fn write_text(path: &Path, text: &str) -> Result<()> {
@@ -260,6 +276,13 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     let summary = Summary {
         wall_s: start.elapsed().as_secs_f64(),
         actors: opts.actors,
+        skills: SkillSettings {
+            rotation_step_deg: opts.rotation_step_deg,
+            rotation_cost: opts.rotation_cost,
+            search_drop_mm: opts.search_drop_mm,
+            calibrate_orientation: opts.calibrate_orientation,
+            rehearse: opts.rehearse,
+        },
         stages: summaries,
     };
     let path = opts.out.join("summary.json");

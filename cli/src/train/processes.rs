@@ -59,6 +59,8 @@ pub struct Launch<'a> {
     /// The actors' cell, whole.
     pub cell: sim_robot::SimConfig,
     pub rotation_step_deg: f64,
+    /// The insertion's cost of a turning step (`skills::SkillSpec::rotation_cost`).
+    pub rotation_cost: f64,
     pub search_drop_mm: f64,
     pub calibrate_orientation: bool,
     /// The search from 3 mm rehearses the 1 mm cases.
@@ -326,6 +328,8 @@ impl Remote {
                     cell.clone(),
                     s("--rotation-step-deg"),
                     l.rotation_step_deg.to_string(),
+                    s("--rotation-cost"),
+                    l.rotation_cost.to_string(),
                     s("--search-drop-mm"),
                     l.search_drop_mm.to_string(),
                     s("--spool"),

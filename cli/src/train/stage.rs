@@ -213,6 +213,7 @@ impl<'a> Run<'a> {
                 actor_seed: self.rng.next_u64(),
                 cell: opts.actor_cell(),
                 rotation_step_deg: opts.rotation_step_deg,
+                rotation_cost: opts.rotation_cost,
                 search_drop_mm: opts.search_drop_mm,
                 calibrate_orientation: opts.calibrate_orientation,
                 rehearse: opts.rehearse,
