@@ -619,9 +619,10 @@ fn check_skill_flags(
             bail!("{flag} {v}: must be a positive number below 10");
         }
     }
-    if !(rotation_cost.is_finite() && (0.0..=0.1).contains(&rotation_cost)) {
+    if !(rotation_cost.is_finite() && (0.0..=skills::MAX_ROTATION_COST).contains(&rotation_cost)) {
         bail!(
-            "--rotation-cost {rotation_cost}: must lie in [0, 0.1] (one step's share of eq. 5 is 1/300)"
+            "--rotation-cost {rotation_cost}: must lie in [0, {}] (one step's share of eq. 5 is 1/300)",
+            skills::MAX_ROTATION_COST
         );
     }
     Ok(())
@@ -665,7 +666,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
     learner.override_with(&knobs);
     let sim = load_sim_config_over(training_cell(), config.as_ref())?;
     let rotation_step_deg =
-        rotation_step_deg.unwrap_or_else(|| skills::default_rotation_step_deg(!no_calibration));
+        skills::rotation_step_deg_or_default(rotation_step_deg, !no_calibration);
     check_skill_flags(rotation_step_deg, search_drop_mm, rotation_cost)?;
     let opts = train::TrainOptions {
         out,
@@ -914,8 +915,8 @@ fn run() -> Result<()> {
             if !(resend_after_s.is_finite() && resend_after_s > 0.0) {
                 bail!("--resend-after-s {resend_after_s}: must be a positive number of seconds");
             }
-            let rotation_step_deg = rotation_step_deg
-                .unwrap_or_else(|| skills::default_rotation_step_deg(!no_calibration));
+            let rotation_step_deg =
+                skills::rotation_step_deg_or_default(rotation_step_deg, !no_calibration);
             check_skill_flags(rotation_step_deg, search_drop_mm, rotation_cost)?;
             let outbox = actor::outbox::OutboxConfig {
                 spool: (!no_spool).then(|| {

@@ -231,8 +231,7 @@ impl DeployArgs {
             (
                 sensor_height_mm,
                 self.search_drop_mm,
-                self.rotation_step_deg
-                    .unwrap_or_else(|| skills::default_rotation_step_deg(!self.no_calibration)),
+                skills::rotation_step_deg_or_default(self.rotation_step_deg, !self.no_calibration),
                 !self.no_calibration,
             ),
         )?;

@@ -39,6 +39,7 @@ pub use observation::{
     FORCE_SCALE_N, MOMENT_SCALE_NM, OBSERVATION_DIM, Observation, grid_round, observe,
 };
 pub use spec::{
-    DEFAULT_ROTATION_COST, EpsilonSchedule, Skill, SkillError, SkillParams, SkillSpec,
-    default_rotation_step_deg, insertion_spec, search_spec,
+    DEFAULT_ROTATION_COST, EpsilonSchedule, MAX_ROTATION_COST, Skill, SkillError, SkillParams,
+    SkillSpec, default_rotation_step_deg, insertion_spec, rotation_step_deg_or_default,
+    search_spec,
 };

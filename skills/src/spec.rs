@@ -132,9 +132,11 @@ impl SkillSpec {
                 self.rotation_rad
             ));
         }
-        if !(self.rotation_cost.is_finite() && (0.0..=0.1).contains(&self.rotation_cost)) {
+        if !(self.rotation_cost.is_finite()
+            && (0.0..=MAX_ROTATION_COST).contains(&self.rotation_cost))
+        {
             return bad(format!(
-                "rotation_cost = {} must lie in [0, 0.1] (a step's share of eq. 5 is 1/kmax)",
+                "rotation_cost = {} must lie in [0, {MAX_ROTATION_COST}] (a step's share of eq. 5 is 1/kmax)",
                 self.rotation_cost
             ));
         }
@@ -274,6 +276,15 @@ pub const DEFAULT_ROTATION_COST: f64 = 0.01;
 pub fn default_rotation_step_deg(calibrated: bool) -> f64 {
     if calibrated { 0.02 } else { 0.1 }
 }
+
+/// Rd, degrees: the one a flag chose, else `default_rotation_step_deg` for the calibration.
+pub fn rotation_step_deg_or_default(chosen: Option<f64>, calibrated: bool) -> f64 {
+    chosen.unwrap_or_else(|| default_rotation_step_deg(calibrated))
+}
+
+/// The largest effort cost of a turning step `SkillSpec::validate` accepts: thirty steps'
+/// share of eq. (5).
+pub const MAX_ROTATION_COST: f64 = 0.1;
 
 impl Default for SkillParams {
     /// Rd = 0.1° (`skills::SkillSpec::rotation_rad`, the uncalibrated default), moments about

@@ -119,8 +119,7 @@ pub struct CaseArgs {
 impl CaseArgs {
     /// Rd, degrees: `--rotation-step-deg`, else the default that follows the calibration.
     pub fn rotation_step_deg(&self) -> f64 {
-        self.rotation_step_deg
-            .unwrap_or_else(|| skills::default_rotation_step_deg(!self.no_calibration))
+        skills::rotation_step_deg_or_default(self.rotation_step_deg, !self.no_calibration)
     }
 
     /// The case the options describe, checked.
