@@ -515,14 +515,15 @@ fn the_run_ends_with_table_ii_measured_end_to_end() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
-/// Learning happens on the peg task itself: 60 training episodes of the flat insertion (from
+/// Learning happens on the peg task itself: 30 training episodes of the flat insertion (from
 /// the simulator's placement just inside the mouth) lift its greedy success on the
 /// evaluation's 20 scenarios well above what the same network reached untrained on them.
 ///
 /// The greedy policy this early swings from weight version to version (docs/RESULTS.md). With
 /// the defaults as of 2026-12-20 (Rd 0.02°, a turning step's effort cost 0.01) seeds 1, 2
-/// and 3 reached 20 of 20 after 60 episodes (0 of 20 untrained each); at Rd 0.1° without the
-/// cost (2026-12-17) they had reached 0, 15 and 11 of 20. Seed 2 is the one run here.
+/// and 3 reached 20 of 20 after 20 episodes and again after 40 (0 of 20 untrained each), and
+/// seed 2, the one run here, 20 of 20 after 30; at Rd 0.1° without the cost (2026-12-17) they
+/// had reached 0, 15 and 11 of 20 after 60.
 #[test]
 fn the_insertion_learns_what_its_untrained_network_cannot() {
     let out = std::env::temp_dir().join(format!("tenon-train-learns-{}", std::process::id()));
@@ -536,9 +537,9 @@ fn the_insertion_learns_what_its_untrained_network_cannot() {
         ])
         .args([
             "--episodes",
-            "60",
+            "30",
             "--eval-every",
-            "60",
+            "30",
             "--eval-episodes",
             "20",
         ])
@@ -557,10 +558,10 @@ fn the_insertion_learns_what_its_untrained_network_cannot() {
             .and_then(|l| l["greedy_success"].as_f64())
             .unwrap_or_else(|| panic!("no whole evaluation at episode {episode}: {metrics}"))
     };
-    let (untrained, trained) = (rate(0), rate(60));
+    let (untrained, trained) = (rate(0), rate(30));
     assert!(
         trained >= untrained + 0.3,
-        "greedy success {untrained} untrained, {trained} after 60 episodes"
+        "greedy success {untrained} untrained, {trained} after 30 episodes"
     );
     let summary = read_summary(&out);
     assert_eq!(
