@@ -197,6 +197,47 @@ fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `--moment-about grip`: in a cell whose contacts are converged (two Gauss–Seidel sweeps) the
+/// across-slide search reads the moment about the grip's compliance centre, finds the flat
+/// hole, and the report says which point it read the moment about.
+#[test]
+fn the_across_slide_baseline_reads_the_moment_about_the_grip_when_told() {
+    let dir = skills_dir("grip");
+    let out = dir.join("out");
+    let config = dir.join("pgs2.toml");
+    std::fs::write(&config, "pgs_iterations = 2\n").expect("config");
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args([
+            "baseline",
+            "--search",
+            "across-slide",
+            "--moment-about",
+            "grip",
+        ])
+        .args(["--case", "paper-1", "--trials", "2", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = out.join("baseline-across-slide-grip-paper-1.json");
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(report).expect("the report")).expect("json");
+    assert_eq!(r["success"]["count"], 2, "{r}");
+    assert_eq!(r["search_entered"], 2, "{r}");
+    // The grip's compliance centre, `SimConfig::grip_height_mm` above the tip.
+    assert_eq!(r["program"]["moment_about_mm_above_tip"], 45.0, "{r}");
+    // The spiral reads no moment: a reference point for it is a mistake, said plainly.
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["baseline", "--search", "spiral", "--moment-about", "grip"])
+        .output()
+        .expect("run tenon");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--moment-about"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// On the 1.6° plate the robot calibrates its orientation before each search by default, and
 /// the report gives that time apart; `--no-calibration` searches with the paper's vertical peg,
 /// and the insertion's defaults (the baseline's threshold, Rd) follow.

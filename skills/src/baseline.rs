@@ -38,6 +38,15 @@ pub struct FollowTipMoment {
 }
 
 impl FollowTipMoment {
+    /// For a state whose moment is already about the tip (`SkillSpec::moment_reference_m` at
+    /// the sensor's height): the moment about the point `height_m` above the tip, 0 for the tip
+    /// itself (a point above the state's reference is a negative `sensor_height_m`).
+    pub fn above_tip(height_m: f64) -> Self {
+        Self {
+            sensor_height_m: -height_m,
+        }
+    }
+
     /// The state `o` with its moment taken about the tip: M − r × F, r × F = (h·Fy, −h·Fx, 0)
     /// in the scaled units of the state.
     fn about_tip(&self, o: &Observation) -> Observation {
@@ -200,6 +209,21 @@ mod tests {
         assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0]), 1);
         // Hole at +y: offset −y gives Mx > 0.
         assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.5, 0.1, 0.0, 0.0]), 2);
+    }
+
+    #[test]
+    fn above_the_tip_the_lateral_force_adds_its_lever() {
+        // A state about the tip: My = 0.5 (0.1 N·m, hole at −x), Fx = +0.2 (4 N). About the
+        // point 45 mm up, My − 0.045 m · 4 N = −0.08 N·m: −0.4 in state units, hole at +x.
+        let o = [0.2, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0];
+        assert_eq!(FollowTipMoment::above_tip(0.0).act(&o), 1);
+        let t = FollowTipMoment::above_tip(0.045).about_tip(&o);
+        assert!((t[4] + 0.4).abs() < 1e-6, "{t:?}");
+        assert_eq!(FollowTipMoment::above_tip(0.045).act(&o), 0);
+        // Mx + h·Fy about x.
+        let o = [0.0, 0.2, -1.0, -0.5, 0.0, 0.0, 0.0];
+        let t = FollowTipMoment::above_tip(0.045).about_tip(&o);
+        assert!((t[3] - 0.4).abs() < 1e-6, "{t:?}");
     }
 
     #[test]

@@ -21,12 +21,16 @@ pub struct CellArgs {
     /// The search's success drop Δzs, mm (the paper's 0.5).
     #[arg(long, default_value_t = 0.5)]
     pub drop_mm: f64,
+    /// Gauss–Seidel sweeps of rapier's contact solver per substep (`SimConfig::pgs_iterations`).
+    #[arg(long, default_value_t = 1)]
+    pub pgs_iterations: usize,
 }
 
 impl CellArgs {
     pub fn sim(&self) -> SimConfig {
         SimConfig {
             lateral_admittance_m_s_n: self.lateral_gain,
+            pgs_iterations: self.pgs_iterations,
             ..SimConfig::default()
         }
     }

@@ -72,9 +72,12 @@ pub fn run(args: Args) -> Result<()> {
             let t = r.true_state();
             lowest = lowest.min(t.tip.z - z0);
             if args.trace {
+                let o = observe(&spec, &s).context("state")?;
+                let o: Vec<String> = o[..5].iter().map(|v| format!("{v:+.3}")).collect();
                 println!(
-                    "e {e} k {k:3} a {a} tip {} mm (plate frame)",
-                    mm(&t.tip_in_plate)
+                    "e {e} k {k:3} a {a} tip {} mm (plate frame), F/T state {}",
+                    mm(&t.tip_in_plate),
+                    o.join(" ")
                 );
             }
             outcome = ep.step(&s).outcome;

@@ -12,6 +12,110 @@ use skills::{EpisodeOutcome, Policy, SkillSpec, run_episode};
 
 use crate::common::RandomActions;
 
+/// Sweeps one axis while the moment along it keeps its sign, then turns to the other axis
+/// in the direction the clean across-slide component gives.
+#[derive(Clone, Copy, Debug)]
+struct Sweep {
+    tip: FollowTipMoment,
+    last: Option<usize>,
+}
+
+impl Policy for Sweep {
+    fn begin_episode(&mut self) {
+        self.last = None;
+    }
+    fn act(&mut self, o: &skills::Observation) -> usize {
+        let k = (self.tip.sensor_height_m * 20.0 / 0.2) as f32;
+        let (mx, my) = (o[3] - k * o[1], o[4] + k * o[0]);
+        let (hx, hy) = (-my, mx);
+        let x_dir = |h: f32| if h > 0.0 { 0 } else { 1 };
+        let y_dir = |h: f32| if h > 0.0 { 2 } else { 3 };
+        let a = match self.last {
+            None => FollowMoment.act(&[o[0], o[1], o[2], mx, my, o[5], o[6]]),
+            Some(l) if l < 2 => {
+                if x_dir(hx) == l {
+                    l
+                } else {
+                    y_dir(hy)
+                }
+            }
+            Some(l) => {
+                if y_dir(hy) == l {
+                    l
+                } else {
+                    x_dir(hx)
+                }
+            }
+        };
+        self.last = Some(a);
+        a
+    }
+}
+
+/// Across the slide, x and y in turn, with legs that double (up to `cap`) while an axis's
+/// clean reading keeps its direction and fall back to one step when it flips.
+#[derive(Clone, Copy, Debug)]
+struct Legs {
+    tip: FollowTipMoment,
+    cap: usize,
+    /// Current axis (0 x, 1 y), steps left in its leg, per-axis direction (+1/−1) and leg.
+    axis: usize,
+    left: usize,
+    dir: [i8; 2],
+    leg: [usize; 2],
+    started: bool,
+}
+
+impl Legs {
+    fn new(tip: FollowTipMoment, cap: usize) -> Self {
+        Self {
+            tip,
+            cap,
+            axis: 0,
+            left: 0,
+            dir: [0; 2],
+            leg: [1; 2],
+            started: false,
+        }
+    }
+    fn action(&self) -> usize {
+        2 * self.axis + (self.dir[self.axis] < 0) as usize
+    }
+}
+
+impl Policy for Legs {
+    fn begin_episode(&mut self) {
+        *self = Self::new(self.tip, self.cap);
+    }
+    fn act(&mut self, o: &skills::Observation) -> usize {
+        let k = (self.tip.sensor_height_m * 20.0 / 0.2) as f32;
+        let (mx, my) = (o[3] - k * o[1], o[4] + k * o[0]);
+        let h = [-my, mx];
+        let sign = |v: f32| if v > 0.0 { 1i8 } else { -1 };
+        if !self.started {
+            self.started = true;
+            self.axis = (h[1].abs() > h[0].abs()) as usize;
+            self.dir = [sign(h[0]), sign(h[1])];
+            self.left = 1;
+        }
+        if self.left == 0 {
+            // The leg along `axis` is done: its last step read the other axis cleanly.
+            let other = 1 - self.axis;
+            let d = sign(h[other]);
+            self.leg[other] = if d == self.dir[other] {
+                (self.leg[other] * 2).min(self.cap)
+            } else {
+                1
+            };
+            self.dir[other] = d;
+            self.axis = other;
+            self.left = self.leg[other];
+        }
+        self.left -= 1;
+        self.action()
+    }
+}
+
 #[derive(clap::Args)]
 pub struct Args {
     /// Rotational stiffness of the wrist, N·m/rad (damping scales with its square root).
@@ -38,6 +142,24 @@ pub struct Args {
     /// Gauss–Seidel sweeps of rapier's contact solver per substep (`SimConfig::pgs_iterations`).
     #[arg(long, default_value_t = 1)]
     pgs_iterations: usize,
+    /// Height above the peg tip of the point the tip-moment policies take the moment about,
+    /// mm (0: the tip; the grip's compliance centre is 45 mm up).
+    #[arg(long, default_value_t = 0.0)]
+    about_mm: f64,
+    /// Only these policies (comma-separated: moment, tip-moment, across-slide, random).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "moment,tip-moment,across-slide,random"
+    )]
+    policies: Vec<String>,
+    /// Calibrate the peg's orientation to the plate before each search
+    /// (`SkillSpec::calibrate_orientation`).
+    #[arg(long)]
+    calibrate: bool,
+    /// Print each episode: direction, outcome, actions.
+    #[arg(long)]
+    verbose: bool,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -54,11 +176,23 @@ pub fn run(a: Args) -> Result<()> {
     };
     cfg.validate()?;
     let mut r = SimRobot::new(cfg.clone())?;
-    let spec = SkillSpec::search(a.d0_mm * 1e-3);
-    let tip = FollowTipMoment {
-        sensor_height_m: cfg.sensor_height_mm * 1e-3,
+    // The calibration reads the moment about the tip, so with it the state's moment is taken
+    // there and the policies shift it up by `about_mm`; without it the state's moment is the
+    // sensor's and the policies take it down to `about_mm` above the tip.
+    let (reference_m, tip) = if a.calibrate {
+        (cfg.sensor_height_mm * 1e-3, -a.about_mm * 1e-3)
+    } else {
+        (0.0, (cfg.sensor_height_mm - a.about_mm) * 1e-3)
     };
-    for name in ["moment", "tip-moment", "across-slide", "random"] {
+    let spec = SkillSpec {
+        moment_reference_m: reference_m,
+        calibrate_orientation: a.calibrate,
+        ..SkillSpec::search(a.d0_mm * 1e-3)
+    };
+    let tip = FollowTipMoment {
+        sensor_height_m: tip,
+    };
+    for name in a.policies.iter().map(String::as_str) {
         let (mut ok, mut steps) = (0, 0);
         for e in 0..48u64 {
             let sc = Scenario::search(peg, a.d0_mm * 1e-3, (e % 16) as u8, 1000 + e)
@@ -67,16 +201,40 @@ pub fn run(a: Args) -> Result<()> {
                 "moment" => Box::new(FollowMoment),
                 "tip-moment" => Box::new(tip),
                 "across-slide" => Box::new(FollowMomentAcrossSlide::new(tip.sensor_height_m)),
+                "sweep" => Box::new(Sweep { tip, last: None }),
+                "legs2" => Box::new(Legs::new(tip, 2)),
+                "legs4" => Box::new(Legs::new(tip, 4)),
+                "legs8" => Box::new(Legs::new(tip, 8)),
                 _ => Box::new(RandomActions(SplitMix64::new(e, 3), 4)),
             };
             let rec = run_episode(&mut r, &spec, policy.as_mut(), &sc)?;
+            if a.verbose {
+                let acts: String = rec
+                    .steps
+                    .iter()
+                    .map(|s| char::from(b'0' + s.action as u8))
+                    .collect();
+                let last = rec
+                    .final_samples
+                    .last()
+                    .map(|s| s.tip_position_m)
+                    .unwrap_or_default();
+                println!(
+                    "  {name} e{e} dir {:2}: {:?} in {:3} steps, ends at ({:+.3}, {:+.3}) mm: {acts}",
+                    e % 16,
+                    rec.outcome,
+                    rec.steps.len(),
+                    last[0] * 1e3,
+                    last[1] * 1e3
+                );
+            }
             if rec.outcome == EpisodeOutcome::Success {
                 ok += 1;
                 steps += rec.steps.len();
             }
         }
         println!(
-            "{name}: {ok}/48 succeed, mean steps {:.1} (wrist {} N·m/rad, accuracy {} mm, chamfers {}/{} mm, lateral gain {}, d0 {} mm, tilt {}°, {} sweeps)",
+            "{name}: {ok}/48 succeed, mean steps {:.1} (wrist {} N·m/rad, accuracy {} mm, chamfers {}/{} mm, lateral gain {}, d0 {} mm, tilt {}°, {} sweeps, moment about {} mm)",
             steps as f64 / ok.max(1) as f64,
             a.wrist_rot_stiffness,
             a.accuracy_mm,
@@ -85,7 +243,8 @@ pub fn run(a: Args) -> Result<()> {
             a.lateral_gain,
             a.d0_mm,
             a.tilt_deg,
-            a.pgs_iterations
+            a.pgs_iterations,
+            a.about_mm
         );
     }
     Ok(())

@@ -42,6 +42,19 @@ pub enum Program {
     AcrossSlide,
 }
 
+/// The point the moment-following searches read the moment about.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum MomentPoint {
+    /// The peg tip: with one Gauss–Seidel sweep (the default cell) the solver leaves a sliding
+    /// peg's friction couple on the wrist, and the tip's moment is the offset's.
+    Tip,
+    /// The grip's compliance centre, `grip_height_mm` above the tip: with converged contacts
+    /// (`pgs_iterations = 2`) the face's centre of pressure carries the friction couple, as
+    /// statics with a support much stiffer than the wrist says, and the moment about the grip
+    /// is what is left of the offset's (docs/RESULTS.md, "the moment about the grip").
+    Grip,
+}
+
 /// What `tenon baseline` was asked.
 #[derive(clap::Args)]
 pub struct BaselineArgs {
@@ -53,6 +66,9 @@ pub struct BaselineArgs {
     /// training cell).
     #[arg(long, default_value_t = 1)]
     pub spiral_leg_steps: usize,
+    /// The point the moment-following searches (moment, across-slide) read the moment about.
+    #[arg(long, value_enum, default_value_t = MomentPoint::Tip)]
+    pub moment_about: MomentPoint,
     /// The insertion's moment threshold, in state units (0.2 N·m per unit): below it, push;
     /// above it, rotate to unload the larger moment component [default: 5 with the orientation
     /// calibrated, the quickest of 0.5, 1, 2, 5 and 10 on 100 trials of each case: a

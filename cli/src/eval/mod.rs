@@ -27,7 +27,7 @@ use skills::{Policy, SkillSpec};
 use trial::{Case, Trace, Trial};
 
 pub use args::{BaselineArgs, CaseArgs, EvalArgs, GreedyKind, PaperCaseArg};
-use args::{MAX_TRIALS, Program};
+use args::{MAX_TRIALS, MomentPoint, Program};
 
 /// A network of `skill` from a .safetensors file: its shape must be the skill's.
 fn load(path: &Path, skill: Skill) -> Result<QNetwork> {
@@ -209,19 +209,21 @@ fn greedy(search: QNetwork, insertion: QNetwork, kind: GreedyKind) -> impl Fn() 
 }
 
 /// A search program and the force-guided insertion, a new pair per cell; and what they are.
+/// `about_m`: the height above the tip of the point the moment-following searches read the
+/// moment about.
 fn programs(
     program: Program,
     leg_steps: usize,
     threshold: f32,
-) -> (impl Fn() -> Pair + Sync, &'static str, serde_json::Value) {
+    about_m: f64,
+) -> (impl Fn() -> Pair + Sync, String, serde_json::Value) {
     let policies = move || -> Pair {
         let search: Box<dyn Policy> = match program {
             Program::Spiral => Box::new(SquareSpiral::new(leg_steps)),
             // The state's moment is already about the tip (`SkillSpec::moment_reference_m`).
-            Program::Moment => Box::new(FollowTipMoment {
-                sensor_height_m: 0.0,
-            }),
-            Program::AcrossSlide => Box::new(FollowMomentAcrossSlide::new(0.0)),
+            Program::Moment => Box::new(FollowTipMoment::above_tip(about_m)),
+            // A point above the state's reference is a negative sensor height.
+            Program::AcrossSlide => Box::new(FollowMomentAcrossSlide::new(-about_m)),
         };
         (search, Box::new(ComplyWithMoment { threshold }))
     };
@@ -239,6 +241,17 @@ fn programs(
             serde_json::json!({"search": "follow the tip's moment across the slide, x and y in turn"}),
         ),
     };
+    let mut name = name.to_string();
+    if about_m != 0.0 && !matches!(program, Program::Spiral) {
+        described["search"] = serde_json::json!(match program {
+            Program::AcrossSlide => {
+                "follow the moment about the grip's compliance centre across the slide, x and y in turn"
+            }
+            _ => "follow the moment about the grip's compliance centre",
+        });
+        described["moment_about_mm_above_tip"] = serde_json::json!(about_m * 1e3);
+        name.push_str("-grip");
+    }
     let threshold = threshold.to_string().parse::<f64>().unwrap_or(f64::NAN);
     described["insertion"] = serde_json::json!({"comply_with_moment": {"threshold": threshold}});
     (policies, name, described)
@@ -294,7 +307,7 @@ pub fn after_training(
         program,
     )?;
     let threshold = baseline_threshold(calibrate);
-    let (policies, name, described) = programs(Program::Moment, 1, threshold);
+    let (policies, name, described) = programs(Program::Moment, 1, threshold, 0.0);
     let (baseline, _) = args.measured(
         args.setup(sim.clone())?,
         &policies,
@@ -337,8 +350,18 @@ pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
     if !(threshold.is_finite() && threshold > 0.0) {
         bail!("--comply-threshold {threshold}: must be a positive number");
     }
+    if matches!(args.search, Program::Spiral) && args.moment_about != MomentPoint::Tip {
+        bail!(
+            "--moment-about is for the moment-following searches (moment, across-slide); the spiral reads no moment"
+        );
+    }
+    let about_m = match args.moment_about {
+        MomentPoint::Tip => 0.0,
+        MomentPoint::Grip => sim.grip_height_mm * 1e-3,
+    };
     let setup = args.run.setup(sim)?;
-    let (policies, name, described) = programs(args.search, args.spiral_leg_steps, threshold);
+    let (policies, name, described) =
+        programs(args.search, args.spiral_leg_steps, threshold, about_m);
     args.run
         .measure(setup, &policies, &format!("baseline-{name}"), described)
 }
