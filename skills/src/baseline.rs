@@ -49,7 +49,7 @@ impl FollowTipMoment {
 
     /// The state `o` with its moment taken about the tip: M − r × F, r × F = (h·Fy, −h·Fx, 0)
     /// in the scaled units of the state.
-    fn about_tip(&self, o: &Observation) -> Observation {
+    pub fn about_tip(&self, o: &Observation) -> Observation {
         use crate::observation::{FORCE_SCALE_N, MOMENT_SCALE_NM};
         let k = (self.sensor_height_m * FORCE_SCALE_N / MOMENT_SCALE_NM) as f32;
         let mut t = *o;

@@ -1,7 +1,8 @@
 //! Success rates of scripted search policies on the simulated cell: following the moment
-//! (`FollowMoment`), the moment about the tip (`FollowTipMoment`), the tip's moment across
-//! the slide (`FollowMomentAcrossSlide`), and random actions, 48
-//! episodes each, on a cell with the given knobs.
+//! (`FollowMoment`), the moment about the tip or a point above it (`FollowTipMoment`,
+//! `--about-mm`), that moment across the slide (`FollowMomentAcrossSlide`), two variants of
+//! it measured and not kept in `skills` (`sweep`, `legs2/4/8`: docs/RESULTS.md, "the moment
+//! about the grip"), and random actions, 48 episodes each, on a cell with the given knobs.
 
 use anyhow::Result;
 use protocol::Scenario;
@@ -25,13 +26,12 @@ impl Policy for Sweep {
         self.last = None;
     }
     fn act(&mut self, o: &skills::Observation) -> usize {
-        let k = (self.tip.sensor_height_m * 20.0 / 0.2) as f32;
-        let (mx, my) = (o[3] - k * o[1], o[4] + k * o[0]);
-        let (hx, hy) = (-my, mx);
+        let t = self.tip.about_tip(o);
+        let (hx, hy) = (-t[4], t[3]);
         let x_dir = |h: f32| if h > 0.0 { 0 } else { 1 };
         let y_dir = |h: f32| if h > 0.0 { 2 } else { 3 };
         let a = match self.last {
-            None => FollowMoment.act(&[o[0], o[1], o[2], mx, my, o[5], o[6]]),
+            None => FollowMoment.act(&t),
             Some(l) if l < 2 => {
                 if x_dir(hx) == l {
                     l
@@ -88,9 +88,8 @@ impl Policy for Legs {
         *self = Self::new(self.tip, self.cap);
     }
     fn act(&mut self, o: &skills::Observation) -> usize {
-        let k = (self.tip.sensor_height_m * 20.0 / 0.2) as f32;
-        let (mx, my) = (o[3] - k * o[1], o[4] + k * o[0]);
-        let h = [-my, mx];
+        let t = self.tip.about_tip(o);
+        let h = [-t[4], t[3]];
         let sign = |v: f32| if v > 0.0 { 1i8 } else { -1 };
         if !self.started {
             self.started = true;
@@ -146,7 +145,7 @@ pub struct Args {
     /// mm (0: the tip; the grip's compliance centre is 45 mm up).
     #[arg(long, default_value_t = 0.0)]
     about_mm: f64,
-    /// Only these policies (comma-separated: moment, tip-moment, across-slide, random).
+    /// Only these policies (comma-separated: moment, tip-moment, across-slide, sweep, legs2, legs4, legs8, random).
     #[arg(
         long,
         value_delimiter = ',',
