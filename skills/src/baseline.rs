@@ -92,6 +92,13 @@ impl FollowMomentAcrossSlide {
     }
 }
 
+impl FollowMomentAcrossSlide {
+    /// Starts its alternation as if the previous step had slid along x (`true`) or y.
+    pub fn set_last_axis(&mut self, x: bool) {
+        self.last_x = Some(x);
+    }
+}
+
 impl Policy for FollowMomentAcrossSlide {
     fn begin_episode(&mut self) {
         self.last_x = None;

@@ -115,6 +115,89 @@ impl Policy for Legs {
     }
 }
 
+/// Follows the larger component of z × M until it first reverses its last direction on an axis
+/// (the peg has passed the hole's coordinate on it), then reads across the slide, x and y in
+/// turn, from the other axis.
+#[derive(Clone, Debug)]
+struct Approach {
+    tip: FollowTipMoment,
+    last: [Option<usize>; 2],
+    previous: usize,
+    across: Option<Vernier>,
+    /// Break the dither's cycles (`Vernier`) once across the slide.
+    vernier: bool,
+}
+
+impl Policy for Approach {
+    fn begin_episode(&mut self) {
+        self.last = [None; 2];
+        self.across = None;
+    }
+    fn act(&mut self, o: &skills::Observation) -> usize {
+        if let Some(across) = self.across.as_mut() {
+            return across.act(o);
+        }
+        let a = self.tip.act(o);
+        // `last[axis]`: the previous action along that axis.
+        if let Some(l) = self.last[a / 2]
+            && l == a ^ 1
+        {
+            // Crossed: from here on, across the slide, starting on the other axis.
+            let mut across = Vernier {
+                across: FollowMomentAcrossSlide::new(self.tip.sensor_height_m),
+                history: Vec::new(),
+                enabled: self.vernier,
+            };
+            across.begin_episode();
+            across.across.set_last_axis(self.previous < 2);
+            let b = across.act(o);
+            self.across = Some(across);
+            return b;
+        }
+        self.last[a / 2] = Some(a);
+        self.previous = a;
+        a
+    }
+}
+
+/// Across the slide, x and y in turn, but when the last p actions repeat the p before (p 2 to 6)
+/// (each axis dithering between two positions a reversal step apart, the hole between them),
+/// it repeats its previous action once: a continuing step is longer than a reversing one, so
+/// the dither's positions shift.
+#[derive(Clone, Debug)]
+struct Vernier {
+    across: FollowMomentAcrossSlide,
+    history: Vec<usize>,
+    enabled: bool,
+}
+
+impl Policy for Vernier {
+    fn begin_episode(&mut self) {
+        self.across.begin_episode();
+        self.history.clear();
+    }
+    fn act(&mut self, o: &skills::Observation) -> usize {
+        let n = self.history.len();
+        let h = &self.history;
+        // A cycle of positions: a period repeated whose steps cancel on both axes.
+        let still = |w: &[usize]| {
+            let count = |a: usize| w.iter().filter(|&&b| b == a).count();
+            count(0) == count(1) && count(2) == count(3)
+        };
+        let cycling =
+            (2..=6).any(|p| n >= 2 * p && h[n - p..] == h[n - 2 * p..n - p] && still(&h[n - p..]));
+        let a = if self.enabled && cycling {
+            let a = self.history[n - 1];
+            self.across.set_last_axis(a < 2);
+            a
+        } else {
+            self.across.act(o)
+        };
+        self.history.push(a);
+        a
+    }
+}
+
 #[derive(clap::Args)]
 pub struct Args {
     /// Rotational stiffness of the wrist, N·m/rad (damping scales with its square root).
@@ -201,6 +284,25 @@ pub fn run(a: Args) -> Result<()> {
                 "tip-moment" => Box::new(tip),
                 "across-slide" => Box::new(FollowMomentAcrossSlide::new(tip.sensor_height_m)),
                 "sweep" => Box::new(Sweep { tip, last: None }),
+                "vernier" => Box::new(Vernier {
+                    across: FollowMomentAcrossSlide::new(tip.sensor_height_m),
+                    history: Vec::new(),
+                    enabled: true,
+                }),
+                "approach" => Box::new(Approach {
+                    tip,
+                    last: [None; 2],
+                    previous: 0,
+                    across: None,
+                    vernier: false,
+                }),
+                "approach-vernier" => Box::new(Approach {
+                    tip,
+                    last: [None; 2],
+                    previous: 0,
+                    across: None,
+                    vernier: true,
+                }),
                 "legs2" => Box::new(Legs::new(tip, 2)),
                 "legs4" => Box::new(Legs::new(tip, 4)),
                 "legs8" => Box::new(Legs::new(tip, 8)),
