@@ -198,22 +198,16 @@ fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
 }
 
 /// `--moment-about grip`: in a cell whose contacts are converged (two Gauss–Seidel sweeps) the
-/// across-slide search reads the moment about the grip's compliance centre, finds the flat
-/// hole, and the report says which point it read the moment about.
+/// approach search reads the moment about the grip's compliance centre, finds the flat hole,
+/// and the report says which point it read the moment about.
 #[test]
-fn the_across_slide_baseline_reads_the_moment_about_the_grip_when_told() {
+fn the_approach_baseline_reads_the_moment_about_the_grip_when_told() {
     let dir = skills_dir("grip");
     let out = dir.join("out");
     let config = dir.join("pgs2.toml");
     std::fs::write(&config, "pgs_iterations = 2\n").expect("config");
     let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args([
-            "baseline",
-            "--search",
-            "across-slide",
-            "--moment-about",
-            "grip",
-        ])
+        .args(["baseline", "--search", "approach", "--moment-about", "grip"])
         .args(["--case", "paper-1", "--trials", "2", "--config"])
         .arg(&config)
         .arg("--out")
@@ -221,13 +215,18 @@ fn the_across_slide_baseline_reads_the_moment_about_the_grip_when_told() {
         .output()
         .expect("run tenon");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report = out.join("baseline-across-slide-grip-paper-1.json");
+    let report = out.join("baseline-approach-grip-paper-1.json");
     let r: serde_json::Value =
         serde_json::from_slice(&std::fs::read(report).expect("the report")).expect("json");
     assert_eq!(r["success"]["count"], 2, "{r}");
     assert_eq!(r["search_entered"], 2, "{r}");
     // The grip's compliance centre, `SimConfig::grip_height_mm` above the tip.
     assert_eq!(r["program"]["moment_about_mm_above_tip"], 45.0, "{r}");
+    let search = r["program"]["search"].as_str().unwrap_or_default();
+    assert!(
+        search.contains("grip") && search.contains("first reversal"),
+        "{r}"
+    );
     // The spiral reads no moment: a reference point for it is a mistake, said plainly.
     let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
         .args(["baseline", "--search", "spiral", "--moment-about", "grip"])

@@ -131,6 +131,125 @@ impl Policy for FollowMomentAcrossSlide {
     }
 }
 
+/// Follows the moment to the hole's line, then reads across the slide, and breaks the dither
+/// that leaves it beside the hole.
+///
+/// 1. As [`FollowTipMoment`] (the larger component of z × M) until an action reverses the
+///    last one taken along its axis: the peg has passed the hole's coordinate on that axis.
+///    Far from the hole the larger component, even along the slide, points the way
+///    (docs/RESULTS.md, "the moment about the grip": the follower's straight legs).
+/// 2. From then on as [`FollowMomentAcrossSlide`], starting on the axis it did not just slide
+///    along: near the hole only the component about the slide's axis is clean.
+/// 3. Across the slide each axis dithers about the hole's coordinate, and a reversing step is
+///    shorter than a continuing one (47 against 62–82 µm on the training cell), so the dither
+///    can settle into a cycle whose positions straddle the hole without coming within the
+///    clearance (S1: 5 µm radially). When the last p actions (p = 2 to 6) repeat the p before
+///    and cancel on both axes, it repeats its previous action once instead: the longer step
+///    shifts that axis's positions.
+///
+/// The lever from the state's reference point up to the one it reads (`sensor_height_m`
+/// negative) is applied to the lateral force less the episode's first, at rest: what the slide
+/// adds, whose couple the support carries; at rest the peg may carry a lateral force (a slope,
+/// the tool's weight on a turned peg) that the orientation calibration has already balanced.
+///
+/// Memory: the first state's lateral force, the last action per axis, the phase, the last 12
+/// actions. No position.
+#[derive(Clone, Debug)]
+pub struct ApproachThenAcross {
+    tip: FollowTipMoment,
+    /// The lateral force of the episode's first state, at rest: the lever correction is for
+    /// the force the slide adds (its friction), not for what the peg carried at rest.
+    tare: Option<[f32; 2]>,
+    last: [Option<usize>; 2],
+    previous: usize,
+    across: Option<FollowMomentAcrossSlide>,
+    history: Vec<usize>,
+}
+
+impl ApproachThenAcross {
+    /// How far back the cycle test looks: two periods of the longest, 6.
+    const HISTORY: usize = 12;
+
+    /// `sensor_height_m` as in [`FollowTipMoment`] (negative: a point above the state's
+    /// reference point; [`FollowTipMoment::above_tip`]).
+    pub fn new(sensor_height_m: f64) -> Self {
+        Self {
+            tip: FollowTipMoment { sensor_height_m },
+            tare: None,
+            last: [None; 2],
+            previous: 0,
+            across: None,
+            history: Vec::with_capacity(Self::HISTORY + 1),
+        }
+    }
+
+    /// Whether the recent actions are a cycle of positions: a period of 2 to 6 actions,
+    /// repeated, whose steps cancel on both axes.
+    fn cycling(&self) -> bool {
+        let (h, n) = (&self.history, self.history.len());
+        let still = |w: &[usize]| {
+            let count = |a: usize| w.iter().filter(|&&b| b == a).count();
+            count(0) == count(1) && count(2) == count(3)
+        };
+        (2..=6).any(|p| n >= 2 * p && h[n - p..] == h[n - 2 * p..n - p] && still(&h[n - p..]))
+    }
+
+    fn across_act(&mut self, o: &Observation) -> usize {
+        let a = match (
+            self.cycling(),
+            self.history.last().copied(),
+            &mut self.across,
+        ) {
+            (true, Some(a), Some(across)) => {
+                across.set_last_axis(a < 2);
+                a
+            }
+            (_, _, Some(across)) => across.act(o),
+            // Not reached: called only across the slide.
+            (_, _, None) => self.tip.act(o),
+        };
+        self.history.push(a);
+        if self.history.len() > Self::HISTORY {
+            self.history.remove(0);
+        }
+        a
+    }
+}
+
+impl Policy for ApproachThenAcross {
+    fn begin_episode(&mut self) {
+        self.tare = None;
+        self.last = [None; 2];
+        self.previous = 0;
+        self.across = None;
+        self.history.clear();
+    }
+
+    fn act(&mut self, o: &Observation) -> usize {
+        let tare = *self.tare.get_or_insert([o[0], o[1]]);
+        let mut o = *o;
+        o[0] -= tare[0];
+        o[1] -= tare[1];
+        let o = &o;
+        if self.across.is_some() {
+            return self.across_act(o);
+        }
+        let a = self.tip.act(o);
+        // Actions 0/1 are ±x and 2/3 ±y: a / 2 is the axis, a ^ 1 the reverse of a.
+        if self.last[a / 2] == Some(a ^ 1) {
+            let mut across = FollowMomentAcrossSlide::new(self.tip.sensor_height_m);
+            across.begin_episode();
+            across.set_last_axis(self.previous < 2);
+            self.across = Some(across);
+            self.history.clear();
+            return self.across_act(o);
+        }
+        self.last[a / 2] = Some(a);
+        self.previous = a;
+        a
+    }
+}
+
 /// Insertion by compliance (the remote-centre-compliance idea, Whitney 1982, as a policy):
 /// while the moment about the tip exceeds `threshold` (in the state's scaled units, M / 0.2
 /// N·m), rotate about the axis of its larger component so as to unload it (−Rd where M > 0);
@@ -246,6 +365,59 @@ mod tests {
         // A new episode starts without memory.
         p.begin_episode();
         assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.5, 0.1, 0.0, 0.0]), 2);
+    }
+
+    #[test]
+    fn approaches_to_the_first_reversal_then_reads_across_and_breaks_cycles() {
+        let mut p = ApproachThenAcross::new(0.0);
+        p.begin_episode();
+        // Hole at −x (My > 0) and a little −y: the larger component, −x, twice.
+        let west = [0.0, 0.0, -1.0, -0.1, 0.5, 0.0, 0.0];
+        assert_eq!(p.act(&west), 1);
+        assert_eq!(p.act(&west), 1);
+        // Along y (Mx dominates, hole at +y), still the approach: no reversal on y yet.
+        let north = [0.0, 0.0, -1.0, 0.5, 0.1, 0.0, 0.0];
+        assert_eq!(p.act(&north), 2);
+        // The larger component says +x: a reversal of the last x action. Across the slide
+        // now, from the axis not just slid along (y was): x, in the direction My gives (+x).
+        let east = [0.0, 0.0, -1.0, 0.1, -0.5, 0.0, 0.0];
+        assert_eq!(p.act(&east), 0);
+        // After an x-slide only Mx counts: Mx > 0, hole at +y, whatever My says.
+        assert_eq!(p.act(&[0.0, 0.0, -1.0, 0.01, 0.9, 0.0, 0.0]), 2);
+        // A fresh episode: −x, then +x is a reversal at once; across from y, by Mx (+y).
+        p.begin_episode();
+        assert_eq!(p.act(&west), 1);
+        assert_eq!(p.act(&east), 2);
+        // The state pointing z × M = (hx, hy).
+        let at = |hx: f32, hy: f32| [0.0, 0.0, -1.0, 0.5 * hy, -0.5 * hx, 0.0, 0.0];
+        // A dither about the hole: +y (above), then −x, −y, +x, +y, −x, −y, +x: the period
+        // 2 1 3 0 twice, its steps cancelling, positions repeating.
+        for a in [1, 3, 0, 2, 1, 3, 0] {
+            let toward = if a % 2 == 0 { 1.0 } else { -1.0 };
+            assert_eq!(p.act(&at(toward, toward)), a);
+        }
+        // The cycle is broken: the previous action (+x) once more, whatever the state says.
+        assert_eq!(p.act(&at(1.0, -1.0)), 0);
+        // Then across the slide again, from y (x was just slid along): Mx says −y.
+        assert_eq!(p.act(&at(1.0, -1.0)), 3);
+    }
+
+    #[test]
+    fn the_approach_levers_only_the_force_the_slide_adds() {
+        // 45 mm above the tip: 4.5 state units of My per unit of Fx. The first state carries
+        // Fx = 0.2 at rest (a slope, the tool's weight): tared, it moves no reading, and
+        // My = 0.5 says −x.
+        let mut p = ApproachThenAcross::new(-0.045);
+        p.begin_episode();
+        assert_eq!(p.act(&[0.2, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0]), 1);
+        // Untared, the same state reads My = 0.5 − 0.9: +x.
+        let mut untared = FollowTipMoment::above_tip(0.045);
+        assert_eq!(untared.act(&[0.2, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0]), 0);
+        // Sliding along y adds Fy = 0.2 (Fx stays at rest's): Mx −0.5 + 0.9 says +y, and My
+        // keeps its 0.1 (untared, 0.1 − 0.9 would make +x the larger).
+        let sliding = [0.2, 0.2, -1.0, -0.5, 0.1, 0.0, 0.0];
+        assert_eq!(p.act(&sliding), 2);
+        assert_eq!(untared.act(&sliding), 0);
     }
 
     #[test]

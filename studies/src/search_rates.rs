@@ -1,6 +1,7 @@
 //! Success rates of scripted search policies on the simulated cell: following the moment
 //! (`FollowMoment`), the moment about the tip or a point above it (`FollowTipMoment`,
-//! `--about-mm`), that moment across the slide (`FollowMomentAcrossSlide`), two variants of
+//! `--about-mm`), that moment across the slide (`FollowMomentAcrossSlide`), the moment to the first reversal
+//! and then across (`ApproachThenAcross`), two variants of
 //! it measured and not kept in `skills` (`sweep`, `legs2/4/8`: docs/RESULTS.md, "the moment
 //! about the grip"), and random actions, 48 episodes each, on a cell with the given knobs.
 
@@ -8,7 +9,9 @@ use anyhow::Result;
 use protocol::Scenario;
 use protocol::rng::SplitMix64;
 use sim_robot::{SimConfig, SimRobot};
-use skills::baseline::{FollowMoment, FollowMomentAcrossSlide, FollowTipMoment};
+use skills::baseline::{
+    ApproachThenAcross, FollowMoment, FollowMomentAcrossSlide, FollowTipMoment,
+};
 use skills::{EpisodeOutcome, Policy, SkillSpec, run_episode};
 
 use crate::common::RandomActions;
@@ -115,89 +118,6 @@ impl Policy for Legs {
     }
 }
 
-/// Follows the larger component of z × M until it first reverses its last direction on an axis
-/// (the peg has passed the hole's coordinate on it), then reads across the slide, x and y in
-/// turn, from the other axis.
-#[derive(Clone, Debug)]
-struct Approach {
-    tip: FollowTipMoment,
-    last: [Option<usize>; 2],
-    previous: usize,
-    across: Option<Vernier>,
-    /// Break the dither's cycles (`Vernier`) once across the slide.
-    vernier: bool,
-}
-
-impl Policy for Approach {
-    fn begin_episode(&mut self) {
-        self.last = [None; 2];
-        self.across = None;
-    }
-    fn act(&mut self, o: &skills::Observation) -> usize {
-        if let Some(across) = self.across.as_mut() {
-            return across.act(o);
-        }
-        let a = self.tip.act(o);
-        // `last[axis]`: the previous action along that axis.
-        if let Some(l) = self.last[a / 2]
-            && l == a ^ 1
-        {
-            // Crossed: from here on, across the slide, starting on the other axis.
-            let mut across = Vernier {
-                across: FollowMomentAcrossSlide::new(self.tip.sensor_height_m),
-                history: Vec::new(),
-                enabled: self.vernier,
-            };
-            across.begin_episode();
-            across.across.set_last_axis(self.previous < 2);
-            let b = across.act(o);
-            self.across = Some(across);
-            return b;
-        }
-        self.last[a / 2] = Some(a);
-        self.previous = a;
-        a
-    }
-}
-
-/// Across the slide, x and y in turn, but when the last p actions repeat the p before (p 2 to 6)
-/// (each axis dithering between two positions a reversal step apart, the hole between them),
-/// it repeats its previous action once: a continuing step is longer than a reversing one, so
-/// the dither's positions shift.
-#[derive(Clone, Debug)]
-struct Vernier {
-    across: FollowMomentAcrossSlide,
-    history: Vec<usize>,
-    enabled: bool,
-}
-
-impl Policy for Vernier {
-    fn begin_episode(&mut self) {
-        self.across.begin_episode();
-        self.history.clear();
-    }
-    fn act(&mut self, o: &skills::Observation) -> usize {
-        let n = self.history.len();
-        let h = &self.history;
-        // A cycle of positions: a period repeated whose steps cancel on both axes.
-        let still = |w: &[usize]| {
-            let count = |a: usize| w.iter().filter(|&&b| b == a).count();
-            count(0) == count(1) && count(2) == count(3)
-        };
-        let cycling =
-            (2..=6).any(|p| n >= 2 * p && h[n - p..] == h[n - 2 * p..n - p] && still(&h[n - p..]));
-        let a = if self.enabled && cycling {
-            let a = self.history[n - 1];
-            self.across.set_last_axis(a < 2);
-            a
-        } else {
-            self.across.act(o)
-        };
-        self.history.push(a);
-        a
-    }
-}
-
 #[derive(clap::Args)]
 pub struct Args {
     /// Rotational stiffness of the wrist, N·m/rad (damping scales with its square root).
@@ -228,7 +148,7 @@ pub struct Args {
     /// mm (0: the tip; the grip's compliance centre is 45 mm up).
     #[arg(long, default_value_t = 0.0)]
     about_mm: f64,
-    /// Only these policies (comma-separated: moment, tip-moment, across-slide, sweep, legs2, legs4, legs8, random).
+    /// Only these policies (comma-separated: moment, tip-moment, across-slide, approach, sweep, legs2, legs4, legs8, random).
     #[arg(
         long,
         value_delimiter = ',',
@@ -284,25 +204,7 @@ pub fn run(a: Args) -> Result<()> {
                 "tip-moment" => Box::new(tip),
                 "across-slide" => Box::new(FollowMomentAcrossSlide::new(tip.sensor_height_m)),
                 "sweep" => Box::new(Sweep { tip, last: None }),
-                "vernier" => Box::new(Vernier {
-                    across: FollowMomentAcrossSlide::new(tip.sensor_height_m),
-                    history: Vec::new(),
-                    enabled: true,
-                }),
-                "approach" => Box::new(Approach {
-                    tip,
-                    last: [None; 2],
-                    previous: 0,
-                    across: None,
-                    vernier: false,
-                }),
-                "approach-vernier" => Box::new(Approach {
-                    tip,
-                    last: [None; 2],
-                    previous: 0,
-                    across: None,
-                    vernier: true,
-                }),
+                "approach" => Box::new(ApproachThenAcross::new(tip.sensor_height_m)),
                 "legs2" => Box::new(Legs::new(tip, 2)),
                 "legs4" => Box::new(Legs::new(tip, 4)),
                 "legs8" => Box::new(Legs::new(tip, 8)),

@@ -40,6 +40,11 @@ pub enum Program {
     /// (`skills::baseline::FollowMomentAcrossSlide`; for a cell whose contacts are converged,
     /// `pgs_iterations = 2`, where the friction couple masks the offset's moment along the slide).
     AcrossSlide,
+    /// Follow the moment to the hole's line on one axis (the first reversal), then across the
+    /// slide, breaking the dither's cycles of positions beside the hole by one continuing step
+    /// (`skills::baseline::ApproachThenAcross`; for converged contacts, with `--moment-about
+    /// grip` on the flat plate).
+    Approach,
 }
 
 /// The point the moment-following searches read the moment about.
@@ -66,7 +71,8 @@ pub struct BaselineArgs {
     /// training cell).
     #[arg(long, default_value_t = 1)]
     pub spiral_leg_steps: usize,
-    /// The point the moment-following searches (moment, across-slide) read the moment about.
+    /// The point the moment-following searches (moment, across-slide, approach) read the
+    /// moment about.
     #[arg(long, value_enum, default_value_t = MomentPoint::Tip)]
     pub moment_about: MomentPoint,
     /// The insertion's moment threshold, in state units (0.2 N·m per unit): below it, push;

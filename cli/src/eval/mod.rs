@@ -21,7 +21,9 @@ pub use report::{TABLE_HEADER, histogram_name};
 mod stats;
 mod trial;
 
-use skills::baseline::{ComplyWithMoment, FollowMomentAcrossSlide, FollowTipMoment, SquareSpiral};
+use skills::baseline::{
+    ApproachThenAcross, ComplyWithMoment, FollowMomentAcrossSlide, FollowTipMoment, SquareSpiral,
+};
 use skills::symmetry::Greedy;
 use skills::{Policy, SkillSpec};
 use trial::{Case, Trace, Trial};
@@ -224,6 +226,7 @@ fn programs(
             Program::Moment => Box::new(FollowTipMoment::above_tip(about_m)),
             // A point above the state's reference is a negative sensor height.
             Program::AcrossSlide => Box::new(FollowMomentAcrossSlide::new(-about_m)),
+            Program::Approach => Box::new(ApproachThenAcross::new(-about_m)),
         };
         (search, Box::new(ComplyWithMoment { threshold }))
     };
@@ -240,12 +243,19 @@ fn programs(
             "across-slide",
             serde_json::json!({"search": "follow the tip's moment across the slide, x and y in turn"}),
         ),
+        Program::Approach => (
+            "approach",
+            serde_json::json!({"search": "follow the tip's moment to the first reversal, then across the slide, breaking the dither's cycles"}),
+        ),
     };
     let mut name = name.to_string();
     if about_m != 0.0 && !matches!(program, Program::Spiral) {
         described["search"] = serde_json::json!(match program {
             Program::AcrossSlide => {
                 "follow the moment about the grip's compliance centre across the slide, x and y in turn"
+            }
+            Program::Approach => {
+                "follow the moment about the grip's compliance centre to the first reversal, then across the slide, breaking the dither's cycles"
             }
             _ => "follow the moment about the grip's compliance centre",
         });
