@@ -90,9 +90,7 @@ impl FollowMomentAcrossSlide {
             last_x: None,
         }
     }
-}
 
-impl FollowMomentAcrossSlide {
     /// Starts its alternation as if the previous step had slid along x (`true`) or y.
     pub fn set_last_axis(&mut self, x: bool) {
         self.last_x = Some(x);
