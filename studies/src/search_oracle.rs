@@ -19,6 +19,10 @@ pub struct Args {
     /// Print every step.
     #[arg(long)]
     trace: bool,
+    /// Calibrate the peg's orientation to the plate first (`skills::calibration`), the state's
+    /// moment then about the tip as the calibration reads it.
+    #[arg(long)]
+    calibrate: bool,
     /// Print only each start's state (offset directions at tilt axis 0) and run nothing.
     #[arg(long)]
     starts: bool,
@@ -41,6 +45,11 @@ pub fn run(args: Args) -> Result<()> {
     let mut r = SimRobot::new(args.cell.sim())?;
     let spec = SkillSpec {
         search_drop_m: args.cell.drop_mm * 1e-3,
+        moment_reference_m: if args.calibrate {
+            args.cell.sim().sensor_height_mm * 1e-3
+        } else {
+            0.0
+        },
         ..SkillSpec::search(1e-3)
     };
     let (mut ok, mut steps) = (0, 0);
@@ -48,6 +57,12 @@ pub fn run(args: Args) -> Result<()> {
         let axis = if args.starts { 0.0 } else { e as f64 * 0.7 };
         let sc = Scenario::search(peg, 1e-3, (e % 16) as u8, 1000 + e)
             .with_tilt(args.tilt_deg.to_radians(), axis);
+        let sc = if args.calibrate {
+            let c = skills::calibration::calibrate(&mut r, &spec, &sc)?;
+            sc.with_peg_tilt(c.rotation_rad)
+        } else {
+            sc
+        };
         r.reset(&sc)?;
         let s = r.poll()?;
         if args.starts {
