@@ -49,9 +49,12 @@ enum Command {
     /// the simulator's ground truth, times, failures by cause) and DIR/eval-<case>.md.
     Eval(Box<eval::EvalArgs>),
     /// Measure the hand-written programs learning has to beat, as `eval` measures the learned
-    /// skills: a search program (`spiral`, a vendor's fixed pattern, or `moment`, following
-    /// the moment about the tip), then force-guided insertion with tilt compensation; writes
-    /// DIR/baseline-<program>-<case>.json and .md.
+    /// skills: a search program (`spiral`, a vendor's fixed pattern; `moment`, following the
+    /// moment about the tip; `across-slide` and `approach`, for a cell whose contacts are
+    /// converged), then force-guided insertion with tilt compensation; writes
+    /// DIR/baseline-<program>[-grip]-<case>.json and .md. On the default cell `moment` is the
+    /// quickest; with `pgs_iterations = 2` in `--config`, `approach --moment-about grip` on
+    /// the flat cases and `across-slide` on the tilted one (docs/RESULTS.md, 2026-12-21).
     Baseline(Box<eval::BaselineArgs>),
     /// Run trained skills as a cell would, with no learner: per trial the greedy search from
     /// the case's start, then the greedy insertion from wherever it left the peg, on the

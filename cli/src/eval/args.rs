@@ -54,16 +54,17 @@ pub enum MomentPoint {
     /// peg's friction couple on the wrist, and the tip's moment is the offset's.
     Tip,
     /// The grip's compliance centre, `grip_height_mm` above the tip: with converged contacts
-    /// (`pgs_iterations = 2`) the face's centre of pressure carries the friction couple, as
-    /// statics with a support much stiffer than the wrist says, and the moment about the grip
-    /// is what is left of the offset's (docs/RESULTS.md, "the moment about the grip").
+    /// (`pgs_iterations = 2`) the face's centre of pressure carries most of the friction
+    /// couple, as statics with a support much stiffer than the wrist says, and on the flat
+    /// plate the searches find the hole more often reading the moment here (docs/RESULTS.md,
+    /// "the moment about the grip"; on the 1.6° plate less often).
     Grip,
 }
 
 /// What `tenon baseline` was asked.
 #[derive(clap::Args)]
 pub struct BaselineArgs {
-    /// The search program; either is followed by force-guided insertion with tilt
+    /// The search program; each is followed by force-guided insertion with tilt
     /// compensation from the moments (`skills::baseline::ComplyWithMoment`).
     #[arg(long, value_enum, default_value_t = Program::Moment)]
     pub search: Program,
