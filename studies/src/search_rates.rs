@@ -159,6 +159,18 @@ pub struct Args {
     /// (`SkillSpec::calibrate_orientation`).
     #[arg(long)]
     calibrate: bool,
+    /// The plate's tilt axis, radians from +x [default: 0.7 × the episode's index].
+    #[arg(long)]
+    tilt_axis_rad: Option<f64>,
+    /// Episodes; episode e starts in direction (e × `direction_step`) mod 16 with seed
+    /// `seed_base` + e × `direction_step` (as `skills/tests/on_sim.rs`'s tilted-plate test: 8, 2, 3000 with
+    /// `--tilt-axis-rad 2.5`).
+    #[arg(long, default_value_t = 48)]
+    episodes: u64,
+    #[arg(long, default_value_t = 1)]
+    direction_step: u64,
+    #[arg(long, default_value_t = 1000)]
+    seed_base: u64,
     /// Print each episode: direction, outcome, actions.
     #[arg(long)]
     verbose: bool,
@@ -196,9 +208,13 @@ pub fn run(a: Args) -> Result<()> {
     };
     for name in a.policies.iter().map(String::as_str) {
         let (mut ok, mut steps) = (0, 0);
-        for e in 0..48u64 {
-            let sc = Scenario::search(peg, a.d0_mm * 1e-3, (e % 16) as u8, 1000 + e)
-                .with_tilt(a.tilt_deg.to_radians(), e as f64 * 0.7);
+        for e in 0..a.episodes {
+            let direction = ((e * a.direction_step) % 16) as u8;
+            let seed = a.seed_base + e * a.direction_step;
+            let sc = Scenario::search(peg, a.d0_mm * 1e-3, direction, seed).with_tilt(
+                a.tilt_deg.to_radians(),
+                a.tilt_axis_rad.unwrap_or(e as f64 * 0.7),
+            );
             let mut policy: Box<dyn Policy> = match name {
                 "moment" => Box::new(FollowMoment),
                 "tip-moment" => Box::new(tip),
@@ -237,7 +253,8 @@ pub fn run(a: Args) -> Result<()> {
             }
         }
         println!(
-            "{name}: {ok}/48 succeed, mean steps {:.1} (wrist {} N·m/rad, accuracy {} mm, chamfers {}/{} mm, lateral gain {}, d0 {} mm, tilt {}°, {} sweeps, moment about {} mm)",
+            "{name}: {ok}/{} succeed, mean steps {:.1} (wrist {} N·m/rad, accuracy {} mm, chamfers {}/{} mm, lateral gain {}, d0 {} mm, tilt {}°, {} sweeps, moment about {} mm)",
+            a.episodes,
             steps as f64 / ok.max(1) as f64,
             a.wrist_rot_stiffness,
             a.accuracy_mm,
