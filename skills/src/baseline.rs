@@ -160,7 +160,9 @@ pub struct ApproachThenAcross {
     tare: Option<[f32; 2]>,
     last: [Option<usize>; 2],
     previous: usize,
-    across: Option<FollowMomentAcrossSlide>,
+    /// Whether the approach has ended (phase 2 on).
+    crossed: bool,
+    across: FollowMomentAcrossSlide,
     history: Vec<usize>,
 }
 
@@ -176,7 +178,8 @@ impl ApproachThenAcross {
             tare: None,
             last: [None; 2],
             previous: 0,
-            across: None,
+            crossed: false,
+            across: FollowMomentAcrossSlide::new(sensor_height_m),
             history: Vec::with_capacity(Self::HISTORY + 1),
         }
     }
@@ -193,18 +196,12 @@ impl ApproachThenAcross {
     }
 
     fn across_act(&mut self, o: &Observation) -> usize {
-        let a = match (
-            self.cycling(),
-            self.history.last().copied(),
-            &mut self.across,
-        ) {
-            (true, Some(a), Some(across)) => {
-                across.set_last_axis(a < 2);
+        let a = match self.history.last().copied() {
+            Some(a) if self.cycling() => {
+                self.across.set_last_axis(a < 2);
                 a
             }
-            (_, _, Some(across)) => across.act(o),
-            // Not reached: called only across the slide.
-            (_, _, None) => self.tip.act(o),
+            _ => self.across.act(o),
         };
         self.history.push(a);
         if self.history.len() > Self::HISTORY {
@@ -219,7 +216,8 @@ impl Policy for ApproachThenAcross {
         self.tare = None;
         self.last = [None; 2];
         self.previous = 0;
-        self.across = None;
+        self.crossed = false;
+        self.across.begin_episode();
         self.history.clear();
     }
 
@@ -229,17 +227,14 @@ impl Policy for ApproachThenAcross {
         o[0] -= tare[0];
         o[1] -= tare[1];
         let o = &o;
-        if self.across.is_some() {
+        if self.crossed {
             return self.across_act(o);
         }
         let a = self.tip.act(o);
         // Actions 0/1 are ±x and 2/3 ±y: a / 2 is the axis, a ^ 1 the reverse of a.
         if self.last[a / 2] == Some(a ^ 1) {
-            let mut across = FollowMomentAcrossSlide::new(self.tip.sensor_height_m);
-            across.begin_episode();
-            across.set_last_axis(self.previous < 2);
-            self.across = Some(across);
-            self.history.clear();
+            self.crossed = true;
+            self.across.set_last_axis(self.previous < 2);
             return self.across_act(o);
         }
         self.last[a / 2] = Some(a);

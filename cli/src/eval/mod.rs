@@ -230,35 +230,32 @@ fn programs(
         };
         (search, Box::new(ComplyWithMoment { threshold }))
     };
-    let (name, mut described) = match program {
-        Program::Spiral => (
-            "spiral",
-            serde_json::json!({"search": "square spiral", "leg_steps": leg_steps}),
-        ),
-        Program::Moment => (
-            "moment",
-            serde_json::json!({"search": "follow the moment about the tip"}),
-        ),
+    let grip = about_m != 0.0 && !matches!(program, Program::Spiral);
+    let moment = if grip {
+        "the moment about the grip's compliance centre"
+    } else {
+        "the moment about the tip"
+    };
+    let (name, search) = match program {
+        Program::Spiral => ("spiral", "square spiral".to_string()),
+        Program::Moment => ("moment", format!("follow {moment}")),
         Program::AcrossSlide => (
             "across-slide",
-            serde_json::json!({"search": "follow the tip's moment across the slide, x and y in turn"}),
+            format!("follow {moment} across the slide, x and y in turn"),
         ),
         Program::Approach => (
             "approach",
-            serde_json::json!({"search": "follow the tip's moment to the first reversal, then across the slide, breaking the dither's cycles"}),
+            format!(
+                "follow {moment} to the first reversal, then across the slide, breaking the dither's cycles"
+            ),
         ),
     };
+    let mut described = serde_json::json!({ "search": search });
+    if matches!(program, Program::Spiral) {
+        described["leg_steps"] = serde_json::json!(leg_steps);
+    }
     let mut name = name.to_string();
-    if about_m != 0.0 && !matches!(program, Program::Spiral) {
-        described["search"] = serde_json::json!(match program {
-            Program::AcrossSlide => {
-                "follow the moment about the grip's compliance centre across the slide, x and y in turn"
-            }
-            Program::Approach => {
-                "follow the moment about the grip's compliance centre to the first reversal, then across the slide, breaking the dither's cycles"
-            }
-            _ => "follow the moment about the grip's compliance centre",
-        });
+    if grip {
         described["moment_about_mm_above_tip"] = serde_json::json!(about_m * 1e3);
         name.push_str("-grip");
     }
@@ -362,7 +359,7 @@ pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
     }
     if matches!(args.search, Program::Spiral) && args.moment_about != MomentPoint::Tip {
         bail!(
-            "--moment-about is for the moment-following searches (moment, across-slide); the spiral reads no moment"
+            "--moment-about is for the moment-following searches (moment, across-slide, approach); the spiral reads no moment"
         );
     }
     let about_m = match args.moment_about {
