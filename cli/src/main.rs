@@ -40,8 +40,8 @@ enum Command {
     /// (search at 1 mm, search at 3 mm from those weights, insertion), with periodic greedy
     /// evaluations, writing DIR/metrics.jsonl, DIR/<stage>.safetensors, DIR/summary.json,
     /// DIR/results.md (the final evaluations against the paper's Table II) and DIR/report.md
-    /// (the skills measured end to end per case as `eval` does, the moment baseline beside
-    /// them), both printed at the end.
+    /// (the skills measured end to end per case as `eval` does, the case's scripted baseline
+    /// beside them), both printed at the end.
     Train(Box<TrainArgs>),
     /// Measure trained skills as the paper did (Table II): per trial the greedy search from the
     /// case's start, then the greedy insertion from wherever it left the peg; writes
@@ -52,9 +52,10 @@ enum Command {
     /// skills: a search program (`spiral`, a vendor's fixed pattern; `moment`, following the
     /// moment about the tip; `across-slide` and `approach`, for a cell whose contacts are
     /// converged), then force-guided insertion with tilt compensation; writes
-    /// DIR/baseline-<program>[-grip]-<case>.json and .md. On the default cell `moment` is the
-    /// quickest; with `pgs_iterations = 2` in `--config`, `approach --moment-about grip` on
-    /// the flat cases and `across-slide` on the tilted one (docs/RESULTS.md, 2026-12-21).
+    /// DIR/baseline-<program>[-grip]-<case>.json and .md. Without `--search`, the most
+    /// successful on the cell: on the default cell `approach` about the grip on a flat plate
+    /// and `across-slide` about the tip on a tilted one; with `pgs_iterations = 1` in
+    /// `--config`, `moment` about the tip (docs/RESULTS.md, 2026-12-21).
     Baseline(Box<eval::BaselineArgs>),
     /// Run trained skills as a cell would, with no learner: per trial the greedy search from
     /// the case's start, then the greedy insertion from wherever it left the peg, on the

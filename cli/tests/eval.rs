@@ -174,16 +174,32 @@ fn moment_baseline(case: &str, out: &Path, flag: Option<&str>) -> serde_json::Va
     serde_json::from_slice(&std::fs::read(report).expect("the report")).expect("json")
 }
 
-/// `tenon baseline`: the moment-following search and force-guided insertion, on the training
-/// cell's flat 10 µm case, written out with the program's parameters.
+/// `tenon baseline` without `--search`: on the default cell's flat 10 µm case the approach
+/// about the grip's compliance centre (`eval::reference_program`) and force-guided insertion,
+/// written out with the program's parameters.
 #[test]
-fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
+fn the_default_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
     let dir = skills_dir("baseline");
     let out = dir.join("out");
-    let r = moment_baseline("paper-1", &out, None);
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["baseline", "--case", "paper-1", "--trials", "2", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = out.join("baseline-approach-grip-paper-1.json");
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(report).expect("the report")).expect("json");
     assert_eq!(r["success"]["count"], 2, "{r}");
-    assert_eq!(r["search_entered"], 2);
-    assert!(out.join("hist-baseline-moment-paper-1.png").exists());
+    assert_eq!(r["search_entered"], 2, "{r}");
+    assert!(out.join("hist-baseline-approach-grip-paper-1.png").exists());
+    // The grip's compliance centre, `SimConfig::grip_height_mm` above the tip.
+    assert_eq!(r["program"]["moment_about_mm_above_tip"], 45.0, "{r}");
+    let search = r["program"]["search"].as_str().unwrap_or_default();
+    assert!(
+        search.contains("grip") && search.contains("first reversal"),
+        "{r}"
+    );
     assert_eq!(
         r["program"]["insertion"]["comply_with_moment"]["threshold"], 5.0,
         "the threshold tuned for a calibrated peg is the default"
@@ -197,36 +213,41 @@ fn the_moment_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `--moment-about grip`: in a cell whose contacts are converged (two Gauss–Seidel sweeps) the
-/// approach search reads the moment about the grip's compliance centre, finds the flat hole,
-/// and the report says which point it read the moment about.
+/// With rapier's one Gauss–Seidel sweep (`pgs_iterations = 1` in `--config`) the default
+/// search is the moment about the tip, which finds the flat hole there; `--moment-about tip`
+/// reads it about the tip whatever the cell.
 #[test]
-fn the_approach_baseline_reads_the_moment_about_the_grip_when_told() {
-    let dir = skills_dir("grip");
+fn at_one_sweep_the_default_baseline_follows_the_moment_about_the_tip() {
+    let dir = skills_dir("one-sweep");
     let out = dir.join("out");
-    let config = dir.join("pgs2.toml");
-    std::fs::write(&config, "pgs_iterations = 2\n").expect("config");
+    let config = dir.join("pgs1.toml");
+    std::fs::write(&config, "pgs_iterations = 1\n").expect("config");
     let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(["baseline", "--search", "approach", "--moment-about", "grip"])
-        .args(["--case", "paper-1", "--trials", "2", "--config"])
+        .args(["baseline", "--case", "paper-1", "--trials", "2", "--config"])
         .arg(&config)
         .arg("--out")
         .arg(&out)
         .output()
         .expect("run tenon");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report = out.join("baseline-approach-grip-paper-1.json");
+    let report = out.join("baseline-moment-paper-1.json");
     let r: serde_json::Value =
         serde_json::from_slice(&std::fs::read(report).expect("the report")).expect("json");
     assert_eq!(r["success"]["count"], 2, "{r}");
     assert_eq!(r["search_entered"], 2, "{r}");
-    // The grip's compliance centre, `SimConfig::grip_height_mm` above the tip.
-    assert_eq!(r["program"]["moment_about_mm_above_tip"], 45.0, "{r}");
-    let search = r["program"]["search"].as_str().unwrap_or_default();
-    assert!(
-        search.contains("grip") && search.contains("first reversal"),
+    assert_eq!(
+        r["program"]["search"], "follow the moment about the tip",
         "{r}"
     );
+    assert!(r["program"]["moment_about_mm_above_tip"].is_null(), "{r}");
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["baseline", "--search", "approach", "--moment-about", "tip"])
+        .args(["--case", "paper-1", "--trials", "1", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.join("baseline-approach-paper-1.json").exists());
     // The spiral reads no moment: a reference point for it is a mistake, said plainly.
     let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
         .args(["baseline", "--search", "spiral", "--moment-about", "grip"])

@@ -459,8 +459,10 @@ fn the_embedded_train_preset_is_usable() {
     }
 }
 
-/// The run ends by measuring its skills end to end per Table II case, the moment baseline
-/// beside them, in `report.md` and one JSON per case and program.
+/// The run ends by measuring its skills end to end per Table II case, the case's scripted
+/// baseline beside them (on the default cell the approach about the grip on the flat plate,
+/// across the slide about the tip on the tilted one), in `report.md` and one JSON per case and
+/// program.
 #[test]
 fn the_run_ends_with_table_ii_measured_end_to_end() {
     let out = std::env::temp_dir().join(format!("tenon-train-report-{}", std::process::id()));
@@ -481,8 +483,8 @@ fn the_run_ends_with_table_ii_measured_end_to_end() {
         .expect("run tenon");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report = std::fs::read_to_string(out.join("report.md")).expect("report.md");
-    for case in ["paper-1", "paper-B"] {
-        for what in ["learned", "moment baseline"] {
+    for (case, baseline) in [("paper-1", "approach-grip"), ("paper-B", "across-slide")] {
+        for what in ["learned", &format!("{baseline} baseline")] {
             let row = format!("| {case}: ");
             assert!(
                 report
@@ -491,7 +493,7 @@ fn the_run_ends_with_table_ii_measured_end_to_end() {
                 "{case} {what}: {report}"
             );
         }
-        for prefix in ["eval", "baseline-moment"] {
+        for prefix in ["eval", &format!("baseline-{baseline}")] {
             let path = out.join(format!("{prefix}-{case}.json"));
             let r: serde_json::Value =
                 serde_json::from_str(&std::fs::read_to_string(&path).expect("json")).expect("json");
@@ -500,7 +502,7 @@ fn the_run_ends_with_table_ii_measured_end_to_end() {
         // Fig. 10 of each, linked from the report.
         for hist in [
             format!("hist-{case}.png"),
-            format!("hist-baseline-moment-{case}.png"),
+            format!("hist-baseline-{baseline}-{case}.png"),
         ] {
             let png = std::fs::read(out.join(&hist)).expect("the histogram");
             assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{hist}");

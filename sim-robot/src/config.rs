@@ -117,9 +117,12 @@ pub struct SimConfig {
     /// short of their joint solution: a peg beyond Whitney's entry limit pushed its way past
     /// the mouth's edge (49 µm into it), a jammed peg chattered, and the sensor's moment
     /// differed from the contacts' by 4.7 % pressed off-centre. 2 removes the first two and
-    /// halves the third at ~5–15 % of the simulation's speed. The default stays 1 for now:
-    /// at 2 the moment-following search baselines find the hole less often (docs/RESULTS.md,
-    /// 2026-12-17), and what the skills learned was learned at 1.
+    /// halves the third at 9–28 % of the simulation's speed (docs/RESULTS.md, 2026-12-17 and
+    /// 2026-12-21). The default is 2. At 2 the face's centre of pressure carries a sliding
+    /// peg's friction couple, as statics says, and the tip's moment along the slide no longer
+    /// points at the hole: the scripted searches that read it there fail, and the ones that
+    /// read across the slide or about the grip (`skills::baseline::ApproachThenAcross`) do not
+    /// (docs/RESULTS.md, 2026-12-21). 1, rapier's own, is one `pgs_iterations = 1` away.
     pub pgs_iterations: usize,
     /// Natural frequency of the contact constraints, Hz (≥ 1 kHz for µm penetration).
     pub contact_frequency_hz: f64,
@@ -176,7 +179,7 @@ impl Default for SimConfig {
             max_tilt_deg: 5.0,
             physics_steps_per_cycle: 1,
             substeps: 8,
-            pgs_iterations: 1,
+            pgs_iterations: 2,
             contact_frequency_hz: 5000.0,
             contact_damping_ratio: 1.0,
             prediction_um: 100.0,

@@ -728,7 +728,7 @@ fn press_from_above(
 /// side goes into the bore and its rim's top stays on the mouth's edge; the edge never cuts
 /// 2 µm into it at any physics step (measured: 0.9 and 1.7 µm). (With rapier's one Gauss–Seidel sweep
 /// per substep both pegs pushed through: the edge cut 49 and 19 µm into them and their whole
-/// rims went 0.42 and 0.49 mm below the mouth: the cell's default is still 1, see
+/// rims went 0.42 and 0.49 mm below the mouth: the cell's default has been 2 since, see
 /// `SimConfig::pgs_iterations`.)
 #[test]
 fn whitney_beyond_the_entry_limit_s1_and_s2_are_blocked_from_above_at_two_sweeps() {
@@ -814,7 +814,7 @@ fn statics_states(cfg: &SimConfig) -> Vec<(String, SimRobot, Command, usize)> {
 /// contacts. At two sweeps per substep it is under 1.5 % of the moment, or under the sensor's
 /// 0.48 mN·m resolution where the moment itself is a few mN·m (pressed off-centre:
 /// 0.1–0.25 mN·m). At four it is under 1 % in two-point contact and on the tilted plate: the
-/// residual is the solver's, and shrinks as it converges. (At the cell's default, one sweep,
+/// residual is the solver's, and shrinks as it converges. (At rapier's own default, one sweep,
 /// the jammed peg chatters and the residual reaches 0.85 N·m: docs/RESULTS.md, 2026-12-17.)
 #[test]
 fn statics_the_sensor_reads_the_wrench_the_contacts_apply_at_two_and_four_sweeps() {

@@ -2,7 +2,7 @@
 
 use protocol::{PegPreset, Scenario};
 use sim_robot::{SimConfig, SimRobot};
-use skills::baseline::FollowMoment;
+use skills::baseline::{FollowMoment, FollowMomentAcrossSlide};
 use skills::{EpisodeOutcome, Observation, Policy, SkillSpec, run_episode};
 
 /// Always the same action.
@@ -108,23 +108,26 @@ fn pressing_straight_down_inserts_an_aligned_peg() {
 }
 
 /// The paper's hand-over: a search that finds the hole leaves the peg in it, and the insertion
-/// continues from there without a reset. On the training cell's lateral gain, the moment about
-/// the tip finds the sharp hole from 1 mm; pushing straight down then inserts to 19 mm.
+/// continues from there without a reset. On the training cell's lateral gain, the approach
+/// about the grip finds the sharp hole from 1 mm (the moment about the tip, which did at one
+/// Gauss–Seidel sweep, dithers beside it at the default two: docs/RESULTS.md, 2026-12-17);
+/// pushing straight down then inserts to 19 mm.
 #[test]
 fn insertion_continues_where_the_search_left_the_peg() {
-    use skills::baseline::FollowTipMoment;
+    use skills::baseline::ApproachThenAcross;
     let cfg = SimConfig {
         lateral_admittance_m_s_n: 1.25e-4,
         ..SimConfig::default()
     };
-    let h = cfg.sensor_height_mm * 1e-3;
+    // The state's moment is the sensor's: the grip is this far below it.
+    let above_grip = (cfg.sensor_height_mm - cfg.grip_height_mm) * 1e-3;
     let mut r = SimRobot::new(cfg).expect("cell");
     let search = SkillSpec::search(1e-3);
     let sc = Scenario::search(PegPreset::S1, 1e-3, 5, 31);
     let found = run_episode(
         &mut r,
         &search,
-        &mut FollowTipMoment { sensor_height_m: h },
+        &mut ApproachThenAcross::new(above_grip),
         &sc,
     )
     .expect("search");
@@ -243,8 +246,9 @@ fn a_calibrated_search_on_the_tilted_plate_enters_the_bore_where_the_vertical_pe
         ..spec.clone()
     };
     let clearance = (35e-3 - PegPreset::S2.diameter_m()) / 2.0;
+    // The state's moment is about the tip already: read it there, across the slide.
     let entered = |r: &mut SimRobot, spec: &SkillSpec, sc: &Scenario| {
-        let rec = run_episode(r, spec, &mut FollowMoment, sc).unwrap();
+        let rec = run_episode(r, spec, &mut FollowMomentAcrossSlide::new(0.0), sc).unwrap();
         let t = r.true_state().tip_in_plate;
         let inside = t.z < 0.0 && t.x.hypot(t.y) < clearance + 50e-6;
         (
@@ -253,9 +257,10 @@ fn a_calibrated_search_on_the_tilted_plate_enters_the_bore_where_the_vertical_pe
             rec.calibration_s,
         )
     };
-    // Eight starts on a plate tilted about the axis 2.5 rad from +x (measured: calibrated,
-    // the moment follower enters from 6 of 8; vertical, from none, and 4 of its 8 "finds"
-    // straddle the mouth).
+    // Eight starts on a plate tilted about the axis 2.5 rad from +x (measured at the default
+    // two sweeps: calibrated, the follower enters from 7 of 8; vertical, from 2, and 5 of its
+    // 8 "finds" straddle the mouth. At one sweep the moment follower, `FollowMoment`, entered
+    // from 6, 0 and 4: across the slide it enters from 7 of 8 at either).
     let (mut calibrated, mut upright, mut straddled) = (0, 0, 0);
     for direction in (0..16u8).step_by(2) {
         let sc = Scenario::search(PegPreset::S2, 1e-3, direction, 3000 + direction as u64)
@@ -269,6 +274,6 @@ fn a_calibrated_search_on_the_tilted_plate_enters_the_bore_where_the_vertical_pe
         straddled += (!inside && outcome == EpisodeOutcome::Success) as usize;
     }
     assert!(calibrated >= 6, "calibrated: {calibrated} of 8 entered");
-    assert!(upright <= 1, "vertical: {upright} of 8 entered");
-    assert!(straddled >= 3, "vertical: {straddled} of 8 straddled");
+    assert!(upright <= 2, "vertical: {upright} of 8 entered");
+    assert!(straddled >= 4, "vertical: {straddled} of 8 straddled");
 }

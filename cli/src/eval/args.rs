@@ -38,26 +38,28 @@ pub enum Program {
     /// Follow the tip's moment across the slide: x and y in turn, each step reading only the
     /// component the previous slide's friction couple leaves clean
     /// (`skills::baseline::FollowMomentAcrossSlide`; for a cell whose contacts are converged,
-    /// `pgs_iterations = 2`, where the friction couple masks the offset's moment along the slide).
+    /// the default's two sweeps, where the friction couple masks the offset's moment along the
+    /// slide).
     AcrossSlide,
     /// Follow the moment to the hole's line on one axis (the first reversal), then across the
     /// slide, breaking the dither's cycles of positions beside the hole by one continuing step
-    /// (`skills::baseline::ApproachThenAcross`; for converged contacts, with `--moment-about
-    /// grip` on the flat plate).
+    /// (`skills::baseline::ApproachThenAcross`; for converged contacts, about the grip on the
+    /// flat plate).
     Approach,
 }
 
 /// The point the moment-following searches read the moment about.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum MomentPoint {
-    /// The peg tip: with one Gauss–Seidel sweep (the default cell) the solver leaves a sliding
-    /// peg's friction couple on the wrist, and the tip's moment is the offset's.
+    /// The peg tip: with one Gauss–Seidel sweep (`pgs_iterations = 1`) the solver leaves a
+    /// sliding peg's friction couple on the wrist, and the tip's moment is the offset's; on
+    /// the tilted plate the searches find the hole more often reading the moment here.
     Tip,
     /// The grip's compliance centre, `grip_height_mm` above the tip: with converged contacts
-    /// (`pgs_iterations = 2`) the face's centre of pressure carries most of the friction
-    /// couple, as statics with a support much stiffer than the wrist says, and on the flat
-    /// plate the searches find the hole more often reading the moment here (docs/RESULTS.md,
-    /// "the moment about the grip"; on the 1.6° plate less often).
+    /// (the default cell's two sweeps) the face's centre of pressure carries most of the
+    /// friction couple, as statics with a support much stiffer than the wrist says, and on
+    /// the flat plate the searches find the hole more often reading the moment here
+    /// (docs/RESULTS.md, "the moment about the grip"; on the 1.6° plate less often).
     Grip,
 }
 
@@ -65,17 +67,20 @@ pub enum MomentPoint {
 #[derive(clap::Args)]
 pub struct BaselineArgs {
     /// The search program; each is followed by force-guided insertion with tilt
-    /// compensation from the moments (`skills::baseline::ComplyWithMoment`).
-    #[arg(long, value_enum, default_value_t = Program::Moment)]
-    pub search: Program,
+    /// compensation from the moments (`skills::baseline::ComplyWithMoment`) [default: the
+    /// most successful measured on the cell: approach on a flat plate, across-slide on a
+    /// tilted one; with `pgs_iterations = 1` in `--config`, moment].
+    #[arg(long, value_enum)]
+    pub search: Option<Program>,
     /// The spiral's steps per unit of leg length (a step moves the peg about 0.1 mm in the
     /// training cell).
     #[arg(long, default_value_t = 1)]
     pub spiral_leg_steps: usize,
     /// The point the moment-following searches (moment, across-slide, approach) read the
-    /// moment about.
-    #[arg(long, value_enum, default_value_t = MomentPoint::Tip)]
-    pub moment_about: MomentPoint,
+    /// moment about [default: the grip on a flat plate, the tip on a tilted one; the tip with
+    /// `pgs_iterations = 1`].
+    #[arg(long, value_enum)]
+    pub moment_about: Option<MomentPoint>,
     /// The insertion's moment threshold, in state units (0.2 N·m per unit): below it, push;
     /// above it, rotate to unload the larger moment component [default: 5 with the orientation
     /// calibrated, the quickest of 0.5, 1, 2, 5 and 10 on 100 trials of each case: a

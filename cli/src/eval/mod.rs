@@ -275,9 +275,37 @@ pub fn baseline_threshold(calibrated: bool) -> f32 {
     if calibrated { 5.0 } else { 0.5 }
 }
 
-/// `tenon train`'s last measurement: its skills, and the moment baseline beside them, on a
-/// Table II case, `trials` trials from `seed` (streams no stage drew from); writes
-/// `out/eval-<case>.json` and `out/baseline-moment-<case>.json`; returns the two table rows.
+/// The scripted search a cell is measured with by default (`tenon baseline` without
+/// `--search`, and beside the learned skills in `tenon train`'s report), and the point it reads
+/// the moment about: the most successful measured on the cell, the quicker of two as
+/// successful (docs/RESULTS.md, 2026-12-21 and 2026-12-22; 150 trials per case in all).
+/// - Converged contacts (two sweeps or more, the default): on a flat plate the approach about
+///   the grip (paper-1 100 and 99 %, paper-A 92 and 96 %); on a tilted plate across the slide
+///   about the tip (paper-B 86 and 77 %; the approach about the tip 82 and 78 %, slower). The
+///   moment about the tip, steered along the slide by the friction couple, finds 26–34 %.
+/// - One sweep: the moment about the tip (paper-1 100 %, paper-B 84 %, the quickest).
+pub fn reference_program(sim: &SimConfig, tilt_deg: f64) -> (Program, MomentPoint) {
+    if sim.pgs_iterations < 2 {
+        (Program::Moment, MomentPoint::Tip)
+    } else if tilt_deg == 0.0 {
+        (Program::Approach, MomentPoint::Grip)
+    } else {
+        (Program::AcrossSlide, MomentPoint::Tip)
+    }
+}
+
+/// The height above the tip of `point`, metres.
+fn about_m(sim: &SimConfig, point: MomentPoint) -> f64 {
+    match point {
+        MomentPoint::Tip => 0.0,
+        MomentPoint::Grip => sim.grip_height_mm * 1e-3,
+    }
+}
+
+/// `tenon train`'s last measurement: its skills, and the case's reference baseline beside
+/// them ([`reference_program`]), on a Table II case, `trials` trials from `seed` (streams no
+/// stage drew from); writes `out/eval-<case>.json` and `out/baseline-<program>-<case>.json`;
+/// returns the two table rows and the baseline's file prefix, `baseline-<program>`.
 pub fn after_training(
     out: &Path,
     sim: &SimConfig,
@@ -285,7 +313,7 @@ pub fn after_training(
     (search, insertion): (QNetwork, QNetwork),
     (trials, seed): (usize, u64),
     (search_drop_mm, rotation_step_deg, calibrate, policy): (f64, f64, bool, GreedyKind),
-) -> Result<[String; 2]> {
+) -> Result<([String; 2], String)> {
     let args = CaseArgs {
         case: Some(case),
         clearance_um: None,
@@ -307,24 +335,20 @@ pub fn after_training(
         "insertion": "the run's insertion skill",
         "policy": policy,
     });
-    let (learned, _) = args.measured(
-        args.setup(sim.clone())?,
-        &greedy(search, insertion, policy),
-        "eval",
-        program,
-    )?;
+    let setup = args.setup(sim.clone())?;
+    let (reference, point) = reference_program(sim, setup.case.tilt_deg);
+    let (learned, _) = args.measured(setup, &greedy(search, insertion, policy), "eval", program)?;
     let threshold = baseline_threshold(calibrate);
-    let (policies, name, described) = programs(Program::Moment, 1, threshold, 0.0);
-    let (baseline, _) = args.measured(
-        args.setup(sim.clone())?,
-        &policies,
-        &format!("baseline-{name}"),
-        described,
-    )?;
-    Ok([
-        learned.row(Some("learned")),
-        baseline.row(Some("moment baseline")),
-    ])
+    let (policies, name, described) = programs(reference, 1, threshold, about_m(sim, point));
+    let prefix = format!("baseline-{name}");
+    let (baseline, _) = args.measured(args.setup(sim.clone())?, &policies, &prefix, described)?;
+    Ok((
+        [
+            learned.row(Some("learned")),
+            baseline.row(Some(&format!("{name} baseline"))),
+        ],
+        prefix,
+    ))
 }
 
 /// Runs `tenon eval`: the trained skills, greedily; `sim` is the cell `--config` gave.
@@ -357,18 +381,24 @@ pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
     if !(threshold.is_finite() && threshold > 0.0) {
         bail!("--comply-threshold {threshold}: must be a positive number");
     }
-    if matches!(args.search, Program::Spiral) && args.moment_about != MomentPoint::Tip {
+    if matches!(args.search, Some(Program::Spiral)) && args.moment_about.is_some() {
         bail!(
             "--moment-about is for the moment-following searches (moment, across-slide, approach); the spiral reads no moment"
         );
     }
-    let about_m = match args.moment_about {
-        MomentPoint::Tip => 0.0,
-        MomentPoint::Grip => sim.grip_height_mm * 1e-3,
+    let setup = args.run.setup(sim.clone())?;
+    let (reference, reference_point) = reference_program(&sim, setup.case.tilt_deg);
+    let search = args.search.unwrap_or(reference);
+    let point = match search {
+        Program::Spiral => MomentPoint::Tip,
+        _ => args.moment_about.unwrap_or(reference_point),
     };
-    let setup = args.run.setup(sim)?;
-    let (policies, name, described) =
-        programs(args.search, args.spiral_leg_steps, threshold, about_m);
+    let (policies, name, described) = programs(
+        search,
+        args.spiral_leg_steps,
+        threshold,
+        about_m(&sim, point),
+    );
     args.run
         .measure(setup, &policies, &format!("baseline-{name}"), described)
 }

@@ -246,10 +246,9 @@ mod tests {
         };
         let search_spec = actor::curriculum::search_spec(&params, 1e-3);
         let insertion_spec = actor::curriculum::insertion_spec(&params);
-        // The moment about the tip finds the sharp flat hole (docs/RESULTS.md); push to depth.
-        let mut follow = skills::baseline::FollowTipMoment {
-            sensor_height_m: 0.0,
-        };
+        // The approach about the grip finds the sharp flat hole (docs/RESULTS.md,
+        // 2026-12-21); push to depth. The state's moment is about the tip: the grip is above.
+        let mut follow = skills::baseline::ApproachThenAcross::new(-sim.grip_height_mm * 1e-3);
         let mut push = skills::baseline::ComplyWithMoment { threshold: 0.2 };
         let (t, trace) = run(
             &mut robot,

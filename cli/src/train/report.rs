@@ -1,7 +1,7 @@
 //! `DIR/report.md`, the run's last word: per Table II case, its skills measured end to end as
 //! `tenon eval` measures them (the greedy search from the case's start, the greedy insertion
-//! from wherever it left the peg) on trials no stage trained or evaluated on, the moment
-//! baseline beside them, the histograms of their times (Fig. 10) and the learning curves
+//! from wherever it left the peg) on trials no stage trained or evaluated on, the case's
+//! scripted baseline beside them (`eval::reference_program`), the histograms of their times (Fig. 10) and the learning curves
 //! (Fig. 9).
 
 use actor::curriculum::{CASE_NAMES, Stage};
@@ -65,7 +65,7 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
             opts.calibrate_orientation,
             opts.policy,
         );
-        let measured = after_training(
+        let (measured, baseline) = after_training(
             &opts.out,
             &opts.sim,
             CASES[i],
@@ -75,7 +75,7 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
         )
         .with_context(|| format!("measuring {name} end to end"))?;
         rows.push_str(&measured.concat());
-        for prefix in ["eval", "baseline-moment"] {
+        for prefix in ["eval", baseline.as_str()] {
             let file = histogram_name(prefix, name);
             histograms.push(format!("![{file}]({file})"));
         }
@@ -104,14 +104,15 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
          {trials} trials per case (seed {seed}, scenarios no stage trained or evaluated on): the \
          greedy search from the case's start, then the greedy insertion from wherever it left \
          the peg, as `tenon eval` runs them, with the skills the curriculum ends with (one \
-         search skill, the last search stage's, for every case); beside them the moment-following baseline \
-         (`tenon baseline --search moment`). Found / entered / straddled: searches that met the \
+         search skill, the last search stage's, for every case); beside them the scripted search \
+         most successful on the cell, with force-guided insertion (`tenon baseline` with its \
+         default search, named in the row). Found / entered / straddled: searches that met the \
          search's rule, and of those the ones the simulator says were in the bore or only on \
          its mouth. Times: means of the successful trials, the paper's beside. Details per case \
-         in `eval-<case>.json` and `baseline-moment-<case>.json`. {calibration} {policy}\n\n\
+         in `eval-<case>.json` and `baseline-<program>-<case>.json`. {calibration} {policy}\n\n\
          {TABLE_HEADER}{rows}\n\
          ## Times (Fig. 10)\n\n\
-         Per case, the learned skills and then the moment baseline: histograms of the search, \
+         Per case, the learned skills and then the scripted baseline: histograms of the search, \
          insertion and total times of the successful trials, their means and the paper's \
          marked.\n\n{}\n\n\
          ## Learning (Fig. 9)\n\n{}\n",
