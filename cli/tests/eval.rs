@@ -157,21 +157,27 @@ fn bad_input_is_a_one_line_error_with_status_2() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `tenon baseline --search moment` on two trials of `case` into `out` (with `flag`), and its
-/// JSON report.
-fn moment_baseline(case: &str, out: &Path, flag: Option<&str>) -> serde_json::Value {
+/// `tenon baseline ARGS --out OUT`, which must succeed, and the JSON report it wrote as
+/// `OUT/baseline-NAME.json`.
+fn baseline(args: &[&str], out: &Path, name: &str) -> serde_json::Value {
     let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args([
-            "baseline", "--search", "moment", "--case", case, "--trials", "2",
-        ])
-        .args(flag)
+        .arg("baseline")
+        .args(args)
         .arg("--out")
         .arg(out)
         .output()
         .expect("run tenon");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report = out.join(format!("baseline-moment-{case}.json"));
+    let report = out.join(format!("baseline-{name}.json"));
     serde_json::from_slice(&std::fs::read(report).expect("the report")).expect("json")
+}
+
+/// `tenon baseline --search moment` on two trials of `case` into `out` (with `flag`), and its
+/// JSON report.
+fn moment_baseline(case: &str, out: &Path, flag: Option<&str>) -> serde_json::Value {
+    let mut args = vec!["--search", "moment", "--case", case, "--trials", "2"];
+    args.extend(flag);
+    baseline(&args, out, &format!("moment-{case}"))
 }
 
 /// `tenon baseline` without `--search`: on the default cell's flat 10 µm case the approach
@@ -181,15 +187,11 @@ fn moment_baseline(case: &str, out: &Path, flag: Option<&str>) -> serde_json::Va
 fn the_default_baseline_inserts_the_flat_peg_and_says_what_it_ran() {
     let dir = skills_dir("baseline");
     let out = dir.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(["baseline", "--case", "paper-1", "--trials", "2", "--out"])
-        .arg(&out)
-        .output()
-        .expect("run tenon");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report = out.join("baseline-approach-grip-paper-1.json");
-    let r: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(report).expect("the report")).expect("json");
+    let r = baseline(
+        &["--case", "paper-1", "--trials", "2"],
+        &out,
+        "approach-grip-paper-1",
+    );
     assert_eq!(r["success"]["count"], 2, "{r}");
     assert_eq!(r["search_entered"], 2, "{r}");
     assert!(out.join("hist-baseline-approach-grip-paper-1.png").exists());
@@ -222,17 +224,12 @@ fn at_one_sweep_the_default_baseline_follows_the_moment_about_the_tip() {
     let out = dir.join("out");
     let config = dir.join("pgs1.toml");
     std::fs::write(&config, "pgs_iterations = 1\n").expect("config");
-    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(["baseline", "--case", "paper-1", "--trials", "2", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("run tenon");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report = out.join("baseline-moment-paper-1.json");
-    let r: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(report).expect("the report")).expect("json");
+    let config = config.to_str().expect("a UTF-8 path");
+    let r = baseline(
+        &["--case", "paper-1", "--trials", "2", "--config", config],
+        &out,
+        "moment-paper-1",
+    );
     assert_eq!(r["success"]["count"], 2, "{r}");
     assert_eq!(r["search_entered"], 2, "{r}");
     assert_eq!(
@@ -240,14 +237,13 @@ fn at_one_sweep_the_default_baseline_follows_the_moment_about_the_tip() {
         "{r}"
     );
     assert!(r["program"]["moment_about_mm_above_tip"].is_null(), "{r}");
-    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(["baseline", "--search", "approach", "--moment-about", "tip"])
-        .args(["--case", "paper-1", "--trials", "1", "--out"])
-        .arg(&out)
-        .output()
-        .expect("run tenon");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(out.join("baseline-approach-paper-1.json").exists());
+    let tip = ["--search", "approach", "--moment-about", "tip"];
+    let r = baseline(
+        &[&tip[..], &["--case", "paper-1", "--trials", "1"]].concat(),
+        &out,
+        "approach-paper-1",
+    );
+    assert!(r["program"]["moment_about_mm_above_tip"].is_null(), "{r}");
     // The spiral reads no moment: a reference point for it is a mistake, said plainly.
     let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
         .args(["baseline", "--search", "spiral", "--moment-about", "grip"])

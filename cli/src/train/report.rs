@@ -1,8 +1,8 @@
 //! `DIR/report.md`, the run's last word: per Table II case, its skills measured end to end as
 //! `tenon eval` measures them (the greedy search from the case's start, the greedy insertion
 //! from wherever it left the peg) on trials no stage trained or evaluated on, the case's
-//! scripted baseline beside them (`eval::reference_program`), the histograms of their times (Fig. 10) and the learning curves
-//! (Fig. 9).
+//! scripted baseline beside them (`eval::reference_program`), the histograms of their times
+//! (Fig. 10) and the learning curves (Fig. 9).
 
 use actor::curriculum::{CASE_NAMES, Stage};
 use anyhow::{Context, Result};
