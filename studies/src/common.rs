@@ -21,7 +21,8 @@ pub struct CellArgs {
     /// The search's success drop Δzs, mm (the paper's 0.5).
     #[arg(long, default_value_t = 0.5)]
     pub drop_mm: f64,
-    /// Gauss–Seidel sweeps of rapier's contact solver per substep (`SimConfig::pgs_iterations`; the cell's default, 2).
+    /// Gauss–Seidel sweeps of rapier's contact solver per substep (`SimConfig::pgs_iterations`;
+    /// the cell's default, 2).
     #[arg(long, default_value_t = 2)]
     pub pgs_iterations: usize,
 }

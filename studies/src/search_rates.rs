@@ -141,7 +141,8 @@ pub struct Args {
     /// Plate tilt, degrees (S2 when above 0, S1 at 0).
     #[arg(long, default_value_t = 0.0)]
     tilt_deg: f64,
-    /// Gauss–Seidel sweeps of rapier's contact solver per substep (`SimConfig::pgs_iterations`; the cell's default, 2).
+    /// Gauss–Seidel sweeps of rapier's contact solver per substep (`SimConfig::pgs_iterations`;
+    /// the cell's default, 2).
     #[arg(long, default_value_t = 2)]
     pgs_iterations: usize,
     /// Height above the peg tip of the point the tip-moment policies take the moment about,
