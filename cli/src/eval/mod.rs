@@ -336,10 +336,11 @@ pub fn after_training(
         "policy": policy,
     });
     let setup = args.setup(sim.clone())?;
-    let (reference, point) = reference_program(sim, setup.case.tilt_deg);
+    let (reference, point) = reference_program(&setup.sim, setup.case.tilt_deg);
+    let about = about_m(&setup.sim, point);
     let (learned, _) = args.measured(setup, &greedy(search, insertion, policy), "eval", program)?;
     let threshold = baseline_threshold(calibrate);
-    let (policies, name, described) = programs(reference, 1, threshold, about_m(sim, point));
+    let (policies, name, described) = programs(reference, 1, threshold, about);
     let prefix = format!("baseline-{name}");
     let (baseline, _) = args.measured(args.setup(sim.clone())?, &policies, &prefix, described)?;
     Ok((
@@ -386,8 +387,9 @@ pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
             "--moment-about is for the moment-following searches (moment, across-slide, approach); the spiral reads no moment"
         );
     }
-    let setup = args.run.setup(sim.clone())?;
-    let (reference, reference_point) = reference_program(&sim, setup.case.tilt_deg);
+    // The cell the trials run on (`--friction` applied), which the reference is chosen for.
+    let setup = args.run.setup(sim)?;
+    let (reference, reference_point) = reference_program(&setup.sim, setup.case.tilt_deg);
     let search = args.search.unwrap_or(reference);
     let point = match search {
         Program::Spiral => MomentPoint::Tip,
@@ -397,7 +399,7 @@ pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
         search,
         args.spiral_leg_steps,
         threshold,
-        about_m(&sim, point),
+        about_m(&setup.sim, point),
     );
     args.run
         .measure(setup, &policies, &format!("baseline-{name}"), described)
