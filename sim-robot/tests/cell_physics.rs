@@ -900,3 +900,202 @@ fn a_copied_cell_continues_exactly_as_the_original() {
     let moved = ((last[0] - first[0]).powi(2) + (last[1] - first[1]).powi(2)).sqrt();
     assert!(moved > 1e-4, "the peg moved only {moved:e} m");
 }
+
+/// One support of the pressed, flat peg's face (issue 19 e): where it acts, in the plate's
+/// frame relative to the tip, and its stiffness, N/m.
+#[derive(Clone, Copy, Debug)]
+struct Support {
+    x: f64,
+    y: f64,
+    k: f64,
+}
+
+/// What the statics model of a pressed, flat peg predicts: the sensor's moment (world frame,
+/// N·m, x and y), the peg's tilt (rad, about x and y) and the supports that carry load.
+#[derive(Debug)]
+struct PressedStatics {
+    moment: [f64; 2],
+    tilt: [f64; 2],
+    active: Vec<Support>,
+}
+
+/// Statics of a rigid peg pressed flat on its supports and held by the wrist (derived in
+/// docs/SIM-PHYSICS.md, "The pressed peg's moment").
+///
+/// Inputs: the cell's configuration and geometry; where the contact generator puts the face's
+/// supports (plate top under the peg's rim, the mouth's edge under the peg's face, the two
+/// places the edges cross); and the force the robot measures (its sensor's). Nothing is read
+/// from rapier's solution: each support is a spring of rapier's soft-contact law at rest,
+/// f = m_eff·ω²·penetration (the fixed point of its soft constraint,
+/// λ = cfm_factor·(λ − m_eff·(Jv + erp_inv_dt·dist)) with v = 0, for any substep and
+/// damping ratio), with m_eff = 1/(1/m + ρ²/I) the constraint's projected mass and ρ the
+/// support's distance from the peg's axis. The peg's three out-of-plane equilibria — the
+/// vertical force, and the moments about the tip of the supports, the wrist (k_r·Δθ, and its
+/// force at the grip anchor) and gravity — then fix the sink and the tilt (a support that
+/// would pull lifts off), and Hooke's law on the wrist gives the sensor's moment.
+fn pressed_statics(r: &SimRobot) -> PressedStatics {
+    let c = r.config();
+    let g = r.geometry();
+    let st = r.true_state();
+    let m = r.peg_mass();
+    let (rad, len) = (g.peg_radius, g.peg_length);
+    let inertia = m * (3.0 * rad * rad + len * len) / 12.0;
+    let omega = std::f64::consts::TAU * c.contact_frequency_hz;
+    // The face's supports: the contacts on the plate's top face and the peg's bottom face,
+    // touching (the generator's choice of them is the same at any prediction distance above
+    // the nanometres the press sinks the face).
+    let supports: Vec<Support> = r
+        .contacts(1e-6)
+        .iter()
+        .filter(|p| p.normal.z > 0.999 && p.dist.abs() < 1e-6)
+        .map(|p| {
+            let (x, y) = (
+                p.on_plate.x - st.tip_in_plate.x,
+                p.on_plate.y - st.tip_in_plate.y,
+            );
+            let m_eff = 1.0 / (1.0 / m + (x * x + y * y) / inertia);
+            Support {
+                x,
+                y,
+                k: m_eff * omega * omega,
+            }
+        })
+        .collect();
+    let weight = m * 9.81;
+    let (l_g, h_c, h_s) = (
+        c.grip_height_mm * 1e-3,
+        len / 2.0,
+        c.sensor_height_mm * 1e-3,
+    );
+    // The wrist's force on the peg: the sensor's reading less the weight it carries.
+    let w = [st.force.x, st.force.y, st.force.z + weight];
+    let load = -st.force.z;
+    let kr = c.wrist_rot_stiffness_nm_rad;
+    let mut active = vec![true; supports.len()];
+    let mut u = [0.0; 3];
+    for _ in 0..supports.len() + 2 {
+        // Unknowns u = (δ, θx, θy): penetration δ − θx·y + θy·x.
+        let mut a = [[0.0; 3]; 3];
+        let b = [load, l_g * w[1], -l_g * w[0]];
+        for (s, _) in supports.iter().zip(&active).filter(|(_, on)| **on) {
+            let row = [s.k, -s.k * s.y, s.k * s.x];
+            for j in 0..3 {
+                a[0][j] += row[j];
+                a[1][j] += row[j] * s.y;
+                a[2][j] -= row[j] * s.x;
+            }
+        }
+        let rot = -kr - l_g * w[2] + h_c * weight;
+        a[1][1] += rot;
+        a[2][2] += rot;
+        u = solve3(a, b);
+        let pen = |s: &Support| u[0] - u[1] * s.y + u[2] * s.x;
+        let next: Vec<bool> = supports.iter().map(|s| pen(s) > 0.0).collect();
+        if next == active {
+            break;
+        }
+        active = next;
+    }
+    let (tx, ty) = (u[1], u[2]);
+    // Sensor moment (the cell's Hooke's law on the wrist): k_r·(θ_f − θ) with the flange
+    // level, plus the wrist force at the grip anchor and the weight at the centre of mass,
+    // about the sensor origin on the axis h_s above the tip.
+    let cross = |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2]];
+    let anchor = [ty * l_g, -tx * l_g, l_g - h_s];
+    let com = [ty * h_c, -tx * h_c, h_c - h_s];
+    let mw = cross(anchor, w);
+    let mg = cross(com, [0.0, 0.0, -weight]);
+    PressedStatics {
+        moment: [-kr * tx + mw[0] + mg[0], -kr * ty + mw[1] + mg[1]],
+        tilt: [tx, ty],
+        active: supports
+            .iter()
+            .zip(&active)
+            .filter(|(_, on)| **on)
+            .map(|(s, _)| *s)
+            .collect(),
+    }
+}
+
+/// Cramer's rule for a 3×3 system.
+fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> [f64; 3] {
+    let det = |m: [[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(a);
+    std::array::from_fn(|j| {
+        let mut aj = a;
+        for i in 0..3 {
+            aj[i][j] = b[i];
+        }
+        det(aj) / d
+    })
+}
+
+/// The pressed peg's moment against statics (issue 19 e): S1 pressed flat 1 and 3 mm off the
+/// hole's axis at 10, 20 and 30 N, in two directions, against [`pressed_statics`], the model of
+/// a rigid peg on the cell's supports (nothing in it read from rapier's solution). Its size is
+/// the supports' stiffness against the wrist's: at the cell's contact frequency (5 kHz) and at
+/// half of it, where the supports are four times softer, the model predicts a moment 2.4–3.4
+/// times larger, and the simulation follows it.
+///
+/// Measured (release): the moment within 2.6 % of the model's at 5 kHz and 0.7 % at 2.5 kHz,
+/// the tilt within 2.3 %.
+#[test]
+fn the_pressed_moment_is_the_statics_of_a_rigid_peg_on_the_cells_supports() {
+    for hz in [5000.0, 2500.0] {
+        for offset in [1e-3, 3e-3] {
+            for force in [10.0, 20.0, 30.0] {
+                for dir in [0u8, 5] {
+                    let cfg = SimConfig {
+                        press_force_n: force,
+                        contact_frequency_hz: hz,
+                        ..exact()
+                    };
+                    let mut r = SimRobot::new(cfg).expect("cell");
+                    r.reset(&Scenario::search(PegPreset::S1, offset, dir, 11))
+                        .expect("reset");
+                    let press = Command::new([0.0, 0.0, -force], [0.0, 0.0]);
+                    for _ in 0..3 {
+                        step(&mut r, &press);
+                    }
+                    let st = r.true_state();
+                    let model = pressed_statics(&r);
+                    let [mx, my] = model.moment;
+                    let m = (mx * mx + my * my).sqrt();
+                    let dm = ((st.moment.x - mx).powi(2) + (st.moment.y - my).powi(2)).sqrt();
+                    // The axis turns by θ × ẑ = (θy, −θx).
+                    let [tx, ty] = model.tilt;
+                    let t = (tx * tx + ty * ty).sqrt();
+                    let dt = ((st.axis.x - ty).powi(2) + (st.axis.y + tx).powi(2)).sqrt();
+                    println!(
+                        "{hz} Hz, {offset} m, {force} N, dir {dir}: |M| {:.3} mN·m, model \
+                         {:.3} (off by {:.1} %); tilt {:.3} µrad, model {:.3}; {} supports carry",
+                        1e3 * st.moment.length(),
+                        1e3 * m,
+                        100.0 * dm / m,
+                        1e6 * (st.axis.x.hypot(st.axis.y)),
+                        1e6 * t,
+                        model.active.len()
+                    );
+                    assert!(
+                        dm <= 0.05 * m,
+                        "{hz} Hz, {offset} m, {force} N, dir {dir}: moment ({:.3e}, {:.3e}), \
+                         statics ({mx:.3e}, {my:.3e})",
+                        st.moment.x,
+                        st.moment.y
+                    );
+                    assert!(
+                        dt <= 0.05 * t,
+                        "{hz} Hz, {offset} m, {force} N, dir {dir}: axis ({:.3e}, {:.3e}), \
+                         statics tilt ({tx:.3e}, {ty:.3e})",
+                        st.axis.x,
+                        st.axis.y
+                    );
+                }
+            }
+        }
+    }
+}
