@@ -917,6 +917,8 @@ struct PressedStatics {
     moment: [f64; 2],
     tilt: [f64; 2],
     active: Vec<Support>,
+    /// All the face's supports' stiffness, lifted ones included, N/m.
+    total_k: f64,
 }
 
 /// Statics of a rigid peg pressed flat on its supports and held by the wrist (derived in
@@ -1008,6 +1010,7 @@ fn pressed_statics(r: &SimRobot) -> PressedStatics {
     PressedStatics {
         moment: [-kr * tx + mw[0] + mg[0], -kr * ty + mw[1] + mg[1]],
         tilt: [tx, ty],
+        total_k: supports.iter().map(|s| s.k).sum(),
         active: supports
             .iter()
             .zip(&active)
@@ -1034,6 +1037,59 @@ fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> [f64; 3] {
     })
 }
 
+/// For comparison only (nothing asserts it): the moment of the same peg on the whole lune of
+/// its face that lies over the plate, evenly supported (Winkler: pressure k_w·penetration, k_w
+/// the cell's supports' total stiffness over the lune's area), the far part lifting off, held
+/// by the wrist's k_r alone. Returns |M|, N·m, for a press `load` (N) `offset` (m) off the axis.
+fn evenly_supported_lune_moment(r: &SimRobot, offset: f64, load: f64, total_k: f64) -> f64 {
+    let g = r.geometry();
+    let (rad, bore) = (g.peg_radius, g.bore_radius);
+    let kr = r.config().wrist_rot_stiffness_nm_rad;
+    // Cells of the lune: their levers from the peg's axis along the offset (away from the hole).
+    const N: usize = 500;
+    let h = 2.0 * rad / N as f64;
+    let mut levers = Vec::new();
+    for i in 0..N {
+        let x = -rad + (i as f64 + 0.5) * h;
+        for j in 0..N {
+            let y = -rad + (j as f64 + 0.5) * h;
+            let from_hole = (x + offset).hypot(y);
+            if x.hypot(y) <= rad && from_hole > bore {
+                levers.push(x);
+            }
+        }
+    }
+    let kw_da = total_k / levers.len() as f64;
+    // Penetration δ − θ·x: θ > 0 lifts the far side.
+    let force = |d: f64, t: f64| levers.iter().map(|x| (d - t * x).max(0.0)).sum::<f64>() * kw_da;
+    let sink = |t: f64| {
+        let (mut lo, mut hi) = (-1e-3, 1e-3);
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if force(mid, t) > load {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        0.5 * (lo + hi)
+    };
+    let excess = |t: f64| {
+        let d = sink(t);
+        levers.iter().map(|x| (d - t * x).max(0.0) * x).sum::<f64>() * kw_da - kr * t
+    };
+    let (mut lo, mut hi) = (0.0, load * rad / kr);
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if excess(mid) > 0.0 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    kr * 0.5 * (lo + hi)
+}
+
 /// The pressed peg's moment against statics (issue 19 e): S1 pressed flat 1 and 3 mm off the
 /// hole's axis at 10, 20 and 30 N, in two directions, against [`pressed_statics`], the model of
 /// a rigid peg on the cell's supports (nothing in it read from rapier's solution). Its size is
@@ -1042,7 +1098,9 @@ fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> [f64; 3] {
 /// times larger, and the simulation follows it.
 ///
 /// Measured (release): the moment within 2.6 % of the model's at 5 kHz and 0.7 % at 2.5 kHz,
-/// the tilt within 2.3 %.
+/// the tilt within 2.3 %. It also prints [`evenly_supported_lune_moment`], what the same
+/// stiffness spread over the whole lune would give (11–17 times the cell's: the size is the
+/// supports' placement as well as their stiffness; docs/SIM-PHYSICS.md).
 #[test]
 fn the_pressed_moment_is_the_statics_of_a_rigid_peg_on_the_cells_supports() {
     for hz in [5000.0, 2500.0] {
@@ -1063,6 +1121,14 @@ fn the_pressed_moment_is_the_statics_of_a_rigid_peg_on_the_cells_supports() {
                     }
                     let st = r.true_state();
                     let model = pressed_statics(&r);
+                    if hz == 5000.0 && dir == 0 {
+                        let even =
+                            evenly_supported_lune_moment(&r, offset, -st.force.z, model.total_k);
+                        println!(
+                            "  evenly supported lune at the same stiffness: {:.1} mN·m",
+                            1e3 * even
+                        );
+                    }
                     let [mx, my] = model.moment;
                     let m = (mx * mx + my * my).sqrt();
                     let dm = ((st.moment.x - mx).powi(2) + (st.moment.y - my).powi(2)).sqrt();
