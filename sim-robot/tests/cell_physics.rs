@@ -922,7 +922,7 @@ struct PressedStatics {
 }
 
 /// Statics of a rigid peg pressed flat on its supports and held by the wrist (derived in
-/// docs/SIM-PHYSICS.md, "The pressed peg's moment").
+/// docs/SIM-PHYSICS.md, "A soft contact at rest, and the pressed peg's moment").
 ///
 /// Inputs: the cell's configuration and geometry; where the contact generator puts the face's
 /// supports (plate top under the peg's rim, the mouth's edge under the peg's face, the two
