@@ -297,8 +297,9 @@ fn a_peg_slid_across_the_mouth_of_the_tilted_plate_does_not_cut_into_the_edge() 
     }
 }
 
-/// The moment measured pressed off-centre, averaged over a step.
-fn pressed_moment(cfg: SimConfig, offset: f64, direction: u8, force: f64) -> [f64; 2] {
+/// S1 reset at a search start `offset` off the hole in `direction` (of 16), pressed with
+/// `force` from the start, and the command that keeps pressing it.
+fn pressed_s1(cfg: SimConfig, offset: f64, direction: u8, force: f64) -> (SimRobot, Command) {
     let cfg = SimConfig {
         press_force_n: force,
         ..cfg
@@ -306,7 +307,12 @@ fn pressed_moment(cfg: SimConfig, offset: f64, direction: u8, force: f64) -> [f6
     let mut r = SimRobot::new(cfg).expect("cell");
     r.reset(&Scenario::search(PegPreset::S1, offset, direction, 11))
         .expect("reset");
-    let press = Command::new([0.0, 0.0, -force], [0.0, 0.0]);
+    (r, Command::new([0.0, 0.0, -force], [0.0, 0.0]))
+}
+
+/// The moment measured pressed off-centre, averaged over a step.
+fn pressed_moment(cfg: SimConfig, offset: f64, direction: u8, force: f64) -> [f64; 2] {
+    let (mut r, press) = pressed_s1(cfg, offset, direction, force);
     step(&mut r, &press);
     let s = step(&mut r, &press);
     [mean(&s, |s| s.moment_nm[0]), mean(&s, |s| s.moment_nm[1])]
@@ -903,7 +909,6 @@ fn a_copied_cell_continues_exactly_as_the_original() {
 
 /// One support of the pressed, flat peg's face (issue 19 e): where it acts, in the plate's
 /// frame relative to the tip, and its stiffness, N/m.
-#[derive(Clone, Copy, Debug)]
 struct Support {
     x: f64,
     y: f64,
@@ -911,12 +916,11 @@ struct Support {
 }
 
 /// What the statics model of a pressed, flat peg predicts: the sensor's moment (world frame,
-/// N·m, x and y), the peg's tilt (rad, about x and y) and the supports that carry load.
-#[derive(Debug)]
+/// N·m, x and y), the peg's tilt (rad, about x and y) and how many supports carry load.
 struct PressedStatics {
     moment: [f64; 2],
     tilt: [f64; 2],
-    active: Vec<Support>,
+    carrying: usize,
     /// All the face's supports' stiffness, lifted ones included, N/m.
     total_k: f64,
 }
@@ -1011,12 +1015,7 @@ fn pressed_statics(r: &SimRobot) -> PressedStatics {
         moment: [-kr * tx + mw[0] + mg[0], -kr * ty + mw[1] + mg[1]],
         tilt: [tx, ty],
         total_k: supports.iter().map(|s| s.k).sum(),
-        active: supports
-            .iter()
-            .zip(&active)
-            .filter(|(_, on)| **on)
-            .map(|(s, _)| *s)
-            .collect(),
+        carrying: active.iter().filter(|&&on| on).count(),
     }
 }
 
@@ -1108,14 +1107,10 @@ fn the_pressed_moment_is_the_statics_of_a_rigid_peg_on_the_cells_supports() {
             for force in [10.0, 20.0, 30.0] {
                 for dir in [0u8, 5] {
                     let cfg = SimConfig {
-                        press_force_n: force,
                         contact_frequency_hz: hz,
                         ..exact()
                     };
-                    let mut r = SimRobot::new(cfg).expect("cell");
-                    r.reset(&Scenario::search(PegPreset::S1, offset, dir, 11))
-                        .expect("reset");
-                    let press = Command::new([0.0, 0.0, -force], [0.0, 0.0]);
+                    let (mut r, press) = pressed_s1(cfg, offset, dir, force);
                     for _ in 0..3 {
                         step(&mut r, &press);
                     }
@@ -1144,7 +1139,7 @@ fn the_pressed_moment_is_the_statics_of_a_rigid_peg_on_the_cells_supports() {
                         100.0 * dm / m,
                         1e6 * (st.axis.x.hypot(st.axis.y)),
                         1e6 * t,
-                        model.active.len()
+                        model.carrying
                     );
                     assert!(
                         dm <= 0.05 * m,
