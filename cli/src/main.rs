@@ -410,7 +410,9 @@ enum Bench {
     /// episodes (Table II's three cases) driven by random actions, on the default cell and on
     /// the training cell (`tenon train`'s, lateral gain 1.25e-4 (m/s)/N), one JSON line each.
     /// `physics_hz` counts the physics steps actually taken (split at the mouth) per simulated
-    /// second; `configured_physics_hz` is the unsplit rate.
+    /// second; `configured_physics_hz` is the unsplit rate. `trace_hash` fingerprints every
+    /// sensor sample, bit for bit: two builds that print the same hash for the same episodes
+    /// and seed simulated the same trajectories, so only their speed differs.
     Sim {
         /// Print the report as one JSON line (the default; kept for symmetry with other benches).
         #[arg(long)]

@@ -278,7 +278,8 @@ fn the_learner_benchmark_runs_either_backend_on_the_threads_it_is_given() {
 
 /// `tenon bench sim` runs the default cell and the training cell, one JSON line each, and
 /// counts the physics steps it took: more than the configured rate (the steps split at the
-/// mouth), with every split step running the configured substeps' share.
+/// mouth), with every split step running the configured substeps' share. Its trace hash is the
+/// same for the same episodes and differs for others.
 #[test]
 fn the_sim_benchmark_runs_both_cells_and_counts_the_physics_steps_it_took() {
     let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
@@ -304,12 +305,28 @@ fn the_sim_benchmark_runs_both_cells_and_counts_the_physics_steps_it_took() {
         // 8 substeps per 2 ms cycle, however the cycle was split.
         assert!((f("substeps_hz") - 4000.0).abs() < 1e-6, "{r}");
     }
-    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(["bench", "sim", "--episodes", "1", "--cell", "training"])
-        .output()
-        .expect("run tenon");
-    assert!(o.status.success());
-    assert_eq!(String::from_utf8_lossy(&o.stdout).lines().count(), 1);
+    // The trace hash fingerprints the trajectories: the same episodes hash the same, other
+    // episodes otherwise.
+    let training = |seed: &str| {
+        let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+            .args(["bench", "sim", "--episodes", "2", "--cell", "training"])
+            .args(["--seed", seed])
+            .output()
+            .expect("run tenon");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = String::from_utf8_lossy(&o.stdout).to_string();
+        assert_eq!(text.lines().count(), 1, "{text}");
+        let r: serde_json::Value = serde_json::from_str(&text).unwrap();
+        r["trace_hash"].as_str().unwrap().to_string()
+    };
+    let hash = lines[1]["trace_hash"].as_str().unwrap();
+    assert!(
+        hash.len() == 16 && hash.chars().all(|c| c.is_ascii_hexdigit()),
+        "{hash}"
+    );
+    assert_ne!(lines[0]["trace_hash"], lines[1]["trace_hash"]);
+    assert_eq!(training("3"), hash);
+    assert_ne!(training("4"), hash);
 }
 
 /// Several actors over loopback Zenoh: every episode they ran is counted, and the learner

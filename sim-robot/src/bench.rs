@@ -47,6 +47,33 @@ pub struct SimBenchReport {
     pub ms_per_reset: f64,
     /// Mean solver contact constraints at the end of a step (what the solver's cost scales with).
     pub mean_solver_contacts: f64,
+    /// A hash of every sensor sample the run produced (force, moment, tip position and
+    /// orientation, bit for bit), 16 hex digits: two builds or versions that print the same
+    /// hash for the same episodes and seed simulated the same trajectories to the bit, so a
+    /// change in speed between them is not a change in the physics.
+    pub trace_hash: String,
+}
+
+/// Folds 64-bit words into a hash, FNV-1a style a word at a time (Fowler, Noll and Vo): not
+/// cryptographic, only a fingerprint of the run.
+struct TraceHash(u64);
+
+impl TraceHash {
+    fn new() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+
+    fn sample(&mut self, s: &protocol::SensorSample) {
+        let words = s
+            .force_n
+            .iter()
+            .chain(&s.moment_nm)
+            .chain(&s.tip_position_m)
+            .chain(&s.orientation_rad);
+        for v in words {
+            self.0 = (self.0 ^ v.to_bits()).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
 }
 
 /// Runs `episodes` episodes (half search, half insertion) and reports the speed.
@@ -63,6 +90,7 @@ pub fn run(
     let mut steps = 0u64;
     let mut reset_wall = 0.0;
     let mut contacts = 0usize;
+    let mut trace = TraceHash::new();
     let start = Instant::now();
     for e in 0..episodes {
         let case = (rng.next_u64() % 3) as usize;
@@ -108,6 +136,7 @@ pub fn run(
             };
             robot.send(&cmd)?;
             let samples = robot.poll()?;
+            samples.iter().for_each(|s| trace.sample(s));
             steps += 1;
             contacts += robot
                 .solver_manifolds()
@@ -149,5 +178,6 @@ pub fn run(
         wall_s: wall,
         ms_per_reset: reset_wall * 1e3 / episodes.max(1) as f64,
         mean_solver_contacts: contacts as f64 / steps.max(1) as f64,
+        trace_hash: format!("{:016x}", trace.0),
     })
 }

@@ -36,7 +36,7 @@ use rapier3d_f64::parry::shape::{
     Cylinder, FeatureId, PackedFeatureId, Shape, ShapeType, TypedShape,
 };
 
-use crate::geometry::{CellGeometry, Profile, SurfaceHit, query_surface};
+use crate::geometry::{CellGeometry, Profile, SurfaceHit, query_surface, surface_distance};
 
 /// Samples per edge circle. The deepest point is refined analytically afterwards, so this
 /// only needs to separate distinct local minima and spread the plane-face support points.
@@ -247,17 +247,34 @@ pub fn peg_plate_contacts(
     let bore_in_peg = peg_inv.translation;
     let phase_peg = bore_in_peg.y.atan2(bore_in_peg.x);
     let phase_plate = peg.translation.y.atan2(peg.translation.x);
+    // The peg edge circles' samples, shared by their surface contacts and their edge
+    // crossings (the same angles give the same points, to the bit).
+    let step = std::f64::consts::TAU / SAMPLES_PER_CIRCLE as Real;
+    let rims: [RimSamples; 2] = std::array::from_fn(|ci| {
+        let (rho, z) = peg_circles[ci];
+        if ci < n_peg {
+            RimSamples::new(peg, rho, z, phase_peg)
+        } else {
+            RimSamples::UNUSED
+        }
+    });
     for (ci, &(rho, z)) in peg_circles[..n_peg].iter().enumerate() {
-        let eval = |phi: Real| {
+        let at = |phi: Real| {
             let (s, c) = (phi + phase_peg).sin_cos();
-            let p = peg.transform_point(Vector::new(rho * c, rho * s, z));
+            (peg.transform_point(Vector::new(rho * c, rho * s, z)), s, c)
+        };
+        let eval = |phi: Real| {
+            let (p, s, c) = at(phi);
             (
                 query_surface(plate, p),
                 p,
                 peg.rotation * Vector::new(-s, c, 0.0),
             )
         };
+        let rim = &rims[ci];
         circle_contacts(
+            &|k: usize| (query_surface(plate, rim.q[k]), rim.q[k], rim.tangent[k]),
+            &|phi: Real| surface_distance(plate, at(phi).0),
             &eval,
             prediction,
             ci as u32,
@@ -285,9 +302,12 @@ pub fn peg_plate_contacts(
         1
     };
     for (ci, &(rho, z)) in plate_circles[..n_plate].iter().enumerate() {
-        let eval = |phi: Real| {
+        let at = |phi: Real| {
             let (s, c) = (phi + phase_plate).sin_cos();
-            let p = Vector::new(rho * c, rho * s, z);
+            (Vector::new(rho * c, rho * s, z), s, c)
+        };
+        let eval = |phi: Real| {
+            let (p, s, c) = at(phi);
             (
                 query_surface(peg_profile, peg_inv.transform_point(p)),
                 p,
@@ -295,6 +315,8 @@ pub fn peg_plate_contacts(
             )
         };
         circle_contacts(
+            &|k: usize| eval(k as Real * step),
+            &|phi: Real| surface_distance(peg_profile, peg_inv.transform_point(at(phi).0)),
             &eval,
             prediction,
             8 + ci as u32,
@@ -321,6 +343,7 @@ pub fn peg_plate_contacts(
         for (cj, &(rho_m, z_m)) in plate_circles[..n_plate].iter().enumerate() {
             edge_crossings(
                 peg,
+                &rims[ci],
                 (rho_p, z_p, phase_peg),
                 (rho_m, z_m),
                 prediction,
@@ -341,8 +364,10 @@ pub fn peg_plate_contacts(
 /// such wall contacts on either side of a straddling peg push sideways against each other while
 /// nothing holds the peg up (measured: a vertical S2 peg slid across the mouth of the 1.6° plate
 /// under 20 N sank 14–30 µm into the corner).
+#[allow(clippy::too_many_arguments)]
 fn edge_crossings(
     peg: &Pose,
+    rim: &RimSamples,
     (rho_p, z_p, phase): (Real, Real, Real),
     (rho_m, z_m): (Real, Real),
     prediction: Real,
@@ -351,22 +376,28 @@ fn edge_crossings(
 ) {
     const N: usize = SAMPLES_PER_CIRCLE;
     let step = std::f64::consts::TAU / N as Real;
+    let radial = |q: Vector| (q.x * q.x + q.y * q.y).sqrt() - rho_m;
     let at = |phi: Real| {
         let (s, c) = (phi + phase).sin_cos();
         let q = peg.transform_point(Vector::new(rho_p * c, rho_p * s, z_p));
-        (
-            q,
-            (q.x * q.x + q.y * q.y).sqrt() - rho_m,
-            peg.rotation * Vector::new(-s, c, 0.0),
-        )
+        (q, radial(q), peg.rotation * Vector::new(-s, c, 0.0), (s, c))
     };
-    let mut prev = at(0.0);
+    // Along the peg's edge circle the height changes at most ρp·|ẑ_peg,xy| per radian, so a
+    // crossing in a sample interval lies within ρp·|ẑ_peg,xy|·step of its ends' heights. An
+    // interval whose start is farther than that outside the band can hold no contact, and
+    // its bisection is skipped (its outcome would be rejected by the band test below).
+    let axis_peg = peg.rotation * Vector::Z;
+    let height_reach =
+        rho_p * (axis_peg.x * axis_peg.x + axis_peg.y * axis_peg.y).sqrt() * step + 1e-12;
+    let mut prev = radial(rim.q[0]);
     for k in 1..=N {
-        let next = at(k as Real * step);
-        if (prev.1 < 0.0) != (next.1 < 0.0) {
+        let next = radial(rim.q[k]);
+        let crossed = (prev < 0.0) != (next < 0.0);
+        let a_inside = prev < 0.0;
+        prev = next;
+        if crossed && (rim.q[k - 1].z - z_m).abs() - height_reach < EDGE_BAND {
             // Bisection on the crossing's angle: 40 halvings of 11.25° put it within 2e-13 rad.
             let (mut a, mut b) = ((k - 1) as Real * step, k as Real * step);
-            let a_inside = prev.1 < 0.0;
             for _ in 0..40 {
                 let m = 0.5 * (a + b);
                 if (at(m).1 < 0.0) == a_inside {
@@ -375,7 +406,7 @@ fn edge_crossings(
                     b = m;
                 }
             }
-            let (q, _, t_peg) = at(0.5 * (a + b));
+            let (q, _, t_peg, (sp, cp)) = at(0.5 * (a + b));
             let azimuth = q.y.atan2(q.x);
             let (sa, ca) = azimuth.sin_cos();
             let c = Vector::new(rho_m * ca, rho_m * sa, z_m);
@@ -396,9 +427,7 @@ fn edge_crossings(
                 // the peg edge's (between its bottom face's −ẑ_peg and its side's +ρ̂_peg).
                 // Elsewhere a face meets the other edge, which the surface contacts hold.
                 let radial_plate = Vector::new(ca, sa, 0.0);
-                let (sp, cp) = (0.5 * (a + b) + phase).sin_cos();
                 let radial_peg = peg.rotation * Vector::new(cp, sp, 0.0);
-                let axis_peg = peg.rotation * Vector::Z;
                 // A nearly horizontal crossing normal is the wall's own (the edges then cross in
                 // a nearly vertical plane, as a peg just inside the mouth has them), which the
                 // wall contacts already hold; only a sloped one adds the support they lack.
@@ -420,19 +449,49 @@ fn edge_crossings(
                 }
             }
         }
-        prev = next;
+    }
+}
+
+/// A peg edge circle (radius ρ at height z in the peg frame) sampled at the angles
+/// `k·2π/N + phase`, k = 0..=N: its points in the plate frame and its unit tangents.
+struct RimSamples {
+    q: [Vector; SAMPLES_PER_CIRCLE + 1],
+    tangent: [Vector; SAMPLES_PER_CIRCLE + 1],
+}
+
+impl RimSamples {
+    /// The second circle of an unchamfered peg, which has none.
+    const UNUSED: Self = Self {
+        q: [Vector::ZERO; SAMPLES_PER_CIRCLE + 1],
+        tangent: [Vector::ZERO; SAMPLES_PER_CIRCLE + 1],
+    };
+
+    fn new(peg: &Pose, rho: Real, z: Real, phase: Real) -> Self {
+        let step = std::f64::consts::TAU / SAMPLES_PER_CIRCLE as Real;
+        let mut q = [Vector::ZERO; SAMPLES_PER_CIRCLE + 1];
+        let mut tangent = [Vector::ZERO; SAMPLES_PER_CIRCLE + 1];
+        for k in 0..=SAMPLES_PER_CIRCLE {
+            let (s, c) = (k as Real * step + phase).sin_cos();
+            q[k] = peg.transform_point(Vector::new(rho * c, rho * s, z));
+            tangent[k] = peg.rotation * Vector::new(-s, c, 0.0);
+        }
+        Self { q, tangent }
     }
 }
 
 /// Samples one edge circle, keeps plane-face points within `prediction`, and refines every
 /// local minimum of the separation.
-fn circle_contacts<E, M>(
+fn circle_contacts<S, D, E, M>(
+    sample: &S,
+    separation: &D,
     eval: &E,
     prediction: Real,
     circle: u32,
     out: &mut Vec<PegPlateContact>,
     make: M,
 ) where
+    S: Fn(usize) -> (SurfaceHit, Vector, Vector),
+    D: Fn(Real) -> Real,
     E: Fn(Real) -> (SurfaceHit, Vector, Vector),
     M: Fn(&SurfaceHit, Vector, Vector) -> PegPlateContact,
 {
@@ -452,7 +511,7 @@ fn circle_contacts<E, M>(
         Vector::ZERO,
     ); N];
     for k in 0..N {
-        hits[k] = eval(k as Real * step);
+        hits[k] = sample(k);
         d[k] = hits[k].0.dist;
     }
     // The sampled minimum can sit above the true one by at most about ρ·step²/8 per unit of
@@ -527,7 +586,12 @@ fn circle_contacts<E, M>(
         if !dk.is_finite() {
             continue;
         }
-        let (hit, p, t) = golden_minimum(eval, (k as Real - 1.0) * step, (k as Real + 1.0) * step);
+        let phi = golden_minimum(
+            separation,
+            (k as Real - 1.0) * step,
+            (k as Real + 1.0) * step,
+        );
+        let (hit, p, t) = eval(phi);
         if hit.dist < prediction {
             let mut c = make(&hit, p, t);
             c.fid = fid_base | 0x80 | k as u32;
@@ -566,32 +630,33 @@ fn edge_normal(hit: &SurfaceHit, normal: Vector, tangent: Vector, other_tangent:
     if n.dot(normal) < 0.0 { -n } else { n }
 }
 
-/// Golden-section search for the minimum separation on [a, b] (Kiefer 1953).
-fn golden_minimum<E>(eval: &E, mut a: Real, mut b: Real) -> (SurfaceHit, Vector, Vector)
+/// Golden-section search for the minimum separation on [a, b] (Kiefer 1953): the angle of
+/// the lower of its last two probes.
+fn golden_minimum<D>(separation: &D, mut a: Real, mut b: Real) -> Real
 where
-    E: Fn(Real) -> (SurfaceHit, Vector, Vector),
+    D: Fn(Real) -> Real,
 {
     const INV_PHI: Real = 0.618_033_988_749_894_9;
     let mut x1 = b - INV_PHI * (b - a);
     let mut x2 = a + INV_PHI * (b - a);
-    let mut f1 = eval(x1);
-    let mut f2 = eval(x2);
+    let mut f1 = separation(x1);
+    let mut f2 = separation(x2);
     for _ in 0..REFINE_ITERATIONS {
-        if f1.0.dist < f2.0.dist {
+        if f1 < f2 {
             b = x2;
             x2 = x1;
             f2 = f1;
             x1 = b - INV_PHI * (b - a);
-            f1 = eval(x1);
+            f1 = separation(x1);
         } else {
             a = x1;
             x1 = x2;
             f1 = f2;
             x2 = a + INV_PHI * (b - a);
-            f2 = eval(x2);
+            f2 = separation(x2);
         }
     }
-    if f1.0.dist < f2.0.dist { f1 } else { f2 }
+    if f1 < f2 { x1 } else { x2 }
 }
 
 /// rapier's narrow-phase dispatcher for the cell: the (cylinder, bored plate) pair gets the

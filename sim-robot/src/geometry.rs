@@ -63,8 +63,41 @@ pub struct MeridianHit {
 /// of ours are), and a predicate telling whether a meridian point is inside.
 #[derive(Clone, Debug)]
 pub struct Profile {
-    segments: Vec<Segment>,
+    segments: Segments,
     kind: ProfileKind,
+}
+
+/// A profile's segments, held inline (the narrow phase builds the peg's profile every physics
+/// step, so it should not allocate): at most five, the plate's with a chamfer.
+#[derive(Clone, Copy, Debug)]
+struct Segments {
+    items: [Segment; 5],
+    len: usize,
+}
+
+impl Segments {
+    fn new(first: Segment) -> Self {
+        Self {
+            items: [first; 5],
+            len: 1,
+        }
+    }
+
+    /// Appends a segment; the constructors below push at most four after the first.
+    fn push(&mut self, s: Segment) {
+        debug_assert!(
+            self.len < self.items.len(),
+            "a profile has at most 5 segments"
+        );
+        if let Some(slot) = self.items.get_mut(self.len) {
+            *slot = s;
+            self.len += 1;
+        }
+    }
+
+    fn as_slice(&self) -> &[Segment] {
+        &self.items[..self.len]
+    }
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -80,6 +113,9 @@ const FRAC_1_SQRT_2: f64 = std::f64::consts::FRAC_1_SQRT_2;
 const FAR: f64 = 1.0;
 /// Material under the blind bore's floor, metres.
 pub const FLOOR_THICKNESS: f64 = 5e-3;
+/// How far a segment's line must lie beyond the nearest segment so far before the query skips
+/// it, metres: 1 pm, against roundings of 1e-16 m on the profiles' 1 m extent.
+const LINE_BOUND_MARGIN: f64 = 1e-12;
 
 impl Profile {
     /// The plate with its blind bore: top face, optional mouth chamfer, bore wall, bore
@@ -87,12 +123,12 @@ impl Profile {
     pub fn plate(g: &CellGeometry) -> Self {
         let (r, h, c) = (g.bore_radius, g.bore_depth, g.bore_chamfer);
         let bottom = h + FLOOR_THICKNESS;
-        let mut segments = vec![Segment {
+        let mut segments = Segments::new(Segment {
             a: [r + c, 0.0],
             b: [FAR, 0.0],
             n: [0.0, 1.0],
             planar: true,
-        }];
+        });
         if c > 0.0 {
             segments.push(Segment {
                 a: [r, -c],
@@ -132,12 +168,12 @@ impl Profile {
     /// The peg: bottom face, optional bottom chamfer, side, top face.
     pub fn peg(g: &CellGeometry) -> Self {
         let (r, l, c) = (g.peg_radius, g.peg_length, g.peg_chamfer);
-        let mut segments = vec![Segment {
+        let mut segments = Segments::new(Segment {
             a: [0.0, 0.0],
             b: [r - c, 0.0],
             n: [0.0, -1.0],
             planar: true,
-        }];
+        });
         if c > 0.0 {
             segments.push(Segment {
                 a: [r - c, 0.0],
@@ -184,6 +220,13 @@ impl Profile {
 
     /// Signed distance, closest point and outward normal for a meridian point (ρ ≥ 0).
     pub fn query(&self, rho: f64, z: f64) -> MeridianHit {
+        self.query_pruned(rho, z, true)
+    }
+
+    /// [`Profile::query`], optionally without skipping the segments whose line lies beyond
+    /// the nearest one so far (the unpruned query is the reference the pruned one is tested
+    /// against).
+    fn query_pruned(&self, rho: f64, z: f64, prune: bool) -> MeridianHit {
         let mut best = MeridianHit {
             dist: f64::INFINITY,
             closest: [0.0, 0.0],
@@ -193,7 +236,15 @@ impl Profile {
             vertex: false,
         };
         let mut best_t_interior = true;
-        for (i, s) in self.segments.iter().enumerate() {
+        for (i, s) in self.segments.as_slice().iter().enumerate() {
+            // The distance to a segment is at least the distance to its line (along its unit
+            // normal): a segment that cannot beat the nearest so far is skipped. The margin is
+            // a thousand times the rounding of either figure, so the result is the one the
+            // full comparison gives, to the bit (tested).
+            let line = ((rho - s.a[0]) * s.n[0] + (z - s.a[1]) * s.n[1]).abs();
+            if prune && line > best.dist + LINE_BOUND_MARGIN {
+                continue;
+            }
             let d = [s.b[0] - s.a[0], s.b[1] - s.a[1]];
             let len2 = d[0] * d[0] + d[1] * d[1];
             let t = (((rho - s.a[0]) * d[0] + (z - s.a[1]) * d[1]) / len2).clamp(0.0, 1.0);
@@ -242,9 +293,19 @@ pub struct SurfaceHit {
     pub vertex: bool,
 }
 
+/// A point's distance from the axis of revolution.
+fn meridian_radius(p: Vector) -> f64 {
+    (p.x * p.x + p.y * p.y).sqrt()
+}
+
+/// The signed distance of [`query_surface`] alone, to the bit.
+pub fn surface_distance(profile: &Profile, p: Vector) -> f64 {
+    profile.query(meridian_radius(p), p.z).dist
+}
+
 /// Lifts a meridian query to 3-D: the closest point and normal lie in the meridian plane.
 pub fn query_surface(profile: &Profile, p: Vector) -> SurfaceHit {
-    let rho = (p.x * p.x + p.y * p.y).sqrt();
+    let rho = meridian_radius(p);
     let hit = profile.query(rho, p.z);
     // On the axis every meridian plane is as good; x is chosen.
     let (ex, ey) = if rho > 1e-12 {
@@ -292,6 +353,50 @@ mod tests {
             peg_length: 60e-3,
             peg_chamfer: 0.0,
         }
+    }
+
+    /// Skipping the segments that cannot be nearest changes no query's result, to the bit: on
+    /// both profiles, sharp and chamfered, at points spread over the contact region from
+    /// nanometres to centimetres off the surfaces.
+    #[test]
+    fn pruned_queries_equal_the_full_ones_to_the_bit() {
+        let mut chamfered = cell();
+        chamfered.bore_chamfer = 0.2e-3;
+        chamfered.peg_chamfer = 0.1e-3;
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut uniform = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut compared = 0;
+        for g in [cell(), chamfered] {
+            for profile in [Profile::plate(&g), Profile::peg(&g)] {
+                for _ in 0..20_000 {
+                    // Near a corner or face at every scale: an offset of 10^-9..10^-2 m.
+                    let scale = 10f64.powf(-9.0 + 7.0 * uniform());
+                    let (base_rho, base_z) = match (uniform() * 4.0) as u32 {
+                        0 => (g.bore_radius, 0.0),
+                        1 => (g.peg_radius, 0.0),
+                        2 => (g.bore_radius, -g.bore_depth / 2.0),
+                        _ => (uniform() * 0.03, -uniform() * 0.03 + 0.005),
+                    };
+                    let rho = (base_rho + scale * (2.0 * uniform() - 1.0)).max(0.0);
+                    let z = base_z + scale * (2.0 * uniform() - 1.0);
+                    let (a, b) = (profile.query(rho, z), profile.query_pruned(rho, z, false));
+                    assert!(
+                        a.dist.to_bits() == b.dist.to_bits()
+                            && a.closest.map(f64::to_bits) == b.closest.map(f64::to_bits)
+                            && a.normal.map(f64::to_bits) == b.normal.map(f64::to_bits)
+                            && (a.segment, a.planar, a.vertex) == (b.segment, b.planar, b.vertex),
+                        "at ({rho:e}, {z:e}): {a:?} against {b:?}"
+                    );
+                    compared += 1;
+                }
+            }
+        }
+        assert_eq!(compared, 80_000);
     }
 
     #[test]
