@@ -633,10 +633,15 @@ impl SimRobot {
         // force of a spring K_pos pulling it back to where it was put (impedance control, as
         // industrial force-control modes do), so it holds its place against small loads and
         // yields under large ones (a peg following a tilted bore 0.5 mm across its depth).
+        // The compliance mode (`SimConfig::insertion_compliance`): a command that
+        // force-controls z alone gets its lateral axes force-controlled at zero force.
+        let f = self.active.force_n;
+        let comply = c.insertion_compliance && f[2] != 0.0 && f[0] == 0.0 && f[1] == 0.0;
         let mut delta = Vector::ZERO;
         for i in 0..3 {
             let fd = self.active.force_n[i];
-            let wanted = if fd != 0.0 {
+            let force_controlled = fd != 0.0 || (comply && i < 2);
+            let wanted = if force_controlled {
                 self.hold[i] = self.flange_set.translation[i];
                 fd
             } else {
@@ -644,7 +649,7 @@ impl SimRobot {
             };
             // A force-controlled lateral axis has its own gain; held axes keep the
             // impedance dynamics of `admittance_m_s_n`.
-            let gain = if i < 2 && fd != 0.0 {
+            let gain = if i < 2 && force_controlled {
                 c.lateral_admittance_m_s_n
             } else {
                 c.admittance_m_s_n

@@ -66,6 +66,12 @@ pub struct SimConfig {
     /// holds them at their set point (industrial force-control modes are impedance-controlled
     /// on the axes they do not force-control).
     pub position_stiffness_n_m: f64,
+    /// The compliance mode of force-controlled insertion (off by default, the paper's
+    /// position-held lateral axes): while a command force-controls z alone (the insertion's
+    /// actions, [0, 0, −Fdz, Rdx, Rdy]), the lateral axes are force-controlled at zero desired
+    /// force with `lateral_admittance_m_s_n`, so the peg follows a tilted bore instead of
+    /// loading the `position_stiffness_n_m` spring (0.53 mm across a 1.6° bore's 19 mm: 11 N).
+    pub insertion_compliance: bool,
     /// Largest flange speed the controller commands, m/s.
     pub max_speed_m_s: f64,
 
@@ -161,6 +167,7 @@ impl Default for SimConfig {
             admittance_m_s_n: 7.0e-4,
             lateral_admittance_m_s_n: 7.0e-4,
             position_stiffness_n_m: 2.0e4,
+            insertion_compliance: false,
             max_speed_m_s: 0.05,
             force_resolution_n: 0.024,
             moment_resolution_nm: 0.024 * 4.0 / 200.0,

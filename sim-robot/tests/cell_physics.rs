@@ -1160,3 +1160,90 @@ fn the_pressed_moment_is_the_statics_of_a_rigid_peg_on_the_cells_supports() {
         }
     }
 }
+
+/// An S2 peg turned to the 1.6° plate's tilt at the mouth, then pushed straight down (world
+/// −z) 15 mm along the tilted bore: the time it took and the largest lateral force the wrist
+/// measured on the way (the mean of each 40 ms step's samples).
+fn pushed_down_the_tilted_bore(cfg: SimConfig) -> (Option<f64>, f64) {
+    let mut r = SimRobot::new(cfg).expect("cell");
+    r.reset(&Scenario::insertion(
+        PegPreset::S2,
+        1.6f64.to_radians(),
+        0.0,
+        4,
+    ))
+    .expect("reset");
+    let rd = 0.2f64.to_radians();
+    for _ in 0..8 {
+        step(&mut r, &Command::new([0.0, 0.0, -20.0], [rd, 0.0]));
+    }
+    let t0 = r.time_s();
+    let mut lateral: f64 = 0.0;
+    while r.time_s() - t0 < 3.0 {
+        let samples = step(&mut r, &PRESS);
+        let fx = mean(&samples, |s| s.force_n[0]);
+        let fy = mean(&samples, |s| s.force_n[1]);
+        lateral = lateral.max(fx.hypot(fy));
+        if -r.true_state().tip_in_plate.z >= 15e-3 {
+            return (Some(r.time_s() - t0), lateral);
+        }
+    }
+    (None, lateral)
+}
+
+/// The compliance mode (`insertion_compliance`): a tilted bore carries a peg pushed straight
+/// down sideways by its depth times the tilt (15 mm × tan 1.6° = 0.42 mm). Position-held
+/// lateral axes resist that with their impedance spring (2e4 N/m: about 8 N); axes
+/// force-controlled at zero force follow it, and the wrist reads a fraction of that.
+#[test]
+fn in_the_compliance_mode_a_peg_follows_a_tilted_bore_without_loading_the_held_axes() {
+    let (t_held, f_held) = pushed_down_the_tilted_bore(exact());
+    let (t_comply, f_comply) = pushed_down_the_tilted_bore(SimConfig {
+        insertion_compliance: true,
+        ..exact()
+    });
+    println!("held: {t_held:?} s, {f_held:.2} N; compliant: {t_comply:?} s, {f_comply:.2} N");
+    assert!(t_held.is_some() && t_comply.is_some(), "both reach 15 mm");
+    assert!(f_held > 4.0, "held axes carry {f_held:.2} N");
+    assert!(
+        f_comply < 0.5 * f_held,
+        "compliant {f_comply:.2} N against held {f_held:.2} N"
+    );
+}
+
+/// The compliance mode changes nothing while a lateral force is commanded (the search's
+/// actions): a peg placed on the plate 1 mm off the hole (an explicit start, which settles
+/// without a press) and driven as a search drives it gives the same samples to the bit with
+/// the mode on and off.
+#[test]
+fn the_compliance_mode_leaves_commands_with_a_lateral_force_as_they_were() {
+    let run = |comply: bool| {
+        let mut r = SimRobot::new(SimConfig {
+            insertion_compliance: comply,
+            ..SimConfig::default()
+        })
+        .expect("cell");
+        r.reset(&explicit(PegPreset::S1.diameter_m(), [-1e-3, 0.0, 0.0]))
+            .expect("reset");
+        let mut out = Vec::new();
+        for k in 0..30 {
+            let f = if k % 3 == 2 {
+                [0.0, -20.0, -20.0]
+            } else {
+                [20.0, 0.0, -20.0]
+            };
+            for s in step(&mut r, &Command::new(f, [0.0, 0.0])) {
+                out.push((s.force_n, s.moment_nm, s.tip_position_m));
+            }
+        }
+        (out, r.true_state().tip_in_plate)
+    };
+    let (held, end_held) = run(false);
+    let (comply, end_comply) = run(true);
+    assert!(
+        (end_held.x + 1e-3).abs() > 0.1e-3,
+        "the search commands moved the peg: it ended at {end_held:?}"
+    );
+    assert_eq!(held, comply, "the samples differ");
+    assert_eq!(end_held, end_comply);
+}
