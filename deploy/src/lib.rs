@@ -173,6 +173,12 @@ pub struct DeployArgs {
     /// plate before each search (as `tenon train --no-calibration` trained it).
     #[arg(long)]
     pub no_calibration: bool,
+    /// Where the insertion's goal depth Z = 19 mm is measured from: `face`, Δzs + Z below
+    /// where the search started on the plate (the depth the paper's insertion reaches from a
+    /// hand-over at Δzs); `handover`, the paper's rule as written, Z below the insertion's
+    /// start, which lies below the bore's floor when the search handed over deeper than 1.1 mm.
+    #[arg(long, value_enum, default_value_t = trial::InsertionGoal::Face)]
+    pub insertion_goal: trial::InsertionGoal,
     /// Output folder: `deploy-<case>.json` (the summary) and `deploy-<case>-trials.jsonl`
     /// (one line per trial: outcome, times, each skill's actions).
     #[arg(long, default_value = "runs/deploy")]
@@ -187,6 +193,7 @@ pub struct Deployment {
     seed: u64,
     trials: usize,
     policy: GreedyKind,
+    goal: trial::InsertionGoal,
     out: PathBuf,
 }
 
@@ -248,6 +255,7 @@ impl DeployArgs {
             seed: self.seed,
             trials: self.trials,
             policy: self.policy,
+            goal: self.insertion_goal,
             out: self.out.clone(),
         })
     }
@@ -352,6 +360,7 @@ impl Deployment {
                 (&self.specs.0, &self.specs.1),
                 (s, i),
                 &sc,
+                self.goal,
                 &mut |_, _| {},
             )
             .map_err(|why| DeployError::Trial { trial: j, why })?;

@@ -35,6 +35,50 @@ impl Failure {
     }
 }
 
+/// Where the insertion's goal depth Z is measured from.
+///
+/// The paper measures Z = 19 mm from the insertion's own start (eq. 7: "the downward
+/// displacement from the initial peg position"), and its search hands over when Pz has fallen
+/// Δzs = 0.5 mm, so its insertion ends Δzs + Z = 19.5 mm below where the search started, in a
+/// 20 mm bore. A search polled every 40 ms hands over wherever its last step left the peg: a peg
+/// dropping into the bore at 14 mm/s falls up to 0.56 mm more before the step ends. From a
+/// hand-over deeper than about 1.1 mm the paper's goal lies below the bore's floor (plus the
+/// wrist's 0.1 mm give under 20 N) and no insertion can reach it (measured: every paper-B
+/// insertion timeout of the default skills, 2026-12-22).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InsertionGoal {
+    /// Δzs + Z below the tip's position where the search started, pressed on the plate's face
+    /// (the robot's encoders, as every Pz rule): the depth the paper's insertion reaches from a
+    /// hand-over at Δzs, whatever depth the search handed over at.
+    #[default]
+    Face,
+    /// The paper's rule as written: Z below the insertion's own start.
+    Handover,
+}
+
+impl InsertionGoal {
+    /// The insertion's specification after the search `found`: for [`InsertionGoal::Face`] its
+    /// goal is what remains of Δzs + Z below the search's start (at least 1 mm, and the
+    /// paper's Z when the robot's positions are not finite).
+    pub fn insertion_after(self, (search, insertion): Specs, found: &EpisodeRecord) -> SkillSpec {
+        let mut spec = insertion.clone();
+        if self == Self::Face
+            && let Some(end) = found.final_samples.last()
+        {
+            let fallen = found.start_position_m[2] - end.tip_position_m[2];
+            let goal = search.search_drop_m + insertion.goal_depth_m - fallen;
+            if goal.is_finite() {
+                spec.goal_depth_m = goal.max(MIN_FACE_GOAL_M);
+            }
+        }
+        spec
+    }
+}
+
+/// The smallest goal [`InsertionGoal::Face`] gives an insertion: 1 mm.
+const MIN_FACE_GOAL_M: f64 = 1e-3;
+
 /// What one trial did; times are the robot's seconds (40 ms a step).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Trial {
@@ -68,13 +112,14 @@ pub fn digits(record: &EpisodeRecord) -> String {
 pub type Specs<'a> = (&'a SkillSpec, &'a SkillSpec);
 
 /// One trial: the search from `sc`, then (if it succeeded) the insertion from wherever it left
-/// the peg. `between` sees the robot and the search's record after the search, before the
+/// the peg, to the `goal`. `between` sees the robot and the search's record after the search, before the
 /// insertion's first command (a simulator's ground truth is read there, for reports).
 pub fn run<R: Robot + ?Sized>(
     robot: &mut R,
     (search_spec, insertion_spec): Specs,
     (search, insertion): (&mut dyn Policy, &mut dyn Policy),
     sc: &Scenario,
+    goal: InsertionGoal,
     between: &mut dyn FnMut(&R, &EpisodeRecord),
 ) -> Result<Trial, EpisodeError> {
     let found = run_episode(robot, search_spec, search, sc)?;
@@ -102,7 +147,8 @@ pub fn run<R: Robot + ?Sized>(
     if trial.failure.is_some() {
         return Ok(trial);
     }
-    let ins = continue_episode(robot, insertion_spec, insertion, &found)?;
+    let insertion_spec = goal.insertion_after((search_spec, insertion_spec), &found);
+    let ins = continue_episode(robot, &insertion_spec, insertion, &found)?;
     trial.insertion_actions = Some(digits(&ins));
     trial.insertion_s = Some(ins.duration_s);
     trial.success = ins.outcome == EpisodeOutcome::Success;
@@ -117,6 +163,46 @@ pub fn run<R: Robot + ?Sized>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A search record that started at `start_z` and ended at `end_z` (robot frame, m).
+    fn found(start_z: f64, end_z: f64) -> EpisodeRecord {
+        EpisodeRecord {
+            skill: protocol::Skill::Search,
+            steps: Vec::new(),
+            outcome: EpisodeOutcome::Success,
+            reward: 0.9,
+            duration_s: 0.4,
+            final_samples: vec![protocol::SensorSample {
+                tip_position_m: [0.0, 0.0, end_z],
+                ..protocol::SensorSample::default()
+            }],
+            start_position_m: [1e-3, 0.0, start_z],
+            calibration_s: 0.0,
+        }
+    }
+
+    #[test]
+    fn the_face_goal_is_what_remains_of_the_papers_depth_below_the_searchs_start() {
+        let search = SkillSpec::search(1e-3);
+        let insertion = SkillSpec::insertion();
+        let specs = (&search, &insertion);
+        let goal = |g: InsertionGoal, start: f64, end: f64| {
+            g.insertion_after(specs, &found(start, end)).goal_depth_m
+        };
+        // Δzs + Z = 0.5 + 19 mm below the start; a hand-over 1.1 mm down leaves 18.4 mm.
+        assert!((goal(InsertionGoal::Face, 2e-3, 0.9e-3) - 18.4e-3).abs() < 1e-12);
+        // At exactly Δzs the two rules agree.
+        assert!((goal(InsertionGoal::Face, 2e-3, 1.5e-3) - 19e-3).abs() < 1e-12);
+        // The paper's rule ignores where the search started.
+        assert_eq!(goal(InsertionGoal::Handover, 2e-3, 0.9e-3), 19e-3);
+        // Positions a robot cannot have reported keep the paper's Z; an absurd fall keeps 1 mm.
+        assert_eq!(goal(InsertionGoal::Face, f64::NAN, 0.9e-3), 19e-3);
+        assert_eq!(goal(InsertionGoal::Face, 2e-3, -0.5), 1e-3);
+        // Everything else is the insertion's own specification.
+        let spec = InsertionGoal::Face.insertion_after(specs, &found(2e-3, 0.9e-3));
+        assert_eq!(spec.k_max, insertion.k_max);
+        assert_eq!(spec.skill, insertion.skill);
+    }
 
     #[test]
     fn a_failure_s_name_is_the_one_the_trial_files_give_it() {

@@ -159,6 +159,10 @@ pub struct EpisodeRecord {
     pub duration_s: f64,
     /// The last poll's samples: where the episode left the robot.
     pub final_samples: Vec<SensorSample>,
+    /// The tip position the episode started from (the encoders' forward kinematics, the
+    /// reference of its Pz rules).
+    #[serde(default)]
+    pub start_position_m: [f64; 3],
     /// Time of the orientation calibration before a search (`SkillSpec::calibrate_orientation`),
     /// not part of `duration_s`: 0 when none ran.
     #[serde(default)]
@@ -221,6 +225,7 @@ fn episode_from<R: Robot + ?Sized, P: Policy + ?Sized>(
 ) -> Result<EpisodeRecord, EpisodeError> {
     policy.begin_episode();
     let first = samples.last().ok_or(EpisodeError::NoSamples { step: 0 })?;
+    let start_position_m = first.tip_position_m;
     let mut episode = Episode::new(spec.clone(), first);
     let mut observation = observe(spec, &samples).ok_or(EpisodeError::BadReading { step: 0 })?;
     let mut steps = Vec::with_capacity(spec.k_max);
@@ -255,6 +260,7 @@ fn episode_from<R: Robot + ?Sized, P: Policy + ?Sized>(
                 reward: r.reward,
                 duration_s,
                 final_samples: samples.to_vec(),
+                start_position_m,
                 calibration_s: 0.0,
             });
         }
@@ -359,6 +365,21 @@ mod tests {
             self.0 -= 1e-3;
             Ok([at([0.0, 0.0, self.0]); protocol::SAMPLES_PER_STEP])
         }
+    }
+
+    #[test]
+    fn a_record_keeps_where_its_episode_started_and_a_continued_one_where_it_took_over() {
+        let scenario = Scenario::insertion(protocol::PegPreset::S1, 0.0, 0.0, 1);
+        let mut robot = Descending(0.0);
+        let first = run_episode(&mut robot, &SkillSpec::insertion(), &mut Pushing, &scenario)
+            .expect("episode");
+        // The reset's poll put the peg 1 mm down; 19 steps of 1 mm followed.
+        assert_eq!(first.start_position_m, [0.0, 0.0, -1e-3]);
+        let end = first.final_samples[0].tip_position_m;
+        assert!((end[2] + 20e-3).abs() < 1e-12, "ended at {end:?}");
+        let next = continue_episode(&mut robot, &SkillSpec::insertion(), &mut Pushing, &first)
+            .expect("continued");
+        assert_eq!(next.start_position_m, end);
     }
 
     /// Turns on every step.

@@ -6,6 +6,7 @@ use anyhow::{Result, bail};
 use sim_robot::SimConfig;
 
 use super::trial::Case;
+pub use deploy::trial::InsertionGoal;
 
 /// The paper's Table II cases (`deploy::case::PaperCase`).
 pub use deploy::case::PaperCase as PaperCaseArg;
@@ -138,6 +139,12 @@ pub struct CaseArgs {
     /// 0.1 with --no-calibration, as `tenon train`'s].
     #[arg(long)]
     pub rotation_step_deg: Option<f64>,
+    /// Where the insertion's goal depth Z = 19 mm is measured from: `face`, Δzs + Z below
+    /// where the search started on the plate (the depth the paper's insertion reaches from a
+    /// hand-over at Δzs); `handover`, the paper's rule as written, Z below the insertion's
+    /// start, which lies below the bore's floor when the search handed over deeper than 1.1 mm.
+    #[arg(long, value_enum, default_value_t = InsertionGoal::Face)]
+    pub insertion_goal: InsertionGoal,
     /// sim-robot configuration in TOML (any `SimConfig` field, sensor noise and bias
     /// included), over the training cell.
     #[arg(long)]

@@ -21,6 +21,7 @@ pub use report::{TABLE_HEADER, histogram_name};
 mod stats;
 mod trial;
 
+use deploy::trial::InsertionGoal;
 use skills::baseline::{
     ApproachThenAcross, ComplyWithMoment, FollowMomentAcrossSlide, FollowTipMoment, SquareSpiral,
 };
@@ -49,10 +50,11 @@ fn run_trials(
     trials: usize,
     seed: u64,
 ) -> Result<Vec<(Trial, Trace)>> {
-    let (sim, case, specs, jobs) = (
+    let (sim, case, specs, goal, jobs) = (
         &setup.sim,
         &setup.case,
         (&setup.specs.0, &setup.specs.1),
+        setup.goal,
         setup.jobs,
     );
     let jobs = jobs.clamp(1, trials);
@@ -68,7 +70,7 @@ fn run_trials(
                     for j in (t..trials).step_by(jobs) {
                         let sc = trial::scenario(case, seed, j);
                         let p: (&mut dyn Policy, &mut dyn Policy) = (&mut *search, &mut *insertion);
-                        done.push((j, trial::run(&mut robot, specs, p, &sc, bore_m)?));
+                        done.push((j, trial::run(&mut robot, specs, p, &sc, goal, bore_m)?));
                     }
                     Ok(done)
                 })
@@ -109,6 +111,7 @@ struct Setup {
     sim: SimConfig,
     case: Case,
     specs: (SkillSpec, SkillSpec),
+    goal: InsertionGoal,
     jobs: usize,
 }
 
@@ -141,6 +144,7 @@ impl CaseArgs {
             sim,
             case,
             specs,
+            goal: self.insertion_goal,
             jobs,
         })
     }
@@ -328,6 +332,7 @@ pub fn after_training(
         search_drop_mm,
         no_calibration: !calibrate,
         rotation_step_deg: Some(rotation_step_deg),
+        insertion_goal: InsertionGoal::Face,
         config: None,
     };
     let program = serde_json::json!({

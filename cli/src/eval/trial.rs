@@ -6,6 +6,7 @@
 use anyhow::{Context, Result};
 pub use deploy::case::{Case, scenario};
 use deploy::trial::Failure as DeployFailure;
+pub use deploy::trial::InsertionGoal;
 use protocol::{Robot, Scenario};
 use serde::Serialize;
 use sim_robot::{SimRobot, TrueState};
@@ -89,16 +90,18 @@ impl GroundTruth for SimRobot {
 
 /// One trial with any search and insertion policies, as a deployment runs it
 /// (`deploy::trial::run`): the search from `sc`, then the insertion from wherever it left the
-/// peg (no reset between); the ground truth read in between says where the search left it.
+/// peg (no reset between), to the `goal`; the ground truth read in between says where the
+/// search left it.
 pub fn run<R: GroundTruth>(
     robot: &mut R,
     specs: (&SkillSpec, &SkillSpec),
     policies: (&mut dyn Policy, &mut dyn Policy),
     sc: &Scenario,
+    goal: InsertionGoal,
     bore_m: f64,
 ) -> Result<(Trial, Trace)> {
     let mut truth = None;
-    let t = deploy::trial::run(robot, specs, policies, sc, &mut |r: &R, _| {
+    let t = deploy::trial::run(robot, specs, policies, sc, goal, &mut |r: &R, _| {
         truth = Some(r.truth());
     })?;
     let truth = truth.context("no ground truth was read after the search")?;

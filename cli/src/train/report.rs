@@ -109,7 +109,11 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
          default search, named in the row). Found / entered / straddled: searches that met the \
          search's rule, and of those the ones the simulator says were in the bore or only on \
          its mouth. Times: means of the successful trials, the paper's beside. Details per case \
-         in `eval-<case>.json` and `baseline-<program>-<case>.json`. {calibration} {policy}\n\n\
+         in `eval-<case>.json` and `baseline-<program>-<case>.json`. {calibration} {policy} \
+         Each insertion's goal is Δzs + Z = 19.5 mm below where its search started on the \
+         plate, the depth the paper's insertion reaches from a hand-over at Δzs (`tenon eval \
+         --insertion-goal handover` measures Z from the hand-over, the paper's rule as \
+         written).\n\n\
          {TABLE_HEADER}{rows}\n\
          ## Times (Fig. 10)\n\n\
          Per case, the learned skills and then the scripted baseline: histograms of the search, \
