@@ -226,6 +226,7 @@ mod tests {
             search_drop_mm: 0.5,
             no_calibration: false,
             rotation_step_deg: None,
+            insertion_goal: InsertionGoal::Face,
             config: None,
         }
     }

@@ -258,6 +258,7 @@ mod tests {
             (&search_spec, &insertion_spec),
             (&mut follow, &mut push),
             &scenario(&case, 1, 0),
+            InsertionGoal::Face,
             35e-3,
         )
         .unwrap();
