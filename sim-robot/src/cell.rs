@@ -639,7 +639,7 @@ impl SimRobot {
         let comply = c.insertion_compliance && f[2] != 0.0 && f[0] == 0.0 && f[1] == 0.0;
         let mut delta = Vector::ZERO;
         for i in 0..3 {
-            let fd = self.active.force_n[i];
+            let fd = f[i];
             let force_controlled = fd != 0.0 || (comply && i < 2);
             let wanted = if force_controlled {
                 self.hold[i] = self.flange_set.translation[i];

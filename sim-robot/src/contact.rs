@@ -260,8 +260,8 @@ pub fn peg_plate_contacts(
     });
     for (ci, &(rho, z)) in peg_circles[..n_peg].iter().enumerate() {
         let at = |phi: Real| {
-            let (s, c) = (phi + phase_peg).sin_cos();
-            (peg.transform_point(Vector::new(rho * c, rho * s, z)), s, c)
+            let (p, _, (s, c)) = rim_point(peg, rho, z, phi + phase_peg);
+            (p, s, c)
         };
         let eval = |phi: Real| {
             let (p, s, c) = at(phi);
@@ -378,9 +378,8 @@ fn edge_crossings(
     let step = std::f64::consts::TAU / N as Real;
     let radial = |q: Vector| (q.x * q.x + q.y * q.y).sqrt() - rho_m;
     let at = |phi: Real| {
-        let (s, c) = (phi + phase).sin_cos();
-        let q = peg.transform_point(Vector::new(rho_p * c, rho_p * s, z_p));
-        (q, radial(q), peg.rotation * Vector::new(-s, c, 0.0), (s, c))
+        let (q, tangent, sc) = rim_point(peg, rho_p, z_p, phi + phase);
+        (q, radial(q), tangent, sc)
     };
     // Along the peg's edge circle the height changes at most ρp·|ẑ_peg,xy| per radian, so a
     // crossing in a sample interval lies within ρp·|ẑ_peg,xy|·step of its ends' heights. An
@@ -452,6 +451,17 @@ fn edge_crossings(
     }
 }
 
+/// The point of a peg edge circle (radius ρ at height z in the peg frame) at `angle`, in the
+/// plate frame, with its unit tangent and the angle's (sin, cos).
+fn rim_point(peg: &Pose, rho: Real, z: Real, angle: Real) -> (Vector, Vector, (Real, Real)) {
+    let (s, c) = angle.sin_cos();
+    (
+        peg.transform_point(Vector::new(rho * c, rho * s, z)),
+        peg.rotation * Vector::new(-s, c, 0.0),
+        (s, c),
+    )
+}
+
 /// A peg edge circle (radius ρ at height z in the peg frame) sampled at the angles
 /// `k·2π/N + phase`, k = 0..=N: its points in the plate frame and its unit tangents.
 struct RimSamples {
@@ -471,9 +481,7 @@ impl RimSamples {
         let mut q = [Vector::ZERO; SAMPLES_PER_CIRCLE + 1];
         let mut tangent = [Vector::ZERO; SAMPLES_PER_CIRCLE + 1];
         for k in 0..=SAMPLES_PER_CIRCLE {
-            let (s, c) = (k as Real * step + phase).sin_cos();
-            q[k] = peg.transform_point(Vector::new(rho * c, rho * s, z));
-            tangent[k] = peg.rotation * Vector::new(-s, c, 0.0);
+            (q[k], tangent[k], _) = rim_point(peg, rho, z, k as Real * step + phase);
         }
         Self { q, tangent }
     }
