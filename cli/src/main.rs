@@ -365,7 +365,8 @@ struct TrainArgs {
     #[arg(long)]
     learner_config: Option<PathBuf>,
     /// sim-robot configuration in TOML: any subset of `SimConfig`'s fields, over the
-    /// training cell (the default cell with a 1.25e-4 (m/s)/N lateral force gain).
+    /// training cell (`SimConfig::training`: the default cell with a 1.25e-4 (m/s)/N lateral force
+    /// gain, the insertion's compliance mode and a 7.5e-4 (m/s)/N z gain).
     #[arg(long)]
     config: Option<PathBuf>,
     #[command(flatten, next_help_heading = "Learner (over presets/train.toml)")]
@@ -408,7 +409,7 @@ enum Bench {
     },
     /// The simulated cell at full fidelity on one core: a seeded mix of search and insertion
     /// episodes (Table II's three cases) driven by random actions, on the default cell and on
-    /// the training cell (`tenon train`'s, lateral gain 1.25e-4 (m/s)/N), one JSON line each.
+    /// the training cell (`tenon train`'s, `SimConfig::training`), one JSON line each.
     /// `physics_hz` counts the physics steps actually taken (split at the mouth) per simulated
     /// second; `configured_physics_hz` is the unsplit rate. `trace_hash` fingerprints every
     /// sensor sample, bit for bit: two builds that print the same hash for the same episodes
@@ -596,19 +597,10 @@ enum BenchCell {
     Both,
 }
 
-/// The cell `tenon train` learns on: the default (sharp-edged) cell with the lateral force
-/// gain the paper's search times imply. With the default gain (the z axis's, 7e-4 (m/s)/N) a
-/// 20 N lateral command slides the peg 0.45 mm per step, past a hole it can drop into only
-/// within micrometres of the centre, and friction's lever about the sensor swamps the offset's
-/// moment. At 1.25e-4 (m/s)/N (about 2 mm/s) a memoryless policy on the moment about the tip
-/// (`skills::baseline::FollowTipMoment`) finds the sharp hole in 48 of 48 episodes, in 22
-/// steps (0.89 s) from 1 mm and 55 steps (2.2 s) from 3 mm; the paper took 0.97 s and 2.26 s
-/// (`cargo run --release -p studies -- search-rates`; docs/RESULTS.md, "the cell's limits").
+/// The cell `tenon train` learns on (`SimConfig::training`, where each of its settings is
+/// argued and measured).
 fn training_cell() -> SimConfig {
-    SimConfig {
-        lateral_admittance_m_s_n: 1.25e-4,
-        ..SimConfig::default()
-    }
+    SimConfig::training()
 }
 
 /// Refuses skill settings no skill can use, naming the flag.
@@ -1000,4 +992,27 @@ fn run() -> Result<()> {
         Command::Bench { what } => bench(what)?,
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `presets/paper-cell.toml` over the training cell gives back the paper's held lateral
+    /// axes and the earlier z gain, and touches nothing else.
+    #[test]
+    fn the_paper_cell_preset_restores_the_held_axes_and_the_earlier_z_gain() {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../presets/paper-cell.toml");
+        let cell = load_sim_config_over(training_cell(), Some(&path)).expect("the preset");
+        assert_eq!(
+            cell,
+            SimConfig {
+                insertion_compliance: false,
+                admittance_m_s_n: 7.0e-4,
+                ..SimConfig::training()
+            }
+        );
+        assert_ne!(cell, SimConfig::training());
+        assert_eq!(cell.lateral_admittance_m_s_n, 1.25e-4);
+    }
 }

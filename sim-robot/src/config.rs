@@ -205,6 +205,36 @@ pub struct ConfigError {
 }
 
 impl SimConfig {
+    /// The cell `tenon train` learns on and `tenon eval`, `baseline`, `deploy` and `bench sim
+    /// --cell training` run: the default cell with three controller settings.
+    /// - `lateral_admittance_m_s_n` 1.25e-4 (m/s)/N, the lateral speed the paper's search times
+    ///   imply (about 2.5 mm/s under 20 N). At the z axis's gain a 20 N lateral command slides
+    ///   the peg 0.45 mm per step, past a hole it can drop into only within micrometres of the
+    ///   centre. A memoryless policy on the moment about the tip finds the sharp hole in 48 of
+    ///   48 episodes, in 22 steps (0.89 s) from 1 mm and 55 (2.2 s) from 3 mm; the paper took
+    ///   0.97 s and 2.26 s (docs/RESULTS.md, "the cell's limits").
+    /// - `insertion_compliance` on: the compliance mode of force-controlled insertion, beyond
+    ///   the paper (its lateral axes are held; `insertion_compliance = false` restores them).
+    /// - `admittance_m_s_n` 7.5e-4 (m/s)/N, a calibration: Table II's two flat insertions are
+    ///   one robot in one cell, and an aligned peg inserts no quicker than pushed straight down,
+    ///   so that robot's push from a hand-over at Δzs to Z = 19 mm took at most paper-A's mean,
+    ///   1.33 s. The default's 7e-4, fitted to paper-1's 1.40 s alone, pushes from the cell's
+    ///   hand-over in 34 steps (1.36 s) and from the searches' in 35 (1.40 s). With the
+    ///   compliance mode, 7.25e-4 is the least gain that pushes from both in 33 (1.32 s; from 49
+    ///   of 50 paper-1 searches' hand-overs, 34 at 7.2e-4);
+    ///   7.5e-4, the round value above it, does it in 32 (1.28 s) and leaves a learned
+    ///   insertion one step beside pure pushing
+    ///   (docs/RESULTS.md, "the z gain from both flat insertions"; the test
+    ///   `calibration_the_training_cell_pushes_from_the_papers_handover_to_19mm_within_1_33_s`).
+    pub fn training() -> Self {
+        Self {
+            lateral_admittance_m_s_n: 1.25e-4,
+            insertion_compliance: true,
+            admittance_m_s_n: 7.5e-4,
+            ..Self::default()
+        }
+    }
+
     /// The default cell without its random errors (robot accuracy, encoder and sensor noise),
     /// so that a study or a test sees the physics alone.
     pub fn without_errors() -> Self {

@@ -91,6 +91,56 @@ fn calibration_a_centred_aligned_peg_inserts_19mm_at_the_admittance_gains_speed_
     }
 }
 
+/// Steps of the paper's insertion (40 ms each, pressing 20 N down, nothing else) from the
+/// cell's hand-over at Δzs until the robot's Pz has fallen Z = 19 mm (eq. 7's z ≥ Z, on the
+/// reported samples as the skills read them), or None within 100 steps.
+fn push_steps_from_the_handover(cfg: SimConfig, seed: u64) -> Option<usize> {
+    let mut r = SimRobot::new(cfg).expect("cell");
+    r.reset(&Scenario::insertion(PegPreset::S1, 0.0, 0.0, seed))
+        .expect("reset");
+    let start = r.poll().expect("poll")[SAMPLES_PER_STEP - 1].tip_position_m[2];
+    (1..=100).find(|_| {
+        let s = step(&mut r, &PRESS);
+        start - s[SAMPLES_PER_STEP - 1].tip_position_m[2] >= 19e-3
+    })
+}
+
+/// A calibration, not a validation (`SimConfig::training`): Table II's flat insertions, 1.40 s
+/// (paper-1) and 1.33 s (paper-A), are one robot in one cell, and an aligned peg goes in no
+/// quicker than pushed straight down, so that robot's push from the hand-over to Z took at most
+/// 1.33 s. The training cell's does, the robot's errors and noise included; it cannot be
+/// quicker than the admittance law lets a 20 N force error move the flange (Z / (A·20 N)); and
+/// the default cell's gain with the paper's held lateral axes, fitted to paper-1 alone, does not.
+#[test]
+fn calibration_the_training_cell_pushes_from_the_papers_handover_to_19mm_within_1_33_s() {
+    const STEP_S: f64 = 0.04;
+    let training = SimConfig::training();
+    let fastest = 19e-3 / (training.admittance_m_s_n * 20.0);
+    for seed in 1..=4 {
+        let k = push_steps_from_the_handover(training.clone(), seed)
+            .unwrap_or_else(|| panic!("seed {seed}: no 19 mm in 100 steps"));
+        let held = push_steps_from_the_handover(
+            SimConfig {
+                insertion_compliance: false,
+                admittance_m_s_n: 7.0e-4,
+                ..training.clone()
+            },
+            seed,
+        );
+        println!("seed {seed}: training cell {k} steps, held axes at 7e-4 {held:?}");
+        let t = k as f64 * STEP_S;
+        assert!(t <= 1.33, "seed {seed}: {k} steps ({t:.2} s)");
+        assert!(
+            t >= fastest,
+            "seed {seed}: {t:.2} s beats the admittance law's {fastest:.3} s"
+        );
+        assert!(
+            held.is_some_and(|h| h as f64 * STEP_S > 1.33),
+            "seed {seed}: held axes at 7e-4: {held:?} steps"
+        );
+    }
+}
+
 /// The bore's wall under load: the aligned peg pushed sideways (5 N, force-controlled) while
 /// pressed down goes 19 mm along the wall, touching it at nearly every physics step, and never
 /// penetrates it by half a micrometre at any physics step.

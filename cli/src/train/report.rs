@@ -99,6 +99,17 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
         }
         GreedyKind::Plain => "Each skill acted on the argmax of its Q-values, as the paper's.",
     };
+    let cell = format!(
+        "The cell's insertion {} and its z gain was {:e} (m/s)/N (`SimConfig::training`; \
+         `--config presets/paper-cell.toml` is the paper's held axes with the earlier gain).",
+        if opts.sim.insertion_compliance {
+            "force-controlled the lateral axes at zero force (the compliance mode, beyond the \
+             paper)"
+        } else {
+            "held the lateral axes in place (the paper's)"
+        },
+        opts.sim.admittance_m_s_n
+    );
     let text = format!(
         "# Table II, end to end\n\n\
          {trials} trials per case (seed {seed}, scenarios no stage trained or evaluated on): the \
@@ -109,7 +120,7 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
          default search, named in the row). Found / entered / straddled: searches that met the \
          search's rule, and of those the ones the simulator says were in the bore or only on \
          its mouth. Times: means of the successful trials, the paper's beside. Details per case \
-         in `eval-<case>.json` and `baseline-<program>-<case>.json`. {calibration} {policy} \
+         in `eval-<case>.json` and `baseline-<program>-<case>.json`. {calibration} {policy} {cell} \
          Each insertion's goal is Δzs + Z = 19.5 mm below where its search started on the \
          plate, the depth the paper's insertion reaches from a hand-over at Δzs (`tenon eval \
          --insertion-goal handover` measures Z from the hand-over, the paper's rule as \
