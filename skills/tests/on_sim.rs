@@ -189,8 +189,8 @@ fn complying_with_the_moment_inserts_into_the_tilted_plate() {
     assert_eq!(inserted, n, "complying inserted {inserted} of {n}");
 }
 
-/// The 1.6° plate's peg, at the training cell's lateral gain (1.25e-4 (m/s)/N), moments about the
-/// tip, the calibration on.
+/// The 1.6° plate's peg, at the training cell's lateral gain (1.25e-4 (m/s)/N), moments
+/// about the tip, the calibration on.
 fn calibrated_search() -> (SimRobot, SkillSpec) {
     let sim = SimConfig {
         lateral_admittance_m_s_n: 1.25e-4,
