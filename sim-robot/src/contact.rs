@@ -259,17 +259,10 @@ pub fn peg_plate_contacts(
         }
     });
     for (ci, &(rho, z)) in peg_circles[..n_peg].iter().enumerate() {
-        let at = |phi: Real| {
-            let (p, _, (s, c)) = rim_point(peg, rho, z, phi + phase_peg);
-            (p, s, c)
-        };
+        let at = |phi: Real| rim_point(peg, rho, z, phi + phase_peg);
         let eval = |phi: Real| {
-            let (p, s, c) = at(phi);
-            (
-                query_surface(plate, p),
-                p,
-                peg.rotation * Vector::new(-s, c, 0.0),
-            )
+            let (p, tangent, _) = at(phi);
+            (query_surface(plate, p), p, tangent)
         };
         let rim = &rims[ci];
         circle_contacts(
