@@ -597,12 +597,6 @@ enum BenchCell {
     Both,
 }
 
-/// The cell `tenon train` learns on (`SimConfig::training`, where each of its settings is
-/// argued and measured).
-fn training_cell() -> SimConfig {
-    SimConfig::training()
-}
-
 /// Refuses skill settings no skill can use, naming the flag.
 fn check_skill_flags(
     rotation_step_deg: f64,
@@ -662,7 +656,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
     let mut learner = train_preset()?;
     learner.override_with(&load_learner_preset(learner_config.as_ref())?);
     learner.override_with(&knobs);
-    let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+    let sim = load_sim_config_over(SimConfig::training(), config.as_ref())?;
     let rotation_step_deg =
         skills::rotation_step_deg_or_default(rotation_step_deg, !no_calibration);
     check_skill_flags(rotation_step_deg, search_drop_mm, rotation_cost)?;
@@ -732,7 +726,7 @@ fn bench(what: Bench) -> Result<()> {
             if cell != BenchCell::Default {
                 cells.push((
                     "training",
-                    load_sim_config_over(training_cell(), config.as_ref())?,
+                    load_sim_config_over(SimConfig::training(), config.as_ref())?,
                 ));
             }
             for (name, c) in cells {
@@ -803,7 +797,7 @@ fn bench(what: Bench) -> Result<()> {
                 jitter_ms,
                 ..Default::default()
             };
-            let r = bench_udp::run(cycles, faults, training_cell())?;
+            let r = bench_udp::run(cycles, faults, SimConfig::training())?;
             println!("{}", serde_json::to_string(&r)?);
         }
         Bench::Policy { json: _, steps } => {
@@ -848,11 +842,11 @@ fn run() -> Result<()> {
     match cli.command {
         Command::Train(args) => train_command(*args)?,
         Command::Eval(args) => {
-            let sim = load_sim_config_over(training_cell(), args.run.config.as_ref())?;
+            let sim = load_sim_config_over(SimConfig::training(), args.run.config.as_ref())?;
             eval::eval(&args, sim)?
         }
         Command::Baseline(args) => {
-            let sim = load_sim_config_over(training_cell(), args.run.config.as_ref())?;
+            let sim = load_sim_config_over(SimConfig::training(), args.run.config.as_ref())?;
             eval::baseline(&args, sim)?
         }
         Command::Deploy {
@@ -861,7 +855,7 @@ fn run() -> Result<()> {
             config,
         } => {
             let robot = service::RobotChoice::parse(&robot)?;
-            let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+            let sim = load_sim_config_over(SimConfig::training(), config.as_ref())?;
             service::deploy(&deploy, robot, sim)?
         }
         Command::Export { onnx } => {
@@ -905,7 +899,7 @@ fn run() -> Result<()> {
             zenoh_config,
         } => {
             let robot = service::RobotChoice::parse(&robot)?;
-            let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+            let sim = load_sim_config_over(SimConfig::training(), config.as_ref())?;
             let id = id.unwrap_or_else(|| format!("sim-{}", std::process::id()));
             if spool_max_episodes == 0 {
                 bail!("--spool-max-episodes 0: at least one episode must be able to wait");
@@ -954,7 +948,7 @@ fn run() -> Result<()> {
             fault_seed,
             config,
         } => {
-            let sim = load_sim_config_over(training_cell(), config.as_ref())?;
+            let sim = load_sim_config_over(SimConfig::training(), config.as_ref())?;
             let faults = robot_udp::emulator::Faults {
                 loss,
                 duplicate,
@@ -1003,7 +997,7 @@ mod tests {
     #[test]
     fn the_paper_cell_preset_restores_the_held_axes_and_the_earlier_z_gain() {
         let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../presets/paper-cell.toml");
-        let cell = load_sim_config_over(training_cell(), Some(&path)).expect("the preset");
+        let cell = load_sim_config_over(SimConfig::training(), Some(&path)).expect("the preset");
         assert_eq!(
             cell,
             SimConfig {

@@ -221,11 +221,10 @@ impl SimConfig {
     ///   1.33 s. The default's 7e-4, fitted to paper-1's 1.40 s alone, pushes from the cell's
     ///   hand-over in 34 steps (1.36 s) and from the searches' in 35 (1.40 s). With the
     ///   compliance mode, 7.25e-4 is the least gain that pushes from both in 33 (1.32 s; from 49
-    ///   of 50 paper-1 searches' hand-overs, 34 at 7.2e-4);
-    ///   7.5e-4, the round value above it, does it in 32 (1.28 s) and leaves a learned
-    ///   insertion one step beside pure pushing
-    ///   (docs/RESULTS.md, "the z gain from both flat insertions"; the test
-    ///   `calibration_the_training_cell_pushes_from_the_papers_handover_to_19mm_within_1_33_s`).
+    ///   of 50 paper-1 searches' hand-overs, 34 at 7.2e-4); 7.5e-4, the round value above it,
+    ///   does it in 32 (1.28 s) and leaves a learned insertion one step beside pure pushing
+    ///   (docs/RESULTS.md, "the training cell: … the z gain from both flat insertions"; the
+    ///   test `calibration_the_training_cell_pushes_from_the_papers_handover_to_19mm_within_1_33_s`).
     pub fn training() -> Self {
         Self {
             lateral_admittance_m_s_n: 1.25e-4,
