@@ -266,13 +266,20 @@ struct TrainArgs {
     /// Training episodes between greedy evaluations.
     #[arg(long, default_value_t = 10)]
     eval_every: usize,
-    /// Greedy episodes per evaluation.
+    /// Greedy episodes per evaluation: the periodic ones, which choose the weights a stage
+    /// keeps, and each stage's final one on other scenarios. At 100 (about 33 per case) the
+    /// kept searches' means differ from held-out ones by up to 0.2 s; 300 with --keep-within
+    /// 1 keeps quicker insertions but takes the default run past 15 minutes
+    /// (docs/RESULTS.md, "the quickest within 1 % of the most successes").
     #[arg(long, default_value_t = 100)]
     eval_episodes: usize,
+    /// Trials per case of report.md, the end-to-end measurement after the last stage.
+    #[arg(long, default_value_t = 100)]
+    report_trials: usize,
     /// Run every periodic evaluation to its end. By default one stops as soon as 95 % is
     /// out of reach (episodes_to_95 only asks whether it was reached), and with --keep best
-    /// as soon as it can no longer match the successes of the best evaluation before it
-    /// (its weights could not be kept); either way the stage keeps the same weights. The
+    /// as soon as it can no longer come within --keep-within of the successes of the best
+    /// evaluation before it (its weights could not be kept); either way the stage keeps the same weights. The
     /// final evaluation of a stage always runs whole.
     #[arg(long)]
     full_evaluations: bool,
@@ -284,11 +291,18 @@ struct TrainArgs {
     per_configuration: bool,
     /// Which weights a stage ends with (saves, hands on to the next stages and reports):
     /// best, those of its best evaluation run whole (≥ 95 %, or any with
-    /// --full-evaluations: the most successes, then the quickest, then the later), or the last
-    /// where none qualifies; judged afterwards on scenarios no periodic evaluation ran. last:
-    /// the paper's.
+    /// --full-evaluations: the quickest of those within --keep-within of the most successes,
+    /// then the later), or the last where none qualifies; judged afterwards on scenarios no
+    /// periodic evaluation ran. last: the paper's.
     #[arg(long, value_enum, default_value_t = train::Keep::Best)]
     keep: train::Keep,
+    /// With --keep best, the evaluations it chooses from: those within this percentage of
+    /// the evaluation's episodes (rounded down: 1 % of 300 is 3) of the most successes, of
+    /// which it keeps the quickest (mean time of the successful episodes). A few successes
+    /// in 300 are sampling noise, and the first evaluation to reach the most otherwise
+    /// locks out every quicker one after it; 0: the most successes, then the quickest.
+    #[arg(long, default_value_t = 0.0)]
+    keep_within: f64,
     /// Only these stages (comma-separated: search-1mm, search-3mm, insertion; with
     /// --per-configuration also a case's own, e.g. paper-B_insertion).
     #[arg(long, value_delimiter = ',')]
@@ -630,9 +644,11 @@ fn train_command(args: TrainArgs) -> Result<()> {
         episodes,
         eval_every,
         eval_episodes,
+        report_trials,
         full_evaluations,
         per_configuration,
         keep,
+        keep_within,
         stages,
         rotation_step_deg,
         rotation_cost,
@@ -678,6 +694,8 @@ fn train_command(args: TrainArgs) -> Result<()> {
         full_evaluations,
         per_configuration,
         keep,
+        keep_within_pct: keep_within,
+        report_trials,
         policy,
         friction_spread,
         processes,

@@ -51,6 +51,9 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
             "6",
             // Every evaluation whole, so each has a rate to log.
             "--full-evaluations",
+            // Within 1 of the most successes of 2 episodes, the quickest is kept.
+            "--keep-within",
+            "50",
         ])
         .args([
             "--eval-episodes",
@@ -112,26 +115,41 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
             .collect::<Vec<_>>(),
         [(Some(0), Some(0)), (Some(6), Some(0)), (Some(12), Some(24))]
     );
-    // The stage keeps the weights of its best evaluation run whole (the most successes, then
-    // the quickest, then the later), or its last where none ran whole with a success.
+    // The stage keeps the weights of the quickest evaluation run whole within 1 success of
+    // the most (then the later), or its last where none ran whole with a success.
     let successes = |l: &serde_json::Value| {
         l["episodes_run"].as_u64().unwrap() - l["failures"].as_u64().unwrap()
     };
+    // Each evaluation's successes and episodes per case ([ok, run]) add up to its own.
+    for l in &evals {
+        let by_case = l["successes_by_case"]
+            .as_object()
+            .expect("successes_by_case");
+        let sum = |i: usize| -> u64 { by_case.values().map(|v| v[i].as_u64().unwrap()).sum() };
+        assert_eq!(sum(0), successes(l), "{l}");
+        assert_eq!(sum(1), l["episodes_run"].as_u64().unwrap(), "{l}");
+    }
     let whole: Vec<_> = evals
         .iter()
-        .filter(|l| l["greedy_success"].is_f64())
+        .filter(|l| l["greedy_success"].is_f64() && l["mean_time_s"].is_f64())
         .collect();
     match stage["kept_from_episode"].as_u64() {
-        None => assert!(whole.iter().all(|l| successes(l) == 0), "{evals:?}"),
+        None => assert!(whole.is_empty(), "{evals:?}"),
         Some(kept) => {
+            let most = whole.iter().map(|l| successes(l)).max().unwrap();
+            let time = |l: &serde_json::Value| l["mean_time_s"].as_f64().unwrap();
             let kept = whole
                 .iter()
                 .find(|l| l["episode"] == kept)
                 .expect("one run whole");
-            assert!(
-                whole.iter().all(|l| successes(l) <= successes(kept)),
-                "{evals:?}"
-            );
+            assert!(successes(kept) + 1 >= most, "{evals:?}");
+            for l in whole.iter().filter(|l| successes(l) + 1 >= most) {
+                let later = l["episode"].as_u64() > kept["episode"].as_u64();
+                assert!(
+                    time(l) > time(kept) || (time(l) == time(kept) && !later),
+                    "{evals:?}"
+                );
+            }
         }
     }
     // The results against Table II: the searched cases carry the final evaluation's rate, the
@@ -211,6 +229,19 @@ fn bad_arguments_are_clear_errors() {
         let o = run(&["actor", flag, v, "--episodes", "1"]);
         assert_eq!(o.status.code(), Some(2), "actor {flag} {v}");
     }
+    for (flag, v) in [
+        ("--keep-within", "NaN"),
+        ("--keep-within", "-1"),
+        ("--keep-within", "101"),
+    ] {
+        let o = run(&["train", &format!("{flag}={v}")]);
+        assert_eq!(o.status.code(), Some(2), "{flag} {v}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(&format!("{flag} {v}")), "{flag} {v}: {err}");
+    }
+    let o = run(&["train", "--report-trials", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--report-trials"));
     let o = run(&["train", "--stages", "dance"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no stage selected"));
@@ -492,7 +523,14 @@ fn the_run_ends_with_table_ii_measured_end_to_end() {
             "--episodes",
             "11",
         ])
-        .args(["--eval-every", "11", "--eval-episodes", "2"])
+        .args([
+            "--eval-every",
+            "11",
+            "--eval-episodes",
+            "3",
+            "--report-trials",
+            "2",
+        ])
         .args(["--updates-per-episode", "1", "--batch", "2", "--seed", "2"])
         .arg("--out")
         .arg(&out)

@@ -55,7 +55,8 @@ pub struct EvalResult {
     /// The learner's update count of the evaluated weights (periodic evaluations).
     pub updates: Option<u64>,
     /// Given up once it could no longer reach this many successes, those of the best
-    /// evaluation run whole before it (`--keep best`): its weights could not be kept.
+    /// evaluation run whole before it less `--keep-within` (`--keep best`): its weights
+    /// could not be kept.
     pub below_best: Option<usize>,
 }
 
@@ -67,6 +68,16 @@ impl EvalResult {
             .zip(self.by_case)
             .filter(|(_, c)| c.run > 0)
             .map(|(name, c)| (*name, c.ok as f64 / c.run as f64))
+            .collect()
+    }
+
+    /// Successes and episodes run per case the evaluation ran, by the case's name.
+    pub fn case_counts(&self) -> BTreeMap<&'static str, (usize, usize)> {
+        CASE_NAMES
+            .iter()
+            .zip(self.by_case)
+            .filter(|(_, c)| c.run > 0)
+            .map(|(name, c)| (*name, (c.ok, c.run)))
             .collect()
     }
 
@@ -327,28 +338,36 @@ pub struct Evaluator {
 }
 
 impl Evaluator {
-    /// With `below_best` (`--keep best`, and `give_up_after` set), an evaluation also ends
-    /// once it can no longer reach the successes of the best evaluation run whole before it:
-    /// its weights could not be kept (fewer successes lose; as many run whole and compare
-    /// times), and `episodes_to_95` was set by that best or earlier. Which weights a stage
+    /// With `keep_within` (`--keep best`, and `give_up_after` set), an evaluation also ends
+    /// once it can no longer reach the successes of the best evaluation run whole before it,
+    /// less `keep_within`: its weights could not be kept (a stage keeps the quickest of the
+    /// evaluations run whole within `keep_within` successes of the most, and the most only
+    /// grow), and `episodes_to_95` was set by that best or earlier. Which weights a stage
     /// keeps, and its `episodes_to_95`, are then what they would be with every evaluation
     /// run to its 95 % threshold; such an evaluation reports no rate.
-    pub fn start(setup: EvalSetup, give_up_after: Option<usize>, below_best: bool) -> Self {
+    pub fn start(
+        setup: EvalSetup,
+        give_up_after: Option<usize>,
+        keep_within: Option<usize>,
+    ) -> Self {
         let (tx, jobs) = mpsc::channel::<Job>();
         let (done, rx) = mpsc::channel();
         let handle = std::thread::spawn(move || {
             let handovers = Handovers::new(setup.episodes);
             let mut best: Option<usize> = None;
             for (at, net, updates) in jobs {
-                let beat = best.filter(|_| below_best);
+                // The successes an evaluation must still be able to reach to be kept.
+                let needed = best
+                    .zip(keep_within)
+                    .map(|(b, within)| b.saturating_sub(within));
                 let allowed = give_up_after
-                    .map(|g| beat.map_or(g, |b| g.min(setup.episodes.saturating_sub(b))));
+                    .map(|g| needed.map_or(g, |n| g.min(setup.episodes.saturating_sub(n))));
                 let r = evaluate(&setup, &net, allowed, Some(&handovers)).map(|e| {
                     if e.rate.is_some() {
                         best = best.max(Some(e.successes()));
                     }
                     let below_best = (e.rate.is_none() && allowed < give_up_after)
-                        .then_some(beat)
+                        .then_some(needed)
                         .flatten();
                     Evaluated {
                         at,
@@ -491,31 +510,49 @@ mod tests {
     }
 
     #[test]
-    fn below_the_best_an_evaluation_ends_once_it_cannot_match_the_best() {
-        let setup = setup(short_stage(0, 40), None, 8);
+    fn below_the_best_less_the_margin_an_evaluation_ends_once_it_cannot_reach_it() {
+        // The cell the skill was trained on.
+        let setup = EvalSetup {
+            sim: SimConfig::training(),
+            ..setup(short_stage(0, 100), None, 8)
+        };
         let good = trained("search.safetensors", Skill::Search);
         let bad = QNetwork::random(protocol::wire::NetworkShape::paper(Skill::Search), 3)
             .expect("network");
-        let run = |below_best: bool| {
-            let mut e = Evaluator::start(setup.clone(), Some(8), below_best);
+        let run = |keep_within: Option<usize>| {
+            let mut e = Evaluator::start(setup.clone(), Some(setup.episodes), keep_within);
             e.submit(0, good.clone(), 0).expect("submit");
             e.submit(10, bad.clone(), 0).expect("submit");
             let best = e.take().expect("evaluation").result;
             (best, e.take().expect("evaluation").result)
         };
-        let (best, worse) = run(true);
+        // Without the rule the same weights run whole (as many failures allowed as episodes).
+        let (best, whole) = run(None);
         let s = best.successes();
-        assert!(best.rate.is_some() && s > 0, "{best:?}");
-        assert_eq!(worse.below_best, Some(s), "{worse:?}");
-        assert_eq!(worse.failures, 8 - s + 1, "{worse:?}");
-        assert!(worse.rate.is_none());
-        // Without the rule the same weights run whole (8 failures allowed of 8).
-        let (_, whole) = run(false);
+        assert!(best.rate.is_some() && s > 1, "{best:?}");
         assert!(
             whole.rate.is_some() && whole.below_best.is_none(),
             "{whole:?}"
         );
-        assert!(whole.successes() < s, "{whole:?}");
+        let worse = whole.successes();
+        assert!(worse + 1 < s, "{best:?} {whole:?}");
+        // Within 0 or 1 of the best: given up at the failure that puts it out of reach,
+        // before the last episode.
+        assert!(s >= 3, "{best:?}");
+        for within in [0, 1] {
+            let (_, given_up) = run(Some(within));
+            assert_eq!(given_up.below_best, Some(s - within), "{given_up:?}");
+            assert_eq!(
+                given_up.failures,
+                setup.episodes - (s - within) + 1,
+                "{given_up:?}"
+            );
+            assert!(given_up.rate.is_none());
+        }
+        // A margin that reaches down to its successes: it runs whole.
+        let (_, kept) = run(Some(s - worse));
+        assert!(kept.rate.is_some() && kept.below_best.is_none(), "{kept:?}");
+        assert_eq!(kept.successes(), worse);
     }
 
     fn outcomes(oks: &[bool]) -> Vec<Option<Outcome>> {

@@ -102,6 +102,7 @@ impl Log {
             "reached_95": e.rate.is_some_and(|r| r >= 0.95),
             "episodes_run": e.episodes_run, "failures": e.failures, "updates": e.updates,
             "mean_time_s": e.mean_time_s, "mean_time_s_by_case": e.case_times(),
+            "successes_by_case": e.case_counts(),
             "below_best": e.below_best,
         });
         writeln!(self.metrics, "{line}")?;

@@ -86,6 +86,11 @@ pub struct TrainOptions {
     pub per_configuration: bool,
     /// Which weights a stage ends with.
     pub keep: Keep,
+    /// With `Keep::Best`: the quickest evaluation within this share of the evaluation's
+    /// episodes, in percent, of the most successes is kept.
+    pub keep_within_pct: f64,
+    /// Trials per case of `report.md`.
+    pub report_trials: usize,
     /// How the trained skills act in `report.md` (as `tenon eval --policy`); the periodic
     /// and final evaluations and the search an insertion stage starts from act on the
     /// network's own argmax.
@@ -105,8 +110,9 @@ pub struct TrainOptions {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Keep {
     /// Those of the best periodic evaluation run whole (≥ 95 % unless every evaluation runs
-    /// whole): the most successes, then the quickest, then the later; as Stable-Baselines3's
-    /// EvalCallback keeps its best model. The last weights where no evaluation qualifies.
+    /// whole): of those within `--keep-within` of the most successes, the quickest, then the
+    /// later; as Stable-Baselines3's EvalCallback keeps its best model. The last weights
+    /// where no evaluation qualifies.
     Best,
     /// The last, as the paper's learner ends.
     Last,
@@ -125,6 +131,12 @@ impl TrainOptions {
         }
     }
 
+    /// `keep_within_pct` in episodes of one evaluation (rounded down).
+    fn keep_within_episodes(&self) -> usize {
+        // The slack keeps 1 % of 300 at 3 where the product rounds below it.
+        (self.keep_within_pct / 100.0 * self.eval_episodes as f64 + 1e-9).floor() as usize
+    }
+
     /// The actors' cell: the training cell with `friction_spread` (experience from cells of
     /// randomised friction; evaluations stay on `sim` itself).
     fn actor_cell(&self) -> SimConfig {
@@ -136,8 +148,20 @@ impl TrainOptions {
 
     /// Refuses options no run can use, before anything starts.
     fn check(&self) -> Result<()> {
-        if self.episodes == 0 || self.eval_every == 0 || self.eval_episodes == 0 {
-            bail!("--episodes, --eval-every and --eval-episodes must be at least 1");
+        if self.episodes == 0
+            || self.eval_every == 0
+            || self.eval_episodes == 0
+            || self.report_trials == 0
+        {
+            bail!(
+                "--episodes, --eval-every, --eval-episodes and --report-trials must be at least 1"
+            );
+        }
+        if !(self.keep_within_pct.is_finite() && (0.0..=100.0).contains(&self.keep_within_pct)) {
+            bail!(
+                "--keep-within {}: a percentage of the evaluation's episodes, from 0 to 100",
+                self.keep_within_pct
+            );
         }
         if self.learner.lockstep.is_some() || self.learner.seed.is_some() {
             bail!(

@@ -45,7 +45,7 @@ fn last_of(trained: &[(Stage, QNetwork)], skill: Skill, i: usize) -> Option<QNet
 pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<String> {
     // Trials draw from their own streams of this seed: no stage's scenarios.
     let seed = SplitMix64::new(opts.seed, 0x4e1d).next_u64();
-    let trials = opts.eval_episodes;
+    let trials = opts.report_trials;
     let mut rows = String::new();
     let mut histograms = Vec::new();
     for (i, name) in CASE_NAMES.iter().enumerate() {

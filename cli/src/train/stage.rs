@@ -130,7 +130,11 @@ impl<'a> Run<'a> {
             opts,
             stage,
             svc,
-            Evaluator::start(setup.clone(), give_up, opts.keep == Keep::Best),
+            Evaluator::start(
+                setup.clone(),
+                give_up,
+                (opts.keep == Keep::Best).then(|| opts.keep_within_episodes()),
+            ),
             Progress::new(stage.name, opts.episodes, stage.schedule.epsilon(0), tty),
             (&mut self.log, &self.episodes),
             started,

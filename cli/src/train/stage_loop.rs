@@ -23,12 +23,44 @@ pub struct StageDone {
     pub net: skills::network::QNetwork,
 }
 
-/// How an evaluation ranks the weights it evaluated for `--keep best`: more successes, then
-/// the quicker. Only one run whole (≥ 95 %) ranks: one given up saw too few episodes to rank
-/// weights by.
-fn rank(e: &EvalResult) -> Option<(usize, f64)> {
-    let time = e.rate.and(e.mean_time_s)?;
-    Some((e.successes(), -time))
+/// An evaluation run whole, as `--keep best` ranks it: the training episode count its weights
+/// stand for, its successes and the mean time of its successful episodes (s).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Score {
+    at: usize,
+    successes: usize,
+    mean_time_s: f64,
+}
+
+impl Score {
+    /// Only an evaluation run whole (≥ 95 %) with a success ranks: one given up saw too few
+    /// episodes to rank weights by.
+    fn of(at: usize, e: &EvalResult) -> Option<Self> {
+        let mean_time_s = e.rate.and(e.mean_time_s)?;
+        Some(Self {
+            at,
+            successes: e.successes(),
+            mean_time_s,
+        })
+    }
+}
+
+/// Which of `scores` `--keep best` keeps: of those within `within` successes of the most, the
+/// quickest, then the later. Successes alone would choose on noise: two evaluations a few
+/// successes apart in 300 episodes are within sampling error of each other (binomial, about
+/// √3 failures at 99 %), while their mean times differ by whole control steps; and the first
+/// to reach the most would lock out every quicker one after it (docs/RESULTS.md, "evaluations
+/// of 300 episodes"). `within` = 0 is successes first, then the quickest.
+fn choose(scores: &[Score], within: usize) -> Option<Score> {
+    let most = scores.iter().map(|s| s.successes).max()?;
+    scores
+        .iter()
+        .filter(|s| s.successes + within >= most)
+        .copied()
+        // `min_by` keeps the first of equals: scanning from the latest, a tie goes to the
+        // later weights (as good here, and trained longer).
+        .rev()
+        .min_by(|a, b| a.mean_time_s.total_cmp(&b.mean_time_s))
 }
 
 /// A stage while it runs.
@@ -41,9 +73,9 @@ pub struct StageLoop<'r> {
     log: &'r mut Log,
     episodes: &'r bus::Inbox,
     episodes_to_95: Option<usize>,
-    /// The best periodic evaluation run whole so far: its episode count, (successes, minus
-    /// the mean time of the successful episodes) and weights.
-    best: Option<(usize, (usize, f64), skills::network::QNetwork)>,
+    /// The periodic evaluations run whole that `--keep best` may still keep, with their
+    /// weights: those within `--keep-within` of the most successes so far.
+    candidates: Vec<(Score, skills::network::QNetwork)>,
     /// The training episode count of the next periodic evaluation.
     next_eval: usize,
     started: Instant,
@@ -68,7 +100,7 @@ impl<'r> StageLoop<'r> {
             log,
             episodes,
             episodes_to_95: None,
-            best: None,
+            candidates: Vec::new(),
             // The stage's starting weights are evaluated too: what it learned is measured
             // against them, and a stage that only lost (a search going on from another's
             // weights) can keep them.
@@ -160,18 +192,21 @@ impl<'r> StageLoop<'r> {
                 format!("{:.0}% @{at}", 100.0 * rate)
             }
             None => match e.below_best {
-                Some(best) => format!(
-                    "below the best ({best}) @{at} ({} failed of {})",
+                Some(needed) => format!(
+                    "below the kept range ({needed} successes) @{at} ({} failed of {})",
                     e.failures, e.episodes_run
                 ),
                 None => format!("<95% @{at} ({} failed of {})", e.failures, e.episodes_run),
             },
         };
-        if let Some(score) = rank(&e)
-            && self.best.as_ref().is_none_or(|b| score >= b.1)
+        if self.opts.keep == Keep::Best
+            && let Some(score) = Score::of(at, &e)
         {
-            // `>=`: a tie goes to the later weights (as good here, and trained longer).
-            self.best = Some((at, score, net));
+            self.candidates.push((score, net));
+            let most = self.candidates.iter().map(|(s, _)| s.successes).max();
+            let within = self.opts.keep_within_episodes();
+            self.candidates
+                .retain(|(s, _)| most.is_none_or(|m| s.successes + within >= m));
         }
         self.progress.set_greedy(greedy);
         self.log.eval(self.stage.name, at, &e)
@@ -220,9 +255,13 @@ impl<'r> StageLoop<'r> {
         self.log.plot(&opts.out, name)?;
         // The weights the stage keeps: its best periodic evaluation's (chosen on those
         // scenarios; the final evaluation is on others), or the last.
-        let (kept_from, net) = match (opts.keep, self.best) {
-            (Keep::Best, Some((at, _, net))) => (Some(at), net),
-            _ => (None, self.svc.network()?),
+        let scores: Vec<Score> = self.candidates.iter().map(|(s, _)| *s).collect();
+        let within = opts.keep_within_episodes();
+        let kept = choose(&scores, within)
+            .and_then(|k| self.candidates.into_iter().find(|(s, _)| *s == k));
+        let (kept_from, net) = match kept {
+            Some((score, net)) => (Some(score.at), net),
+            None => (None, self.svc.network()?),
         };
         let final_eval = evaluate(&last, &net, None, None)?;
         let rate = final_eval.rate.unwrap_or(0.0);
@@ -305,18 +344,39 @@ mod tests {
         }
     }
 
+    fn score(at: usize, failures: usize, time: f64) -> Score {
+        Score::of(at, &result(Some(0.97), 300, failures, time)).expect("run whole")
+    }
+
     #[test]
-    fn weights_rank_by_successes_then_speed_and_only_when_evaluated_whole() {
-        let whole = |failures, time| rank(&result(Some(0.97), 100, failures, time));
-        assert!(whole(3, 2.0) > whole(4, 1.0), "successes first");
-        assert!(whole(3, 1.0) > whole(3, 2.0), "then the quicker");
-        assert_eq!(whole(3, 2.0), whole(3, 2.0));
+    fn the_kept_weights_are_the_quickest_within_the_margin_of_the_most_successes() {
+        let scores = [
+            score(60, 2, 1.37),
+            score(150, 4, 1.28),
+            score(200, 6, 1.20),
+            score(230, 3, 1.30),
+        ];
+        // Within 3 of the most (298): 60, 150, 230; the quickest of them. 200 is quicker
+        // still, but 4 successes short.
+        assert_eq!(choose(&scores, 3).map(|s| s.at), Some(150));
+        // Within 0: the most successes alone.
+        assert_eq!(choose(&scores, 0).map(|s| s.at), Some(60));
+        assert_eq!(choose(&scores, 1).map(|s| s.at), Some(230));
+        // A tie in time goes to the later weights.
+        let tie = [score(10, 2, 1.3), score(20, 2, 1.3), score(30, 9, 1.0)];
+        assert_eq!(choose(&tie, 3).map(|s| s.at), Some(20));
+        assert_eq!(choose(&[], 3), None);
+    }
+
+    #[test]
+    fn only_evaluations_run_whole_with_a_success_rank() {
+        assert!(Score::of(0, &result(Some(0.97), 100, 3, 2.0)).is_some());
         // Given up (6 failures in 40): not ranked, however many successes it saw.
-        assert_eq!(rank(&result(None, 40, 6, 1.0)), None);
+        assert_eq!(Score::of(0, &result(None, 40, 6, 1.0)), None);
         let no_success = EvalResult {
             mean_time_s: None,
             ..result(Some(0.0), 2, 2, 0.0)
         };
-        assert_eq!(rank(&no_success), None);
+        assert_eq!(Score::of(0, &no_success), None);
     }
 }
