@@ -46,11 +46,12 @@ impl Score {
 }
 
 /// Which of `scores` `--keep best` keeps: of those within `within` successes of the most, the
-/// quickest, then the later. Successes alone would choose on noise: two evaluations a few
-/// successes apart in 300 episodes are within sampling error of each other (binomial, about
-/// √3 failures at 99 %), while their mean times differ by whole control steps; and the first
-/// to reach the most would lock out every quicker one after it (docs/RESULTS.md, "evaluations
-/// of 300 episodes"). `within` = 0 is successes first, then the quickest.
+/// quickest, then the later. `within` = 0 (the default) is successes first, then the quickest.
+/// The margin is for long evaluations: two a few successes apart in 300 episodes are within
+/// sampling error of each other (binomial, about √3 failures at 99 %) while their mean times
+/// differ by whole control steps, and without it the first to reach the most locks out every
+/// quicker one after it (docs/RESULTS.md, "evaluations of 300 episodes" and "the quickest
+/// within 1 % of the most successes").
 fn choose(scores: &[Score], within: usize) -> Option<Score> {
     let most = scores.iter().map(|s| s.successes).max()?;
     scores
