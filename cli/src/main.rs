@@ -279,8 +279,8 @@ struct TrainArgs {
     /// Run every periodic evaluation to its end. By default one stops as soon as 95 % is
     /// out of reach (episodes_to_95 only asks whether it was reached), and with --keep best
     /// as soon as it can no longer come within --keep-within of the successes of the best
-    /// evaluation before it (its weights could not be kept); either way the stage keeps the same weights. The
-    /// final evaluation of a stage always runs whole.
+    /// evaluation before it (its weights could not be kept); either way the stage keeps the
+    /// same weights. The final evaluation of a stage always runs whole.
     #[arg(long)]
     full_evaluations: bool,
     /// Train one skill per Table II configuration, as the paper did: per case (paper-1:

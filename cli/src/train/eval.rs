@@ -63,11 +63,9 @@ pub struct EvalResult {
 impl EvalResult {
     /// Success rate per case the evaluation ran, by the case's name.
     pub fn case_rates(&self) -> BTreeMap<&'static str, f64> {
-        CASE_NAMES
-            .iter()
-            .zip(self.by_case)
-            .filter(|(_, c)| c.run > 0)
-            .map(|(name, c)| (*name, c.ok as f64 / c.run as f64))
+        self.case_counts()
+            .into_iter()
+            .map(|(name, (ok, run))| (name, ok as f64 / run as f64))
             .collect()
     }
 

@@ -52,16 +52,18 @@ impl Score {
 /// differ by whole control steps, and without it the first to reach the most locks out every
 /// quicker one after it (docs/RESULTS.md, "evaluations of 300 episodes" and "the quickest
 /// within 1 % of the most successes").
-fn choose(scores: &[Score], within: usize) -> Option<Score> {
+/// Returns its index in `scores`.
+fn choose(scores: &[Score], within: usize) -> Option<usize> {
     let most = scores.iter().map(|s| s.successes).max()?;
     scores
         .iter()
-        .filter(|s| s.successes + within >= most)
-        .copied()
+        .enumerate()
+        .filter(|(_, s)| s.successes + within >= most)
         // `min_by` keeps the first of equals: scanning from the latest, a tie goes to the
         // later weights (as good here, and trained longer).
         .rev()
-        .min_by(|a, b| a.mean_time_s.total_cmp(&b.mean_time_s))
+        .min_by(|(_, a), (_, b)| a.mean_time_s.total_cmp(&b.mean_time_s))
+        .map(|(i, _)| i)
 }
 
 /// A stage while it runs.
@@ -74,8 +76,8 @@ pub struct StageLoop<'r> {
     log: &'r mut Log,
     episodes: &'r bus::Inbox,
     episodes_to_95: Option<usize>,
-    /// The periodic evaluations run whole that `--keep best` may still keep, with their
-    /// weights: those within `--keep-within` of the most successes so far.
+    /// The periodic evaluations run whole that `--keep best` chooses from at the stage's
+    /// end, with their weights.
     candidates: Vec<(Score, skills::network::QNetwork)>,
     /// The training episode count of the next periodic evaluation.
     next_eval: usize,
@@ -204,10 +206,6 @@ impl<'r> StageLoop<'r> {
             && let Some(score) = Score::of(at, &e)
         {
             self.candidates.push((score, net));
-            let most = self.candidates.iter().map(|(s, _)| s.successes).max();
-            let within = self.opts.keep_within_episodes();
-            self.candidates
-                .retain(|(s, _)| most.is_none_or(|m| s.successes + within >= m));
         }
         self.progress.set_greedy(greedy);
         self.log.eval(self.stage.name, at, &e)
@@ -256,10 +254,9 @@ impl<'r> StageLoop<'r> {
         self.log.plot(&opts.out, name)?;
         // The weights the stage keeps: its best periodic evaluation's (chosen on those
         // scenarios; the final evaluation is on others), or the last.
-        let scores: Vec<Score> = self.candidates.iter().map(|(s, _)| *s).collect();
-        let within = opts.keep_within_episodes();
-        let kept = choose(&scores, within)
-            .and_then(|k| self.candidates.into_iter().find(|(s, _)| *s == k));
+        let mut candidates = self.candidates;
+        let scores: Vec<Score> = candidates.iter().map(|(s, _)| *s).collect();
+        let kept = choose(&scores, opts.keep_within_episodes()).map(|i| candidates.swap_remove(i));
         let (kept_from, net) = match kept {
             Some((score, net)) => (Some(score.at), net),
             None => (None, self.svc.network()?),
@@ -359,13 +356,13 @@ mod tests {
         ];
         // Within 3 of the most (298): 60, 150, 230; the quickest of them. 200 is quicker
         // still, but 4 successes short.
-        assert_eq!(choose(&scores, 3).map(|s| s.at), Some(150));
+        assert_eq!(choose(&scores, 3).map(|i| scores[i].at), Some(150));
         // Within 0: the most successes alone.
-        assert_eq!(choose(&scores, 0).map(|s| s.at), Some(60));
-        assert_eq!(choose(&scores, 1).map(|s| s.at), Some(230));
+        assert_eq!(choose(&scores, 0).map(|i| scores[i].at), Some(60));
+        assert_eq!(choose(&scores, 1).map(|i| scores[i].at), Some(230));
         // A tie in time goes to the later weights.
         let tie = [score(10, 2, 1.3), score(20, 2, 1.3), score(30, 9, 1.0)];
-        assert_eq!(choose(&tie, 3).map(|s| s.at), Some(20));
+        assert_eq!(choose(&tie, 3).map(|i| tie[i].at), Some(20));
         assert_eq!(choose(&[], 3), None);
     }
 
