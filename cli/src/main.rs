@@ -351,6 +351,14 @@ struct TrainArgs {
     /// (docs/RESULTS.md, "the symmetric policy").
     #[arg(long, value_enum, default_value_t = eval::GreedyKind::Symmetric)]
     policy: eval::GreedyKind,
+    /// Whether the trained search breaks its closed loops in report.md, as deployed (`tenon
+    /// eval --loops`): `break` (beyond the paper) takes the action of the next-highest Q
+    /// where the greedy one would complete the second run of a cycle of 2 to 8 actions whose
+    /// forces add up to zero, a loop that goes nowhere; `keep` is the paper's greedy action
+    /// at every step. Training acts on the network's own argmax either way
+    /// (docs/RESULTS.md, "closed loops broken").
+    #[arg(long, value_enum, default_value_t = eval::LoopRule::Break)]
+    loops: eval::LoopRule,
     /// Domain randomisation (beyond the paper): each training episode's cell draws its
     /// friction coefficient uniformly from the cell's ± this, so the skills learn across
     /// cells that differ from the nominal one; the evaluations and report.md stay on the
@@ -656,6 +664,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         no_calibration,
         no_rehearsal,
         policy,
+        loops,
         friction_spread,
         processes,
         chaos_every_s,
@@ -697,6 +706,7 @@ fn train_command(args: TrainArgs) -> Result<()> {
         keep_within_pct: keep_within,
         report_trials,
         policy,
+        loops,
         friction_spread,
         processes,
         chaos_every,

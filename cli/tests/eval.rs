@@ -282,3 +282,84 @@ fn the_tilted_case_is_calibrated_unless_told_not_to() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The trials of `tenon eval` on the trained fixture skills (testdata/skills/README.md), as
+/// JSON lines, with `extra` flags.
+fn fixture_trials(out: &Path, extra: &[&str]) -> (serde_json::Value, Vec<serde_json::Value>) {
+    let skills = Path::new(env!("CARGO_MANIFEST_DIR")).join("../testdata/skills");
+    let o = eval(
+        &skills,
+        &[
+            &[
+                "--case", "paper-B", "--trials", "20", "--seed", "2", "--jobs", "2",
+            ],
+            &["--out", out.to_str().expect("path")][..],
+            extra,
+        ]
+        .concat(),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = std::fs::read(out.join("eval-paper-B.json")).expect("the report");
+    let lines = std::fs::read_to_string(out.join("eval-paper-B-trials.jsonl")).expect("trials");
+    (
+        serde_json::from_slice(&report).expect("json"),
+        lines
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("a JSON line"))
+            .collect(),
+    )
+}
+
+/// `--loops break` (the default) leaves the search's greedy action exactly where the greedy
+/// search of `--loops keep` completes a closed loop's second run, and nowhere else: each trial
+/// runs as the paper's greedy policy to that step, then differs; the reports count it.
+#[test]
+fn the_search_leaves_its_greedy_action_where_a_closed_loop_would_repeat() {
+    let dir = std::env::temp_dir().join(format!("tenon-eval-loops-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (kept, keep) = fixture_trials(&dir.join("keep"), &["--loops", "keep"]);
+    let (broken, brk) = fixture_trials(&dir.join("break"), &[]);
+    assert_eq!(kept["program"]["loops"], "keep");
+    assert_eq!(broken["program"]["loops"], "break");
+    assert_eq!(kept["searches_with_loops_broken"], 0);
+    let (mut with_loops, mut steps) = (0, 0);
+    for (k, b) in keep.iter().zip(&brk) {
+        let ka = k["trace"]["search_actions"].as_str().expect("actions");
+        let ba = b["trace"]["search_actions"].as_str().expect("actions");
+        assert_eq!(k["search_loops_broken"], 0);
+        // Where the rule, fed the kept search's own actions, first overrides one.
+        let mut watch = skills::loops::LoopBreak::search().expect("the watch");
+        let first = ka.chars().position(|c| {
+            let a = c.to_digit(10).expect("a digit") as usize;
+            let mut q = [0.0f32; 4];
+            q[a] = 1.0;
+            watch.choose(&q) != a
+        });
+        let n = b["search_loops_broken"].as_u64().expect("a count");
+        match first {
+            None => {
+                assert_eq!(ka, ba, "no loop closed, yet the searches differ");
+                assert_eq!(n, 0);
+            }
+            Some(i) => {
+                assert_eq!(
+                    ka[..i],
+                    ba[..i],
+                    "the searches differ before the loop closed"
+                );
+                assert_ne!(
+                    ka.get(i..=i),
+                    ba.get(i..=i),
+                    "the loop was not broken at step {i}"
+                );
+                assert!(n >= 1);
+                with_loops += 1;
+            }
+        }
+        steps += n;
+    }
+    assert!(with_loops > 0, "no search looped in these trials");
+    assert_eq!(broken["searches_with_loops_broken"], with_loops);
+    assert_eq!(broken["loops_broken"], steps);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 use protocol::wire::NetworkShape;
 use protocol::{Robot, Skill};
 use serde::Serialize;
+use skills::loops::LoopBreak;
 use skills::network::{NetworkError, QNetwork};
 use skills::symmetry::Greedy;
 use skills::{EpisodeError, SkillError, SkillParams, SkillSpec, insertion_spec, search_spec};
@@ -54,6 +55,38 @@ impl GreedyKind {
     pub fn symmetric(self) -> bool {
         self == Self::Symmetric
     }
+}
+
+/// Whether a trained search may leave its greedy action to break a closed loop.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LoopRule {
+    /// Beyond the paper: when the search's greedy action would complete the second run of a
+    /// cycle of 2 to 8 actions whose forces add up to zero (a closed loop, which goes
+    /// nowhere), take the action of the next-highest Q instead (`skills::loops::LoopBreak`).
+    /// It reads only the robot's own actions.
+    #[default]
+    Break,
+    /// The paper's: the policy's own action at every step.
+    Keep,
+}
+
+/// The trained skills' greedy policies as deployed: `kind` for both; the search's closed
+/// loops broken unless `loops` keeps them. The insertion never loops to a timeout in the
+/// measurements (docs/RESULTS.md, "closed loops broken"), so it acts on its own choice.
+pub fn greedy_pair(
+    (search, insertion): (QNetwork, QNetwork),
+    kind: GreedyKind,
+    loops: LoopRule,
+) -> Result<(Greedy, Greedy), SkillError> {
+    let watch = match loops {
+        LoopRule::Break => Some(LoopBreak::search()?),
+        LoopRule::Keep => None,
+    };
+    Ok((
+        Greedy::new(search, Skill::Search, kind.symmetric()).with_loop_break(watch),
+        Greedy::new(insertion, Skill::Insertion, kind.symmetric()),
+    ))
 }
 
 /// What can stop a deployment.
@@ -157,6 +190,10 @@ pub struct DeployArgs {
     /// How the skills act on their networks' Q-values.
     #[arg(long, value_enum, default_value_t = GreedyKind::Symmetric)]
     pub policy: GreedyKind,
+    /// Whether the search breaks its closed loops (`keep`: the paper's greedy action at every
+    /// step).
+    #[arg(long, value_enum, default_value_t = LoopRule::Break)]
+    pub loops: LoopRule,
     /// Height of the F/T sensor's origin above the peg's tip, mm: the state's moment is taken
     /// about the tip, as `tenon train` learned it [default: the simulated cell's; on a UDP
     /// controller, the training cell's 100 mm].
@@ -193,6 +230,7 @@ pub struct Deployment {
     seed: u64,
     trials: usize,
     policy: GreedyKind,
+    loops: LoopRule,
     goal: trial::InsertionGoal,
     out: PathBuf,
 }
@@ -244,17 +282,14 @@ impl DeployArgs {
         )?;
         let search = load_skill(&self.search, Skill::Search)?;
         let insertion = load_skill(&self.insertion, Skill::Insertion)?;
-        let symmetric = self.policy.symmetric();
         Ok(Deployment {
             case,
             specs,
-            policies: (
-                Greedy::new(search, Skill::Search, symmetric),
-                Greedy::new(insertion, Skill::Insertion, symmetric),
-            ),
+            policies: greedy_pair((search, insertion), self.policy, self.loops)?,
             seed: self.seed,
             trials: self.trials,
             policy: self.policy,
+            loops: self.loops,
             goal: self.insertion_goal,
             out: self.out.clone(),
         })
@@ -268,9 +303,12 @@ pub struct Summary {
     pub case: Case,
     pub robot: String,
     pub policy: GreedyKind,
+    pub loops: LoopRule,
     pub seed: u64,
     pub trials: usize,
     pub successes: usize,
+    /// Searches in which the loop watch overrode the greedy action at least once.
+    pub searches_with_loops_broken: usize,
     pub failures: Vec<(Failure, usize)>,
     /// Means over the successful trials, seconds (`None` when none succeeded).
     pub search_s: Option<f64>,
@@ -282,7 +320,7 @@ impl Summary {
     pub fn of(
         case: &Case,
         robot: &str,
-        (policy, seed): (GreedyKind, u64),
+        (policy, loops, seed): (GreedyKind, LoopRule, u64),
         trials: &[Trial],
     ) -> Self {
         let ok: Vec<&Trial> = trials.iter().filter(|t| t.success).collect();
@@ -300,9 +338,11 @@ impl Summary {
             case: case.clone(),
             robot: robot.to_string(),
             policy,
+            loops,
             seed,
             trials: trials.len(),
             successes: ok.len(),
+            searches_with_loops_broken: trials.iter().filter(|t| t.search_loops_broken > 0).count(),
             failures,
             search_s: mean(&|t| t.search_s),
             insertion_s: mean(&|t| t.insertion_s.unwrap_or(0.0)),
@@ -404,7 +444,12 @@ impl Deployment {
             std::fs::write(&path, text).map_err(|why| DeployError::Write { path, why })
         };
         write(lines_path.clone(), &lines)?;
-        let summary = Summary::of(&self.case, robot_name, (self.policy, self.seed), &trials);
+        let summary = Summary::of(
+            &self.case,
+            robot_name,
+            (self.policy, self.loops, self.seed),
+            &trials,
+        );
         let json = out.join(format!("{name}.json"));
         write(
             json.clone(),
@@ -440,6 +485,7 @@ mod tests {
             direction: 0,
             tilt_axis_deg: 0.0,
             search_actions: String::new(),
+            search_loops_broken: 0,
             insertion_actions: None,
         }
     }
@@ -454,7 +500,12 @@ mod tests {
             trial(false, Some(Failure::InsertionTimeout), 0.8, Some(12.0)),
             trial(false, Some(Failure::SearchTimeout), 4.0, None),
         ];
-        let s = Summary::of(&case, "sim", (GreedyKind::Plain, 3), &trials);
+        let s = Summary::of(
+            &case,
+            "sim",
+            (GreedyKind::Plain, LoopRule::Keep, 3),
+            &trials,
+        );
         assert_eq!((s.trials, s.successes), (5, 2));
         assert_eq!(
             s.failures,
@@ -470,7 +521,12 @@ mod tests {
             line.contains("2 search_timeout, 1 insertion_timeout"),
             "{line}"
         );
-        let none = Summary::of(&case, "sim", (GreedyKind::Plain, 3), &trials[1..2]);
+        let none = Summary::of(
+            &case,
+            "sim",
+            (GreedyKind::Plain, LoopRule::Keep, 3),
+            &trials[1..2],
+        );
         assert_eq!(none.search_s, None);
         assert!(none.line().contains("search –"), "{}", none.line());
     }

@@ -96,6 +96,9 @@ pub struct Trial {
     pub tilt_axis_deg: f64,
     /// Each skill's actions as digits (the indices of its action set, `SkillSpec::command`).
     pub search_actions: String,
+    /// Steps of the search at which the loop watch (`--loops break`) overrode the greedy
+    /// action: 0 where it never fired or is off.
+    pub search_loops_broken: usize,
     pub insertion_actions: Option<String>,
 }
 
@@ -137,6 +140,7 @@ pub fn run<R: Robot + ?Sized>(
         direction,
         tilt_axis_deg: sc.tilt_axis_rad.to_degrees(),
         search_actions: digits(&found),
+        search_loops_broken: search.loops_broken(),
         insertion_actions: None,
     };
     trial.failure = match found.outcome {

@@ -135,6 +135,11 @@ pub trait Policy {
     fn begin_episode(&mut self) {}
     /// The action index for this state.
     fn act(&mut self, observation: &Observation) -> usize;
+    /// Steps of this episode at which a rule overrode the policy's own choice to break a
+    /// closed loop (`loops::LoopBreak`); 0 for a policy without one.
+    fn loops_broken(&self) -> usize {
+        0
+    }
 }
 
 /// One transition (s, a, r, s′) with the episode-end flag.

@@ -26,6 +26,7 @@
 pub mod baseline;
 pub mod calibration;
 mod episode;
+pub mod loops;
 pub mod network;
 mod observation;
 mod spec;

@@ -64,6 +64,16 @@ impl GreedyPolicy {
     }
 }
 
+impl GreedyPolicy {
+    /// Q(s, ·) for this step (advances the state) into the front of `q`; returns the number of
+    /// actions written.
+    pub fn q_values(&mut self, observation: &crate::Observation, q: &mut [f32; 64]) -> usize {
+        let n = self.net.shape.actions as usize;
+        self.net.step(&mut self.state, observation, &mut q[..n]);
+        n
+    }
+}
+
 impl crate::Policy for GreedyPolicy {
     fn begin_episode(&mut self) {
         self.state = LstmState::zeros(&self.net.shape());

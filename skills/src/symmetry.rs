@@ -17,6 +17,7 @@
 //! assert_eq!(o, [0.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.0]);
 //! ```
 
+use crate::loops::LoopBreak;
 use crate::network::{GreedyPolicy, LstmState, QNetwork, argmax};
 use crate::observation::Observation;
 use crate::spec::Skill;
@@ -155,36 +156,72 @@ impl crate::Policy for SymmetricGreedy {
     }
 }
 
-/// A trained skill's greedy policy: the paper's (plain) or the symmetric one.
+/// A trained skill's greedy policy: the paper's (plain) or the symmetric one, with or without
+/// a [`LoopBreak`] on its choices.
 #[derive(Clone, Debug)]
-pub enum Greedy {
+pub struct Greedy {
+    acting: Acting,
+    loops: Option<LoopBreak>,
+}
+
+#[derive(Clone, Debug)]
+enum Acting {
     Plain(GreedyPolicy),
     Symmetric(SymmetricGreedy),
 }
 
 impl Greedy {
     pub fn new(net: QNetwork, skill: Skill, symmetric: bool) -> Self {
-        if symmetric {
-            Self::Symmetric(SymmetricGreedy::new(net, skill))
+        let acting = if symmetric {
+            Acting::Symmetric(SymmetricGreedy::new(net, skill))
         } else {
-            Self::Plain(GreedyPolicy::new(net))
+            Acting::Plain(GreedyPolicy::new(net))
+        };
+        Self {
+            acting,
+            loops: None,
         }
+    }
+
+    /// The same policy, its closed loops broken by `loops` (`None`: the policy's argmax).
+    pub fn with_loop_break(mut self, loops: Option<LoopBreak>) -> Self {
+        self.loops = loops;
+        self
     }
 }
 
 impl crate::Policy for Greedy {
     fn begin_episode(&mut self) {
-        match self {
-            Self::Plain(p) => p.begin_episode(),
-            Self::Symmetric(p) => p.begin_episode(),
+        match &mut self.acting {
+            Acting::Plain(p) => p.begin_episode(),
+            Acting::Symmetric(p) => p.begin_episode(),
+        }
+        if let Some(l) = &mut self.loops {
+            l.begin_episode();
         }
     }
 
     fn act(&mut self, observation: &Observation) -> usize {
-        match self {
-            Self::Plain(p) => p.act(observation),
-            Self::Symmetric(p) => p.act(observation),
-        }
+        let Some(loops) = &mut self.loops else {
+            return match &mut self.acting {
+                Acting::Plain(p) => p.act(observation),
+                Acting::Symmetric(p) => p.act(observation),
+            };
+        };
+        let mut q = [0.0f32; 64];
+        let n = match &mut self.acting {
+            Acting::Plain(p) => p.q_values(observation, &mut q),
+            Acting::Symmetric(p) => {
+                let n = p.images[0].len();
+                p.q_values(observation, &mut q[..n]);
+                n
+            }
+        };
+        loops.choose(&q[..n])
+    }
+
+    fn loops_broken(&self) -> usize {
+        self.loops.as_ref().map_or(0, LoopBreak::breaks)
     }
 }
 
@@ -193,6 +230,7 @@ mod tests {
     use super::*;
     use crate::baseline::FollowTipMoment;
     use crate::episode::Policy;
+    use crate::loops::LoopBreak;
 
     #[test]
     fn the_eight_elements_are_the_square_s_symmetries() {
@@ -362,9 +400,51 @@ mod tests {
         for o in random_episode(&mut rng, 30) {
             assert_eq!(greedy.act(&o), plain.act(&o));
         }
-        assert!(matches!(
-            Greedy::new(random_net(Skill::Insertion, 1), Skill::Insertion, true),
-            Greedy::Symmetric(_)
-        ));
+        let net = random_net(Skill::Insertion, 1);
+        let mut greedy = Greedy::new(net.clone(), Skill::Insertion, true);
+        let mut symmetric = SymmetricGreedy::new(net, Skill::Insertion);
+        greedy.begin_episode();
+        symmetric.begin_episode();
+        for o in random_episode(&mut rng, 30) {
+            assert_eq!(greedy.act(&o), symmetric.act(&o));
+        }
+        assert_eq!(greedy.loops_broken(), 0);
+    }
+
+    #[test]
+    fn a_loop_watch_chooses_from_the_policy_s_own_q_values() {
+        // The watch sees the same Q the policy acts on, plain or symmetric, and counts what it
+        // overrode; over random episodes of a random network, a loop or two closes.
+        let mut broke = 0;
+        for seed in 0..20 {
+            let mut rng = protocol::rng::SplitMix64::new(seed, 5);
+            let net = random_net(Skill::Search, seed);
+            for symmetric in [false, true] {
+                let watch = LoopBreak::search().unwrap();
+                let mut greedy = Greedy::new(net.clone(), Skill::Search, symmetric)
+                    .with_loop_break(Some(watch.clone()));
+                let (mut plain, mut sym) = (
+                    GreedyPolicy::new(net.clone()),
+                    SymmetricGreedy::new(net.clone(), Skill::Search),
+                );
+                let mut reference = watch.clone();
+                greedy.begin_episode();
+                for o in random_episode(&mut rng, 60) {
+                    let mut q = [0.0f32; 64];
+                    let n = if symmetric {
+                        sym.q_values(&o, &mut q[..4]);
+                        4
+                    } else {
+                        plain.q_values(&o, &mut q)
+                    };
+                    assert_eq!(greedy.act(&o), reference.choose(&q[..n]));
+                }
+                assert_eq!(greedy.loops_broken(), reference.breaks());
+                broke += reference.breaks();
+                greedy.begin_episode();
+                assert_eq!(greedy.loops_broken(), 0);
+            }
+        }
+        assert!(broke > 0, "no loop closed in 40 random episodes");
     }
 }

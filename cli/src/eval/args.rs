@@ -10,7 +10,7 @@ pub use deploy::trial::InsertionGoal;
 
 /// The paper's Table II cases (`deploy::case::PaperCase`).
 pub use deploy::case::PaperCase as PaperCaseArg;
-pub use deploy::{GreedyKind, MAX_TRIALS};
+pub use deploy::{GreedyKind, LoopRule, MAX_TRIALS};
 
 /// What `tenon eval` was asked.
 #[derive(clap::Args)]
@@ -24,6 +24,10 @@ pub struct EvalArgs {
     /// How the skills act on their networks' Q-values.
     #[arg(long, value_enum, default_value_t = GreedyKind::Symmetric)]
     pub policy: GreedyKind,
+    /// Whether the search breaks its closed loops (`keep`: the paper's greedy action at every
+    /// step).
+    #[arg(long, value_enum, default_value_t = LoopRule::Break)]
+    pub loops: LoopRule,
     #[command(flatten)]
     pub run: CaseArgs,
 }

@@ -25,11 +25,10 @@ use deploy::trial::InsertionGoal;
 use skills::baseline::{
     ApproachThenAcross, ComplyWithMoment, FollowMomentAcrossSlide, FollowTipMoment, SquareSpiral,
 };
-use skills::symmetry::Greedy;
 use skills::{Policy, SkillSpec};
 use trial::{Case, Trace, Trial};
 
-pub use args::{BaselineArgs, CaseArgs, EvalArgs, GreedyKind, PaperCaseArg};
+pub use args::{BaselineArgs, CaseArgs, EvalArgs, GreedyKind, LoopRule, PaperCaseArg};
 use args::{MAX_TRIALS, MomentPoint, Program};
 
 /// A network of `skill` from a .safetensors file: its shape must be the skill's.
@@ -200,18 +199,14 @@ impl CaseArgs {
     }
 }
 
-/// Both skills acting greedily, a new pair per cell.
-fn greedy(search: QNetwork, insertion: QNetwork, kind: GreedyKind) -> impl Fn() -> Pair + Sync {
-    move || -> Pair {
-        (
-            Box::new(Greedy::new(search.clone(), Skill::Search, kind.symmetric())),
-            Box::new(Greedy::new(
-                insertion.clone(),
-                Skill::Insertion,
-                kind.symmetric(),
-            )),
-        )
-    }
+/// Both skills acting greedily (`deploy::greedy_pair`), a new pair per cell.
+fn greedy(
+    nets: (QNetwork, QNetwork),
+    kind: GreedyKind,
+    loops: LoopRule,
+) -> Result<impl Fn() -> Pair + Sync> {
+    let (search, insertion) = deploy::greedy_pair(nets, kind, loops)?;
+    Ok(move || -> Pair { (Box::new(search.clone()), Box::new(insertion.clone())) })
 }
 
 /// A search program and the force-guided insertion, a new pair per cell; and what they are.
@@ -316,7 +311,8 @@ pub fn after_training(
     case: PaperCaseArg,
     (search, insertion): (QNetwork, QNetwork),
     (trials, seed): (usize, u64),
-    (search_drop_mm, rotation_step_deg, calibrate, policy): (f64, f64, bool, GreedyKind),
+    (search_drop_mm, rotation_step_deg, calibrate): (f64, f64, bool),
+    (policy, loops): (GreedyKind, LoopRule),
 ) -> Result<([String; 2], String)> {
     let args = CaseArgs {
         case: Some(case),
@@ -339,11 +335,17 @@ pub fn after_training(
         "search": "the run's search skill",
         "insertion": "the run's insertion skill",
         "policy": policy,
+        "loops": loops,
     });
     let setup = args.setup(sim.clone())?;
     let (reference, point) = reference_program(&setup.sim, setup.case.tilt_deg);
     let about = about_m(&setup.sim, point);
-    let (learned, _) = args.measured(setup, &greedy(search, insertion, policy), "eval", program)?;
+    let (learned, _) = args.measured(
+        setup,
+        &greedy((search, insertion), policy, loops)?,
+        "eval",
+        program,
+    )?;
     let threshold = baseline_threshold(calibrate);
     let (policies, name, described) = programs(reference, 1, threshold, about);
     let prefix = format!("baseline-{name}");
@@ -368,9 +370,14 @@ pub fn eval(args: &EvalArgs, sim: SimConfig) -> Result<()> {
         "search": args.search.display().to_string(),
         "insertion": args.insertion.display().to_string(),
         "policy": args.policy,
+        "loops": args.loops,
     });
-    args.run
-        .measure(setup, &greedy(nets.0, nets.1, args.policy), "eval", program)
+    args.run.measure(
+        setup,
+        &greedy(nets, args.policy, args.loops)?,
+        "eval",
+        program,
+    )
 }
 
 /// Runs `tenon baseline`: a hand-written search program, then force-guided insertion.

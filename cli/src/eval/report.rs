@@ -44,6 +44,10 @@ pub struct Report {
     search_found: usize,
     search_entered: usize,
     search_straddled: usize,
+    /// Searches in which the loop watch (`--loops break`) left the greedy action at least
+    /// once, and the steps at which it did over all trials.
+    searches_with_loops_broken: usize,
+    loops_broken: usize,
     time_s: Times,
     failures: BTreeMap<String, usize>,
     /// What ran: the trained skills' files, or the program and its parameters.
@@ -91,6 +95,8 @@ impl Report {
             search_found: count(Handover::Entered) + count(Handover::Straddled),
             search_entered: count(Handover::Entered),
             search_straddled: count(Handover::Straddled),
+            searches_with_loops_broken: trials.iter().filter(|t| t.search_loops_broken > 0).count(),
+            loops_broken: trials.iter().map(|t| t.search_loops_broken).sum(),
             time_s: Times {
                 search: spread(&|t| t.search_s),
                 insertion: spread(&|t| t.insertion_s.unwrap_or(0.0)),

@@ -50,6 +50,9 @@ pub struct Trial {
     pub calibration_s: f64,
     /// `None` when the search failed and no insertion ran.
     pub insertion_s: Option<f64>,
+    /// Steps of the search at which it left its greedy action to break a closed loop
+    /// (`--loops break`).
+    pub search_loops_broken: usize,
 }
 
 /// How a trial went, step by step, for `DIR/<name>-trials.jsonl`: each skill's actions as
@@ -105,6 +108,7 @@ pub fn run<R: GroundTruth>(
         truth = Some(r.truth());
     })?;
     let truth = truth.context("no ground truth was read after the search")?;
+    let search_loops_broken = t.search_loops_broken;
     let trace = Trace {
         direction: t.direction,
         tilt_axis_deg: t.tilt_axis_deg,
@@ -137,6 +141,7 @@ pub fn run<R: GroundTruth>(
         search_s: t.search_s,
         calibration_s: t.calibration_s,
         insertion_s: t.insertion_s,
+        search_loops_broken,
     };
     Ok((trial, trace))
 }

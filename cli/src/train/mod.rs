@@ -95,6 +95,9 @@ pub struct TrainOptions {
     /// and final evaluations and the search an insertion stage starts from act on the
     /// network's own argmax.
     pub policy: crate::eval::GreedyKind,
+    /// Whether the trained search breaks its closed loops in `report.md` (as `tenon eval
+    /// --loops`); training acts on the network's own argmax.
+    pub loops: crate::eval::LoopRule,
     /// The actors' cells draw friction from `sim.friction ± this` per episode (domain
     /// randomisation); evaluations and the report stay on `sim`.
     pub friction_spread: f64,

@@ -11,7 +11,9 @@ use protocol::rng::SplitMix64;
 use skills::network::QNetwork;
 
 use super::TrainOptions;
-use crate::eval::{GreedyKind, PaperCaseArg, TABLE_HEADER, after_training, histogram_name};
+use crate::eval::{
+    GreedyKind, LoopRule, PaperCaseArg, TABLE_HEADER, after_training, histogram_name,
+};
 
 /// The Table II cases in `CASE_NAMES` order.
 const CASES: [PaperCaseArg; 3] = [
@@ -63,7 +65,6 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
             opts.search_drop_mm,
             opts.rotation_step_deg,
             opts.calibrate_orientation,
-            opts.policy,
         );
         let (measured, baseline) = after_training(
             &opts.out,
@@ -72,6 +73,7 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
             (search, insertion),
             (trials, seed),
             settings,
+            (opts.policy, opts.loops),
         )
         .with_context(|| format!("measuring {name} end to end"))?;
         rows.push_str(&measured.concat());
@@ -99,6 +101,16 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
         }
         GreedyKind::Plain => "Each skill acted on the argmax of its Q-values, as the paper's.",
     };
+    let loops = match opts.loops {
+        LoopRule::Break => {
+            "Where the search's greedy action would have completed the second run of a closed \
+             loop (a cycle of 2 to 8 actions whose forces add up to zero), it took the action of \
+             the next-highest Q instead (`--loops break`, beyond the paper; `--loops keep` is \
+             the greedy action at every step); `searches_with_loops_broken` in each JSON counts \
+             the searches where it did."
+        }
+        LoopRule::Keep => "The search took its greedy action at every step (`--loops keep`).",
+    };
     let cell = format!(
         "The cell's insertion {} and its z gain was {:e} (m/s)/N (`SimConfig::training`; \
          `--config presets/paper-cell.toml` is the paper's held axes with the earlier gain).",
@@ -120,7 +132,7 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
          default search, named in the row). Found / entered / straddled: searches that met the \
          search's rule, and of those the ones the simulator says were in the bore or only on \
          its mouth. Times: means of the successful trials, the paper's beside. Details per case \
-         in `eval-<case>.json` and `baseline-<program>-<case>.json`. {calibration} {policy} {cell} \
+         in `eval-<case>.json` and `baseline-<program>-<case>.json`. {calibration} {policy} {loops} {cell} \
          Each insertion's goal is Δzs + Z = 19.5 mm below where its search started on the \
          plate, the depth the paper's insertion reaches from a hand-over at Δzs (`tenon eval \
          --insertion-goal handover` measures Z from the hand-over, the paper's rule as \
