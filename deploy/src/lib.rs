@@ -354,7 +354,7 @@ impl Summary {
     pub fn line(&self) -> String {
         let s = |x: Option<f64>| x.map_or("–".to_string(), |x| format!("{x:.2} s"));
         format!(
-            "{}: {} of {} trials succeeded ({:.0} %); search {}, insertion {}, total {} (means of the successful trials){}",
+            "{}: {} of {} trials succeeded ({:.0} %); search {}, insertion {}, total {} (means of the successful trials){}{}",
             self.case.name,
             self.successes,
             self.trials,
@@ -371,6 +371,10 @@ impl Summary {
                     .map(|(f, n)| format!("{n} {}", f.name()))
                     .collect();
                 format!("; failed: {}", f.join(", "))
+            },
+            match self.searches_with_loops_broken {
+                0 => String::new(),
+                n => format!("; {n} searches broke a closed loop"),
             }
         )
     }
@@ -529,5 +533,21 @@ mod tests {
         );
         assert_eq!(none.search_s, None);
         assert!(none.line().contains("search –"), "{}", none.line());
+        assert!(!line.contains("loop"), "{line}");
+        let mut looped = trials.clone();
+        looped[0].search_loops_broken = 2;
+        looped[3].search_loops_broken = 1;
+        let s = Summary::of(
+            &case,
+            "sim",
+            (GreedyKind::Symmetric, LoopRule::Break, 3),
+            &looped,
+        );
+        assert_eq!(s.searches_with_loops_broken, 2);
+        assert!(
+            s.line().ends_with("; 2 searches broke a closed loop"),
+            "{}",
+            s.line()
+        );
     }
 }
