@@ -210,10 +210,7 @@ pub struct DeployArgs {
     /// plate before each search (as `tenon train --no-calibration` trained it).
     #[arg(long)]
     pub no_calibration: bool,
-    /// Where the insertion's goal depth Z = 19 mm is measured from: `face`, Δzs + Z below
-    /// where the search started on the plate (the depth the paper's insertion reaches from a
-    /// hand-over at Δzs); `handover`, the paper's rule as written, Z below the insertion's
-    /// start, which lies below the bore's floor when the search handed over deeper than 1.1 mm.
+    /// Where the insertion's goal depth Z = 19 mm is measured from.
     #[arg(long, value_enum, default_value_t = trial::InsertionGoal::Face)]
     pub insertion_goal: trial::InsertionGoal,
     /// Output folder: `deploy-<case>.json` (the summary) and `deploy-<case>-trials.jsonl`

@@ -53,7 +53,8 @@ pub enum InsertionGoal {
     /// hand-over at Δzs, whatever depth the search handed over at.
     #[default]
     Face,
-    /// The paper's rule as written: Z below the insertion's own start.
+    /// The paper's rule as written: Z below the insertion's own start, which lies below the
+    /// bore's floor when the search handed over deeper than 1.1 mm.
     Handover,
 }
 

@@ -143,10 +143,7 @@ pub struct CaseArgs {
     /// 0.1 with --no-calibration, as `tenon train`'s].
     #[arg(long)]
     pub rotation_step_deg: Option<f64>,
-    /// Where the insertion's goal depth Z = 19 mm is measured from: `face`, Δzs + Z below
-    /// where the search started on the plate (the depth the paper's insertion reaches from a
-    /// hand-over at Δzs); `handover`, the paper's rule as written, Z below the insertion's
-    /// start, which lies below the bore's floor when the search handed over deeper than 1.1 mm.
+    /// Where the insertion's goal depth Z = 19 mm is measured from.
     #[arg(long, value_enum, default_value_t = InsertionGoal::Face)]
     pub insertion_goal: InsertionGoal,
     /// sim-robot configuration in TOML (any `SimConfig` field, sensor noise and bias
