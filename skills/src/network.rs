@@ -62,15 +62,10 @@ impl GreedyPolicy {
     pub fn network(&self) -> &QNetwork {
         &self.net
     }
-}
 
-impl GreedyPolicy {
-    /// Q(s, ·) for this step (advances the state) into the front of `q`; returns the number of
-    /// actions written.
-    pub fn q_values(&mut self, observation: &crate::Observation, q: &mut [f32; 64]) -> usize {
-        let n = self.net.shape.actions as usize;
-        self.net.step(&mut self.state, observation, &mut q[..n]);
-        n
+    /// Q(s, ·) for this step (advances the state), into `q` (length `actions`).
+    pub fn q_values(&mut self, observation: &crate::Observation, q: &mut [f32]) {
+        self.net.step(&mut self.state, observation, q);
     }
 }
 

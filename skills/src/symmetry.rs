@@ -202,22 +202,23 @@ impl crate::Policy for Greedy {
     }
 
     fn act(&mut self, observation: &Observation) -> usize {
-        let Some(loops) = &mut self.loops else {
-            return match &mut self.acting {
-                Acting::Plain(p) => p.act(observation),
-                Acting::Symmetric(p) => p.act(observation),
-            };
-        };
         let mut q = [0.0f32; 64];
-        let n = match &mut self.acting {
-            Acting::Plain(p) => p.q_values(observation, &mut q),
+        let q = match &mut self.acting {
+            Acting::Plain(p) => {
+                let q = &mut q[..p.network().shape().actions as usize];
+                p.q_values(observation, q);
+                q
+            }
             Acting::Symmetric(p) => {
-                let n = p.images[0].len();
-                p.q_values(observation, &mut q[..n]);
-                n
+                let q = &mut q[..p.images[0].len()];
+                p.q_values(observation, q);
+                q
             }
         };
-        loops.choose(&q[..n])
+        match &mut self.loops {
+            Some(loops) => loops.choose(q),
+            None => argmax(q),
+        }
     }
 
     fn loops_broken(&self) -> usize {
@@ -430,14 +431,13 @@ mod tests {
                 let mut reference = watch.clone();
                 greedy.begin_episode();
                 for o in random_episode(&mut rng, 60) {
-                    let mut q = [0.0f32; 64];
-                    let n = if symmetric {
-                        sym.q_values(&o, &mut q[..4]);
-                        4
+                    let mut q = [0.0f32; 4];
+                    if symmetric {
+                        sym.q_values(&o, &mut q);
                     } else {
-                        plain.q_values(&o, &mut q)
-                    };
-                    assert_eq!(greedy.act(&o), reference.choose(&q[..n]));
+                        plain.q_values(&o, &mut q);
+                    }
+                    assert_eq!(greedy.act(&o), reference.choose(&q));
                 }
                 assert_eq!(greedy.loops_broken(), reference.breaks());
                 broke += reference.breaks();
