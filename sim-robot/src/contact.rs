@@ -759,56 +759,67 @@ impl PersistentQueryDispatcher<ContactManifoldData, ContactData> for PegHoleDisp
         let cyl_from_tip = tip_from_cylinder(cyl.half_height).inverse();
         let tip_in_plate = cyl_in_plate * cyl_from_tip;
         let peg_profile = Profile::peg(&g);
-        let mut contacts = Vec::with_capacity(16);
-        peg_plate_contacts(
-            plate.profile(),
-            &peg_profile,
-            &g,
-            &tip_in_plate,
-            prediction.max(self.speculative_distance),
-            &mut contacts,
-        );
+        SCRATCH.with_borrow_mut(|scratch| {
+            let Scratch { contacts, old } = scratch;
+            peg_plate_contacts(
+                plate.profile(),
+                &peg_profile,
+                &g,
+                &tip_in_plate,
+                prediction.max(self.speculative_distance),
+                contacts,
+            );
 
-        // Keep the solver's warm-start data of points that persist (same feature ids).
-        let old: Vec<TrackedContact<ContactData>> = manifolds
-            .iter()
-            .flat_map(|m| m.points.iter().copied())
-            .collect();
-        manifolds.clear();
+            // Keep the solver's warm-start data of points that persist (same feature ids).
+            old.clear();
+            old.extend(manifolds.iter().flat_map(|m| m.points.iter().copied()));
+            // The manifolds are rebuilt from scratch every step, each as a fresh one would be
+            // (`reset_manifold`); only the allocations of last step's are reused.
+            let mut used = 0;
 
-        let plate_in_cyl = cyl_in_plate.inverse();
-        let mut plane_slots: [(u8, usize); 4] = [(u8::MAX, 0); 4];
-        for c in &contacts {
-            let manifold_index = match c.group {
-                Group::Plane(face) => match plane_slots.iter().position(|s| s.0 == face) {
-                    Some(i) => plane_slots[i].1,
-                    None => {
-                        let i = new_manifold(manifolds, c.normal, &plate_in_cyl, plate_first);
-                        if let Some(slot) = plane_slots.iter_mut().find(|s| s.0 == u8::MAX) {
-                            *slot = (face, i);
+            let plate_in_cyl = cyl_in_plate.inverse();
+            let mut plane_slots: [(u8, usize); 4] = [(u8::MAX, 0); 4];
+            for c in contacts.iter() {
+                let manifold_index = match c.group {
+                    Group::Plane(face) => match plane_slots.iter().position(|s| s.0 == face) {
+                        Some(i) => plane_slots[i].1,
+                        None => {
+                            let i = new_manifold(
+                                manifolds,
+                                &mut used,
+                                c.normal,
+                                &plate_in_cyl,
+                                plate_first,
+                            );
+                            if let Some(slot) = plane_slots.iter_mut().find(|s| s.0 == u8::MAX) {
+                                *slot = (face, i);
+                            }
+                            i
                         }
-                        i
+                    },
+                    Group::Curved => {
+                        new_manifold(manifolds, &mut used, c.normal, &plate_in_cyl, plate_first)
                     }
-                },
-                Group::Curved => new_manifold(manifolds, c.normal, &plate_in_cyl, plate_first),
-            };
-            let on_plate = c.on_plate;
-            let on_peg_cyl = plate_in_cyl.transform_point(c.on_peg);
-            let fid_plate = PackedFeatureId::face(c.fid);
-            let fid_peg = PackedFeatureId::vertex(c.fid);
-            let mut point = if plate_first {
-                TrackedContact::new(on_plate, on_peg_cyl, fid_plate, fid_peg, c.dist)
-            } else {
-                TrackedContact::new(on_peg_cyl, on_plate, fid_peg, fid_plate, c.dist)
-            };
-            if let Some(prev) = old
-                .iter()
-                .find(|o| o.fid1 == point.fid1 && o.fid2 == point.fid2)
-            {
-                point.data = prev.data;
+                };
+                let on_plate = c.on_plate;
+                let on_peg_cyl = plate_in_cyl.transform_point(c.on_peg);
+                let fid_plate = PackedFeatureId::face(c.fid);
+                let fid_peg = PackedFeatureId::vertex(c.fid);
+                let mut point = if plate_first {
+                    TrackedContact::new(on_plate, on_peg_cyl, fid_plate, fid_peg, c.dist)
+                } else {
+                    TrackedContact::new(on_peg_cyl, on_plate, fid_peg, fid_plate, c.dist)
+                };
+                if let Some(prev) = old
+                    .iter()
+                    .find(|o| o.fid1 == point.fid1 && o.fid2 == point.fid2)
+                {
+                    point.data = prev.data;
+                }
+                manifolds[manifold_index].points.push(point);
             }
-            manifolds[manifold_index].points.push(point);
-        }
+            manifolds.truncate(used);
+        });
         Ok(())
     }
 
@@ -826,15 +837,27 @@ impl PersistentQueryDispatcher<ContactManifoldData, ContactData> for PegHoleDisp
     }
 }
 
-/// Appends an empty manifold with the given plate-frame normal (out of the plate) and returns
-/// its index.
+/// The next manifold of this step, empty, with the given plate-frame normal (out of the
+/// plate): the first of last step's not yet used, made exactly as a fresh one (a new manifold
+/// with default data) but keeping its allocations, or a new one. Returns its index.
 fn new_manifold(
     manifolds: &mut Vec<ContactManifold>,
+    used: &mut usize,
     normal_in_plate: Vector,
     plate_in_cyl: &Pose,
     plate_first: bool,
 ) -> usize {
-    let mut m = ContactManifold::with_data(0, 0, ContactManifoldData::default());
+    let i = *used;
+    *used += 1;
+    match manifolds.get_mut(i) {
+        Some(m) => reset_manifold(m),
+        None => manifolds.push(ContactManifold::with_data(
+            0,
+            0,
+            ContactManifoldData::default(),
+        )),
+    }
+    let m = &mut manifolds[i];
     let n_cyl = plate_in_cyl.rotation * normal_in_plate;
     if plate_first {
         m.local_n1 = normal_in_plate;
@@ -843,6 +866,31 @@ fn new_manifold(
         m.local_n1 = -n_cyl;
         m.local_n2 = normal_in_plate;
     }
-    manifolds.push(m);
-    manifolds.len() - 1
+    i
+}
+
+/// Makes `m` what `ContactManifold::with_data(0, 0, ContactManifoldData::default())` makes,
+/// keeping the capacity of its point and solver-contact lists. Everything rapier kept on the
+/// manifold (its solver-graph position among it) goes back to the default, as on a new one.
+fn reset_manifold(m: &mut ContactManifold) {
+    let mut points = std::mem::take(&mut m.points);
+    points.clear();
+    let mut solver_contacts = std::mem::take(&mut m.data.solver_contacts);
+    solver_contacts.clear();
+    let mut data = ContactManifoldData::default();
+    data.solver_contacts = solver_contacts;
+    *m = ContactManifold::with_data(0, 0, data);
+    m.points = points;
+}
+
+/// Buffers the narrow phase reuses from one physics step to the next on each thread: the
+/// contacts found and last step's points (for their warm-start data).
+#[derive(Default)]
+struct Scratch {
+    contacts: Vec<PegPlateContact>,
+    old: Vec<TrackedContact<ContactData>>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
 }
