@@ -426,6 +426,7 @@ impl SimRobot {
         // short of each other's solution, and a peg wedged on the mouth pushes through it; two
         // do not (see `SimConfig::pgs_iterations`).
         p.num_internal_pgs_iterations = c.pgs_iterations;
+        p.num_internal_stabilization_iterations = c.stabilization_iterations;
         p.length_unit = 1e-3;
         p.contact_recycling = false;
         p.contact_clustering = false;

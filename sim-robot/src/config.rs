@@ -130,6 +130,14 @@ pub struct SimConfig {
     /// read across the slide or about the grip (`skills::baseline::ApproachThenAcross`) do not
     /// (docs/RESULTS.md, 2026-12-21). 1, rapier's own, is one `pgs_iterations = 1` away.
     pub pgs_iterations: usize,
+    /// Sweeps per substep without the penetration bias (`num_internal_stabilization_iterations`,
+    /// rapier's relaxation pass: it takes the velocity that pushed the contacts apart back out
+    /// of the bodies after the position update). The default, rapier's, is 1. 0 costs what one
+    /// Gauss–Seidel sweep costs, and at two sweeps lets an S1 peg pressed on the mouth of a
+    /// plate tilted beyond its entry limit through the edge, as one sweep does (its rim's top
+    /// 0.88 mm into the bore at 1.5°, the edge 30 µm into it: `tests/cell_physics.rs`,
+    /// `without_rapiers_relaxation_pass_…`; docs/RESULTS.md, 2026-12-23, "the relaxation pass").
+    pub stabilization_iterations: usize,
     /// Natural frequency of the contact constraints, Hz (≥ 1 kHz for µm penetration).
     pub contact_frequency_hz: f64,
     /// Damping ratio of the contact constraints.
@@ -187,6 +195,7 @@ impl Default for SimConfig {
             physics_steps_per_cycle: 1,
             substeps: 8,
             pgs_iterations: 2,
+            stabilization_iterations: 1,
             contact_frequency_hz: 5000.0,
             contact_damping_ratio: 1.0,
             prediction_um: 100.0,
@@ -357,6 +366,12 @@ impl SimConfig {
             "must be 1 to 16",
         )?;
         check(
+            self.stabilization_iterations <= 16,
+            "stabilization_iterations",
+            self.stabilization_iterations.to_string(),
+            "must be 0 to 16",
+        )?;
+        check(
             self.bore_chamfer_mm < self.bore_depth_mm,
             "bore_chamfer_mm",
             self.bore_chamfer_mm.to_string(),
@@ -430,6 +445,14 @@ mod tests {
             ..SimConfig::default()
         };
         assert_eq!(bad.validate().unwrap_err().field, "pgs_iterations");
+        let bad = SimConfig {
+            stabilization_iterations: 17,
+            ..SimConfig::default()
+        };
+        assert_eq!(
+            bad.validate().unwrap_err().field,
+            "stabilization_iterations"
+        );
     }
 }
 

@@ -817,6 +817,30 @@ fn whitney_beyond_the_entry_limit_s1_and_s2_are_blocked_from_above_at_two_sweeps
     }
 }
 
+/// The block above needs rapier's relaxation pass as well as the second sweep: without it
+/// (`stabilization_iterations = 0`, which costs what one sweep costs) the contacts keep the
+/// velocity that corrected their penetration, and the S1 peg beyond its entry limit is pushed
+/// through the mouth as at one sweep (measured: the edge 30 µm into the peg and the rim's top
+/// 0.88 mm below the mouth; from the 1.6° hand-over of
+/// `whitney_s1_cannot_enter_a_plate_tilted_beyond_its_entry_limit`, the whole rim 0.61 mm into
+/// the bore). So the test above can fail, and the cell's cost is the converged solve's.
+#[test]
+fn without_rapiers_relaxation_pass_a_wedged_s1_peg_is_pushed_through_the_mouth() {
+    let no_relaxation = SimConfig {
+        pgs_iterations: 2,
+        stabilization_iterations: 0,
+        ..exact()
+    };
+    let tilt = f64::to_radians(1.5);
+    let (r, lowest, _, w) = press_from_above(no_relaxation, PegPreset::S1, tilt, 60);
+    println!("S1 at 1.5° without relaxation: rim top down to {lowest:.3e} m; {w:?}");
+    assert!(tilt > r.geometry().entry_limit_rad());
+    assert!(
+        lowest < -0.1e-3,
+        "the rim's top only reached {lowest:.3e} m: the peg stayed blocked"
+    );
+}
+
 /// Over one RL step: the sensor's true wrench (before resolution and noise), averaged over the
 /// step's 20 cycles, against the mean contact wrench from rapier's impulses over the same step
 /// (`ContactWatch::impulse` / `time_s`). Returns the residuals (sensor + contacts: zero by
