@@ -1113,3 +1113,46 @@ impl protocol::CycleRobot for SimRobot {
         self.cycle_once()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::contact::reset_manifold;
+    use protocol::PegPreset;
+
+    /// The contact generator rebuilds its manifolds every physics step from last step's
+    /// (`contact::reset_manifold`), for their allocations: each must come back as exactly what
+    /// a new manifold is, with nothing rapier stored on it (its bodies, flags, solver colour,
+    /// solver-graph position, solver contacts) carried over, and with its lists' capacity kept.
+    #[test]
+    fn a_manifold_reused_by_the_contact_generator_is_a_new_one_with_its_allocations() {
+        let mut r = SimRobot::new(SimConfig::training()).expect("cell");
+        r.reset(&Scenario::search(PegPreset::S1, 1e-3, 4, 3))
+            .expect("reset");
+        r.send(&Command::new([20.0, 0.0, -20.0], [0.0, 0.0]))
+            .expect("command");
+        r.run_cycles(5).expect("cycles");
+        let fresh = format!(
+            "{:?}",
+            ContactManifold::with_data(0, 0, ContactManifoldData::default())
+        );
+        let mut used: Vec<ContactManifold> = r
+            .world
+            .narrow_phase
+            .contact_pairs()
+            .flat_map(|pair| pair.manifolds().iter().cloned())
+            .collect();
+        assert!(!used.is_empty(), "the pressed peg has no contact manifold");
+        for m in &mut used {
+            assert_ne!(format!("{m:?}"), fresh, "a used manifold looks new already");
+            assert!(!m.data.solver_contacts.is_empty() && !m.points.is_empty());
+            let capacity = (m.points.capacity(), m.data.solver_contacts.capacity());
+            reset_manifold(m);
+            assert_eq!(format!("{m:?}"), fresh);
+            assert_eq!(
+                (m.points.capacity(), m.data.solver_contacts.capacity()),
+                capacity
+            );
+        }
+    }
+}

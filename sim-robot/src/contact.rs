@@ -872,7 +872,7 @@ fn new_manifold(
 /// Makes `m` what `ContactManifold::with_data(0, 0, ContactManifoldData::default())` makes,
 /// keeping the capacity of its point and solver-contact lists. Everything rapier kept on the
 /// manifold (its solver-graph position among it) goes back to the default, as on a new one.
-fn reset_manifold(m: &mut ContactManifold) {
+pub(crate) fn reset_manifold(m: &mut ContactManifold) {
     let mut points = std::mem::take(&mut m.points);
     points.clear();
     let mut solver_contacts = std::mem::take(&mut m.data.solver_contacts);
