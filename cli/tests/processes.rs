@@ -409,7 +409,8 @@ fn a_learner_killed_and_resumed_continues_from_its_checkpoint() {
     std::thread::sleep(Duration::from_millis(500));
     learner.0.kill().expect("SIGKILL learner");
     let _ = learner.0.wait();
-    let ck = learner::service::Checkpoint::load(&ckpt).expect("checkpoint");
+    // The kill may land between a checkpoint's renames: read what `--resume` will read.
+    let (ck, _) = learner::service::Checkpoint::load_newest(&ckpt).expect("checkpoint");
     assert_eq!(ck.learner.updates, last.updates);
     assert_eq!(ck.pool.steps() as u64, last.replay_steps);
 
@@ -497,15 +498,22 @@ fn a_learner_and_an_actor_killed_in_turn_lose_no_completed_episode() {
     });
     l1.0.kill().expect("SIGKILL the learner");
     let _ = l1.0.wait();
-    let at_kill = learner::service::Checkpoint::load(&ckpt).expect("newest checkpoint");
+    // The kill may land while a checkpoint is written: once its temporary file is whole (the
+    // learner spends most of a write in its fsync), the newest is that file, beside `ckpt` or,
+    // between the renames, instead of it. Where it lies is what `--resume` finds.
+    let (at_kill, newest) =
+        learner::service::Checkpoint::load_newest(&ckpt).expect("newest checkpoint");
     // The actor goes on without a learner for a while; then the newest checkpoint is found
     // damaged, and the learner resumes from the one before it.
     std::thread::sleep(Duration::from_secs(2));
-    let whole = std::fs::read(&ckpt).expect("read");
-    std::fs::write(&ckpt, &whole[..whole.len() - 1000]).expect("truncate");
+    let whole = std::fs::read(&newest).expect("read");
+    std::fs::write(&newest, &whole[..whole.len() - 1000]).expect("truncate");
     // What the resumed learner will start from: the checkpoint before the damaged one.
-    let resumed = learner::service::Checkpoint::load(&durable::previous_path(&ckpt))
-        .expect("the previous checkpoint");
+    let (resumed, from) =
+        learner::service::Checkpoint::load_newest(&ckpt).expect("the previous checkpoint");
+    assert_ne!(from, newest, "the damaged checkpoint was read");
+    assert!(resumed.sequence < at_kill.sequence, "{from:?}");
+    eprintln!("newest checkpoint at the kill: {newest:?}; resumed from {from:?}");
     learner_args.push("--resume");
     let restarted = Instant::now();
     let mut l2 = tenon_logged(&learner_args, &dir.join("l2.log"), quiet);
@@ -539,8 +547,11 @@ fn a_learner_and_an_actor_killed_in_turn_lose_no_completed_episode() {
     assert!(status.success(), "{status:?}");
 
     let l2_log = std::fs::read_to_string(dir.join("l2.log")).expect("learner log");
+    // The damaged file is refused, with its reason; when it was `ckpt` itself, the learner
+    // also says it resumes from the one before it.
+    assert!(l2_log.contains("checkpoint file refused"), "{l2_log}");
     assert!(
-        l2_log.contains("resuming from the one before it"),
+        newest != ckpt || l2_log.contains("resuming from the one before it"),
         "{l2_log}"
     );
     let a2_log = std::fs::read_to_string(dir.join("a2.log")).expect("actor log");
