@@ -453,6 +453,13 @@ enum Bench {
         /// Which cell to run: `default`, `training` or `both`.
         #[arg(long, value_enum, default_value_t = BenchCell::Both)]
         cell: BenchCell,
+        /// Run each cell this many times, the cells taking turns, and report the median round
+        /// (`realtime_factor`, of an even count the lower middle one) with every round's speed
+        /// (`realtime_factors`, `realtime_factor_min`, `realtime_factor_max`). Rounds must
+        /// simulate the same trajectories (the same `trace_hash`), or the bench fails. On a
+        /// machine whose speed drifts, 5 rounds say more than one.
+        #[arg(long, default_value_t = 1)]
+        rounds: usize,
     },
     /// Full learner updates (online and target forward, double-DQN target, Huber loss,
     /// backward through time, clipping, Adam) on random experience: by default as `tenon
@@ -743,9 +750,13 @@ fn bench(what: Bench) -> Result<()> {
             seed,
             config,
             cell,
+            rounds,
         } => {
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
+            }
+            if rounds == 0 || rounds > 100 {
+                bail!("--rounds must be 1 to 100");
             }
             let mut cells = Vec::new();
             if cell != BenchCell::Training {
@@ -757,8 +768,17 @@ fn bench(what: Bench) -> Result<()> {
                     load_sim_config_over(SimConfig::training(), config.as_ref())?,
                 ));
             }
-            for (name, c) in cells {
-                let report = sim_robot::bench::run(name, c, episodes, seed)?;
+            let mut runs: Vec<Vec<_>> = cells.iter().map(|_| Vec::new()).collect();
+            for round in 1..=rounds {
+                for ((name, c), runs) in cells.iter().zip(&mut runs) {
+                    if rounds > 1 {
+                        eprintln!("round {round}/{rounds}: the {name} cell");
+                    }
+                    runs.push(sim_robot::bench::run(name, c.clone(), episodes, seed)?);
+                }
+            }
+            for runs in runs {
+                let report = sim_robot::bench::summarize(runs)?;
                 println!("{}", serde_json::to_string(&report)?);
             }
         }

@@ -247,6 +247,11 @@ fn bad_arguments_are_clear_errors() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("no stage selected"));
     let o = run(&["bench", "sim", "--episodes", "0"]);
     assert_eq!(o.status.code(), Some(2));
+    for rounds in ["0", "101"] {
+        let o = run(&["bench", "sim", "--rounds", rounds]);
+        assert_eq!(o.status.code(), Some(2), "--rounds {rounds}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--rounds must be 1 to 100"));
+    }
     for (args, names) in [
         (&["--hidden", "0,5"][..], "--hidden"),
         (&["--hidden", "20"][..], "--hidden"),
@@ -358,6 +363,55 @@ fn the_sim_benchmark_runs_both_cells_and_counts_the_physics_steps_it_took() {
     assert_ne!(lines[0]["trace_hash"], lines[1]["trace_hash"]);
     assert_eq!(training("3"), hash);
     assert_ne!(training("4"), hash);
+    assert_eq!(lines[1]["rounds"], 1);
+    assert_eq!(lines[1]["realtime_factors"][0], lines[1]["realtime_factor"]);
+}
+
+/// `tenon bench sim --rounds N` runs each cell N times and prints one line per cell: the
+/// median round's figures and every round's speed, the rounds having simulated the same
+/// trajectories.
+#[test]
+fn the_sim_benchmark_in_rounds_reports_the_median_round_and_every_rounds_speed() {
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["bench", "sim", "--episodes", "1", "--cell", "training"])
+        .args(["--rounds", "3"])
+        .output()
+        .expect("run tenon");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    assert_eq!(text.lines().count(), 1, "{text}");
+    let r: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(r["rounds"], 3);
+    let mut factors: Vec<f64> = r["realtime_factors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(factors.len(), 3, "{r}");
+    factors.sort_by(f64::total_cmp);
+    assert_eq!(r["realtime_factor"].as_f64().unwrap(), factors[1], "{r}");
+    assert_eq!(
+        r["realtime_factor_min"].as_f64().unwrap(),
+        factors[0],
+        "{r}"
+    );
+    assert_eq!(
+        r["realtime_factor_max"].as_f64().unwrap(),
+        factors[2],
+        "{r}"
+    );
+    // The median round's own figures: its wall time is its speed's.
+    let wall = r["sim_s"].as_f64().unwrap() / r["realtime_factor"].as_f64().unwrap();
+    assert!(
+        (r["wall_s"].as_f64().unwrap() - wall).abs() < 1e-9 * wall,
+        "{r}"
+    );
+    let progress = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        progress.contains("round 3/3: the training cell"),
+        "{progress}"
+    );
 }
 
 /// Several actors over loopback Zenoh: every episode they ran is counted, and the learner

@@ -181,3 +181,138 @@ pub fn run(
         trace_hash: format!("{:016x}", trace.0),
     })
 }
+
+/// A cell benchmarked over several rounds: the median round's figures, and every round's speed.
+#[derive(Clone, Debug, Serialize)]
+pub struct SimBenchRounds {
+    /// The median round by `realtime_factor` (of an even count, the lower of the middle two).
+    #[serde(flatten)]
+    pub median: SimBenchReport,
+    pub rounds: usize,
+    /// Every round's `realtime_factor`, in the order they ran.
+    pub realtime_factors: Vec<f64>,
+    pub realtime_factor_min: f64,
+    pub realtime_factor_max: f64,
+}
+
+/// Rounds of one cell that did not simulate the same trajectories.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum RoundsError {
+    #[error("no rounds to summarize")]
+    Empty,
+    #[error(
+        "round {round} of the {cell} cell simulated other trajectories than round 1 (trace hash {hash} against {first}): the cell is not deterministic"
+    )]
+    Diverged {
+        cell: String,
+        round: usize,
+        hash: String,
+        first: String,
+    },
+}
+
+/// Summarizes rounds of one cell (the same episodes and seed each), refusing rounds whose
+/// trajectories differ: a round may only differ in speed.
+pub fn summarize(rounds: Vec<SimBenchReport>) -> Result<SimBenchRounds, RoundsError> {
+    let first = rounds.first().ok_or(RoundsError::Empty)?;
+    if let Some((i, r)) = rounds
+        .iter()
+        .enumerate()
+        .find(|(_, r)| r.trace_hash != first.trace_hash || r.cell != first.cell)
+    {
+        return Err(RoundsError::Diverged {
+            cell: first.cell.clone(),
+            round: i + 1,
+            hash: r.trace_hash.clone(),
+            first: first.trace_hash.clone(),
+        });
+    }
+    let factors: Vec<f64> = rounds.iter().map(|r| r.realtime_factor).collect();
+    let mut order: Vec<usize> = (0..rounds.len()).collect();
+    order.sort_by(|&a, &b| factors[a].total_cmp(&factors[b]));
+    let n = rounds.len();
+    let median = rounds[order[(n - 1) / 2]].clone();
+    Ok(SimBenchRounds {
+        median,
+        rounds: n,
+        realtime_factor_min: factors[order[0]],
+        realtime_factor_max: factors[order[n - 1]],
+        realtime_factors: factors,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(factor: f64, hash: &str) -> SimBenchReport {
+        SimBenchReport {
+            bench: "sim",
+            cell: "training".into(),
+            lateral_admittance_m_s_n: 1.25e-4,
+            realtime_factor: factor,
+            us_per_step: 40e3 / factor,
+            physics_hz: 600.0,
+            configured_physics_hz: 500.0,
+            physics_steps_per_s: 600.0 * factor,
+            substeps_hz: 4000.0,
+            physics_steps: 6000,
+            episodes: 2,
+            steps: 250,
+            sim_s: 10.0,
+            wall_s: 10.0 / factor,
+            ms_per_reset: 1.0,
+            mean_solver_contacts: 2.0,
+            trace_hash: hash.into(),
+        }
+    }
+
+    #[test]
+    fn rounds_report_the_median_round_and_every_rounds_speed() {
+        let s = summarize(vec![
+            report(30.0, "ab"),
+            report(25.0, "ab"),
+            report(33.0, "ab"),
+        ])
+        .expect("same trajectories");
+        assert_eq!(s.rounds, 3);
+        assert_eq!(s.median.realtime_factor, 30.0);
+        assert_eq!(s.median.wall_s, 10.0 / 30.0);
+        assert_eq!(s.realtime_factors, [30.0, 25.0, 33.0]);
+        assert_eq!((s.realtime_factor_min, s.realtime_factor_max), (25.0, 33.0));
+        // Of an even count, the lower of the middle two: a figure some round measured.
+        let s = summarize(vec![report(31.0, "ab"), report(27.0, "ab")]).expect("two");
+        assert_eq!(s.median.realtime_factor, 27.0);
+        let one = summarize(vec![report(29.0, "ab")]).expect("one");
+        assert_eq!((one.rounds, one.median.realtime_factor), (1, 29.0));
+        // Flattened: the one JSON line holds the report's fields beside the rounds'.
+        let v = serde_json::to_value(&s).expect("json");
+        assert_eq!(v["realtime_factor"], 27.0);
+        assert_eq!(v["rounds"], 2);
+        assert_eq!(v["trace_hash"], "ab");
+    }
+
+    #[test]
+    fn rounds_that_simulated_differently_are_refused() {
+        let e = summarize(vec![
+            report(30.0, "ab"),
+            report(30.0, "ab"),
+            report(31.0, "cd"),
+        ])
+        .expect_err("diverged");
+        assert_eq!(
+            e,
+            RoundsError::Diverged {
+                cell: "training".into(),
+                round: 3,
+                hash: "cd".into(),
+                first: "ab".into(),
+            }
+        );
+        assert!(e.to_string().contains("not deterministic"), "{e}");
+        assert_eq!(
+            summarize(Vec::new()).expect_err("empty"),
+            RoundsError::Empty
+        );
+    }
+}
