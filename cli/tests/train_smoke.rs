@@ -344,15 +344,7 @@ fn the_sim_benchmark_runs_both_cells_and_counts_the_physics_steps_it_took() {
     // The trace hash fingerprints the trajectories: the same episodes hash the same, other
     // episodes otherwise.
     let training = |seed: &str| {
-        let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-            .args(["bench", "sim", "--episodes", "2", "--cell", "training"])
-            .args(["--seed", seed])
-            .output()
-            .expect("run tenon");
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let text = String::from_utf8_lossy(&o.stdout).to_string();
-        assert_eq!(text.lines().count(), 1, "{text}");
-        let r: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let (r, _) = bench_sim_training(&["--episodes", "2", "--seed", seed]);
         r["trace_hash"].as_str().unwrap().to_string()
     };
     let hash = lines[1]["trace_hash"].as_str().unwrap();
@@ -367,20 +359,26 @@ fn the_sim_benchmark_runs_both_cells_and_counts_the_physics_steps_it_took() {
     assert_eq!(lines[1]["realtime_factors"][0], lines[1]["realtime_factor"]);
 }
 
+/// `tenon bench sim --cell training` with `args`: its one JSON line, and its stderr.
+fn bench_sim_training(args: &[&str]) -> (serde_json::Value, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(["bench", "sim", "--cell", "training"])
+        .args(args)
+        .output()
+        .expect("run tenon");
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "{stderr}");
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    assert_eq!(text.lines().count(), 1, "{text}");
+    (serde_json::from_str(&text).unwrap(), stderr)
+}
+
 /// `tenon bench sim --rounds N` runs each cell N times and prints one line per cell: the
 /// median round's figures and every round's speed, the rounds having simulated the same
 /// trajectories.
 #[test]
 fn the_sim_benchmark_in_rounds_reports_the_median_round_and_every_rounds_speed() {
-    let o = Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(["bench", "sim", "--episodes", "1", "--cell", "training"])
-        .args(["--rounds", "3"])
-        .output()
-        .expect("run tenon");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let text = String::from_utf8_lossy(&o.stdout).to_string();
-    assert_eq!(text.lines().count(), 1, "{text}");
-    let r: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let (r, progress) = bench_sim_training(&["--episodes", "1", "--rounds", "3"]);
     assert_eq!(r["rounds"], 3);
     let mut factors: Vec<f64> = r["realtime_factors"]
         .as_array()
@@ -407,7 +405,6 @@ fn the_sim_benchmark_in_rounds_reports_the_median_round_and_every_rounds_speed()
         (r["wall_s"].as_f64().unwrap() - wall).abs() < 1e-9 * wall,
         "{r}"
     );
-    let progress = String::from_utf8_lossy(&o.stderr);
     assert!(
         progress.contains("round 3/3: the training cell"),
         "{progress}"
