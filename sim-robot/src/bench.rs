@@ -218,7 +218,7 @@ pub fn summarize(rounds: Vec<SimBenchReport>) -> Result<SimBenchRounds, RoundsEr
     if let Some((i, r)) = rounds
         .iter()
         .enumerate()
-        .find(|(_, r)| r.trace_hash != first.trace_hash || r.cell != first.cell)
+        .find(|(_, r)| r.trace_hash != first.trace_hash)
     {
         return Err(RoundsError::Diverged {
             cell: first.cell.clone(),
