@@ -1,5 +1,6 @@
 //! `tenon learner`, `tenon actor` and `tenon monitor`: the services as separate processes.
 
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -33,7 +34,7 @@ pub fn stop_flag() -> Result<Arc<AtomicBool>> {
 pub struct LearnerArgs {
     /// Which skill this learner trains.
     #[arg(long, value_enum)]
-    skill: crate::SkillArg,
+    skill: SkillArg,
     /// Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (actors and monitors connect here).
     #[arg(long, required_unless_present_any = ["connect", "zenoh_config"])]
     listen: Option<String>,
@@ -120,7 +121,7 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
             checkpoint.display()
         );
     }
-    let mut preset = crate::load_learner_preset(args.config.as_ref())?;
+    let mut preset = experiment::config::load_learner_preset(args.config.as_ref())?;
     preset.override_with(&args.knobs);
     if let Some(seed) = args.seed {
         preset.seed = Some(seed);
@@ -230,7 +231,7 @@ pub fn sim_robot(
     let addr = socket.local_addr()?;
     let mut robot = SimRobot::new(sim)?;
     // The address on stdout, so a script (or a test) that asked for port 0 can read it.
-    println!("sim-robot listening on udp://{addr}");
+    deploy::outln!("sim-robot listening on udp://{addr}");
     let config = robot_udp::emulator::EmulatorConfig {
         pace,
         faults,
@@ -296,16 +297,8 @@ pub struct ActorArgs {
     pub search_weights: Option<std::path::PathBuf>,
     /// That search acts symmetrically (`skills::symmetry::SymmetricGreedy`).
     pub search_symmetric: bool,
-    /// Calibrate the peg's orientation on the plate before each search.
-    pub calibrate_orientation: bool,
-    /// The search from 3 mm rehearses the 1 mm cases (`SkillParams::rehearse`).
-    pub rehearse: bool,
-    /// The insertion's rotation step Rd, radians.
-    pub rotation_step_rad: f64,
-    /// The insertion's cost of a turning step (`skills::SkillSpec::rotation_cost`).
-    pub rotation_cost: f64,
-    /// The search's success drop Δzs, metres.
-    pub search_drop_m: f64,
+    /// The skills' settings (the policy and loop rule are deployment's, unused here).
+    pub skills: skills::SkillSettings,
     pub sim: SimConfig,
     /// Where completed episodes wait for the learner's receipts.
     pub outbox: actor::outbox::OutboxConfig,
@@ -316,12 +309,7 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     cfg.max_episodes = args.episodes;
     cfg.outbox = args.outbox.clone();
     // The state's moment about the peg tip, as `tenon train` learns it.
-    cfg.skill_params.moment_reference_m = args.sim.sensor_height_mm * 1e-3;
-    cfg.skill_params.calibrate_orientation = args.calibrate_orientation;
-    cfg.skill_params.rehearse = args.rehearse;
-    cfg.skill_params.rotation_step_rad = args.rotation_step_rad;
-    cfg.skill_params.rotation_cost = args.rotation_cost;
-    cfg.skill_params.search_drop_m = args.search_drop_m;
+    cfg.skill_params = args.skills.params(args.sim.sensor_height_mm * 1e-3);
     // The skill first: a bad file is refused before anything connects.
     if let Some(p) = &args.search_weights {
         let net = deploy::load_skill(p, Skill::Search)?;
@@ -385,13 +373,17 @@ pub fn monitor(
     let episodes = bus::subscribe(&session, keys.metrics_episode(), 4096)?;
     let start = Instant::now();
     let mut window: Vec<bool> = Vec::new();
-    println!("watching tenon/{run}/metrics on {connect} (Ctrl-C to stop)");
-    while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| start.elapsed() < d) {
+    deploy::outln!("watching tenon/{run}/metrics on {connect} (Ctrl-C to stop)");
+    // Printing is the monitor's only work: a reader gone (`tenon monitor | head`) ends it.
+    while !stop.load(Ordering::Relaxed)
+        && !deploy::out::closed()
+        && duration.is_none_or(|d| start.elapsed() < d)
+    {
         let mut idle = true;
         while let Some(m) = learner.try_recv_json::<LearnerMetrics>() {
             idle = false;
             match m {
-                Ok(m) => println!(
+                Ok(m) => deploy::outln!(
                     "learner {:>9}  updates {:>7}  loss {:.5}  Q {:+.3}  replay {:>6} steps / {:>4} episodes  {:>7.0} samples/s  weights v{}  actors {}  refused {}",
                     m.skill,
                     m.updates,
@@ -404,7 +396,7 @@ pub fn monitor(
                     m.actors,
                     m.rejected
                 ),
-                Err(e) => println!("learner metrics not understood: {e}"),
+                Err(e) => deploy::outln!("learner metrics not understood: {e}"),
             }
         }
         while let Some(m) = episodes.try_recv_json::<EpisodeMetrics>() {
@@ -415,7 +407,7 @@ pub fn monitor(
                     window.remove(0);
                 }
                 let rate = window.iter().filter(|&&s| s).count() as f64 / window.len() as f64;
-                println!(
+                deploy::outln!(
                     "episode {:>10} {:>8}  {:>3} steps  reward {:+.3}  {}  ε {:.3}  success(last 20) {:.0}%",
                     m.stage,
                     m.actor,
@@ -444,7 +436,7 @@ pub fn router(listen: &[String], zenoh_config: Option<&std::path::Path>) -> Resu
     let session = bus::open_as(bus::Mode::Router, &endpoints, zenoh_config)
         .with_context(|| format!("opening the router on {}", listen.join(", ")))?;
     // The address on stdout, as `tenon sim-robot` prints its own.
-    println!("router listening on {}", listen.join(", "));
+    deploy::outln!("router listening on {}", listen.join(", "));
     tracing::info!(zid = %session.zid(), "router running");
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(50));
@@ -519,7 +511,7 @@ pub fn secure_profile(args: &SecureProfileArgs) -> Result<()> {
     let write = |name: &str, text: &str| -> Result<()> {
         let p = args.out.join(format!("{name}.json5"));
         std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
-        println!("{}", p.display());
+        deploy::outln!("{}", p.display());
         Ok(())
     };
     write("learner", &learner)?;
@@ -530,4 +522,206 @@ pub fn secure_profile(args: &SecureProfileArgs) -> Result<()> {
         )?;
     }
     Ok(())
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum SkillArg {
+    Search,
+    Insertion,
+}
+
+impl From<SkillArg> for protocol::Skill {
+    fn from(s: SkillArg) -> Self {
+        match s {
+            SkillArg::Search => protocol::Skill::Search,
+            SkillArg::Insertion => protocol::Skill::Insertion,
+        }
+    }
+}
+
+#[derive(clap::Args)]
+pub struct ActorCommand {
+    /// The learner's endpoint, e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub connect: String,
+    /// The robot: `sim`, the simulated cell in this process; or `udp://HOST:PORT`, a
+    /// controller speaking tenon's robot protocol (docs/robot-udp.md), such as `tenon
+    /// sim-robot --bind HOST:PORT`, driven through the bridge: step by step in lockstep,
+    /// or holding the 40 ms step on a real-time controller's clock.
+    #[arg(long, default_value = "sim")]
+    pub robot: String,
+    /// Run name: all keys live under tenon/<run>/.
+    #[arg(long, default_value = "default")]
+    pub run: String,
+    /// This actor's id (its experience key and liveliness token); by default sim-<pid>.
+    #[arg(long)]
+    pub id: Option<String>,
+    /// Seed of the scenario and exploration draws.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Stop after this many episodes.
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// A trained search skill (.safetensors): insertion episodes then start where it,
+    /// run greedily, leaves the peg, as in the paper.
+    #[arg(long)]
+    pub search_weights: Option<PathBuf>,
+    /// How that search acts on its network (`plain`: as `tenon train`'s insertion stage
+    /// runs it).
+    #[arg(long, value_enum, default_value_t = experiment::eval::GreedyKind::Plain)]
+    pub search_policy: experiment::eval::GreedyKind,
+    /// sim-robot configuration in TOML, over the training cell.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Where completed episodes wait (one checksummed file each) until the learner's
+    /// checkpoint holds them [default: runs/<run>/spool/<id>]. An actor restarted with the
+    /// same --id and spool sends what the last one left, so a crash loses no episode.
+    #[arg(long, conflicts_with = "no_spool")]
+    pub spool: Option<PathBuf>,
+    /// Keep waiting episodes in memory only (they survive a learner restart or a cut
+    /// link, not this actor's crash).
+    #[arg(long)]
+    pub no_spool: bool,
+    /// Episodes that may wait for the learner; at the bound the actor pauses until
+    /// the learner acknowledges some (it never drops one).
+    #[arg(long, default_value_t = 1000)]
+    pub spool_max_episodes: usize,
+    /// Seconds before an episode the learner has not acknowledged is sent again.
+    #[arg(long, default_value_t = 5.0)]
+    pub resend_after_s: f64,
+    /// A Zenoh configuration file (JSON5, as Zenoh documents it: TLS, access control,
+    /// routers); --connect is added to its endpoints.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    #[command(flatten)]
+    pub skill: skills::SkillFlags,
+}
+
+impl ActorCommand {
+    /// Checks the flags and runs the actor until the learner says stop or Ctrl-C.
+    pub fn run(self) -> Result<()> {
+        let Self {
+            connect,
+            robot,
+            run,
+            id,
+            seed,
+            episodes,
+            search_weights,
+            search_policy,
+            config,
+            spool,
+            no_spool,
+            spool_max_episodes,
+            resend_after_s,
+            zenoh_config,
+            skill,
+        } = self;
+        let robot = RobotChoice::parse(&robot)?;
+        let sim = experiment::config::training_cell(config.as_ref())?;
+        let id = id.unwrap_or_else(|| format!("sim-{}", std::process::id()));
+        if spool_max_episodes == 0 {
+            bail!("--spool-max-episodes 0: at least one episode must be able to wait");
+        }
+        if !(resend_after_s.is_finite() && resend_after_s > 0.0) {
+            bail!("--resend-after-s {resend_after_s}: must be a positive number of seconds");
+        }
+        if skill.policy.is_some() || skill.loops.is_some() {
+            bail!(
+                "--policy and --loops are how a trained skill acts when deployed; an actor explores on its network's argmax (for the search an insertion episode starts from, see --search-policy)"
+            );
+        }
+        let skills = skill.with_defaults().map_err(anyhow::Error::msg)?;
+        let outbox = actor::outbox::OutboxConfig {
+            spool: (!no_spool)
+                .then(|| spool.unwrap_or_else(|| PathBuf::from(format!("runs/{run}/spool/{id}")))),
+            max_episodes: spool_max_episodes,
+            resend_after: std::time::Duration::from_secs_f64(resend_after_s),
+        };
+        actor(ActorArgs {
+            robot,
+            connect,
+            zenoh_config,
+            run,
+            outbox,
+            id,
+            seed,
+            episodes,
+            search_weights,
+            search_symmetric: search_policy.symmetric(),
+            skills,
+            sim,
+        })?;
+        Ok(())
+    }
+}
+
+#[derive(clap::Args)]
+pub struct SimRobotArgs {
+    /// Address to listen on, e.g. 127.0.0.1:7600 (port 0: any free port).
+    #[arg(long, default_value = "127.0.0.1:7600")]
+    pub bind: String,
+    /// `lockstep` (cycles run when polled) or `realtime` (a cycle every 2 ms).
+    #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
+    pub pace: String,
+    /// Probability that a datagram is dropped, each way (0 to 1).
+    #[arg(long, default_value_t = 0.0)]
+    pub loss: f64,
+    /// Probability that a datagram arrives twice, each way.
+    #[arg(long, default_value_t = 0.0)]
+    pub duplicate: f64,
+    /// Probability that one byte of a reply is changed.
+    #[arg(long, default_value_t = 0.0)]
+    pub corrupt: f64,
+    /// Delay added to every datagram, each way, ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub delay_ms: f64,
+    /// A further delay per datagram drawn from 0 to this, ms (datagrams may pass each
+    /// other).
+    #[arg(long, default_value_t = 0.0)]
+    pub jitter_ms: f64,
+    /// Probability that a datagram is held back until the next one has passed it.
+    #[arg(long, default_value_t = 0.0)]
+    pub reorder: f64,
+    /// Seed of the injected faults.
+    #[arg(long, default_value_t = 1)]
+    pub fault_seed: u64,
+    /// sim-robot configuration in TOML, over the training cell.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+impl SimRobotArgs {
+    /// Serves the cell until Ctrl-C.
+    pub fn run(self) -> Result<()> {
+        let Self {
+            bind,
+            pace,
+            loss,
+            duplicate,
+            corrupt,
+            delay_ms,
+            jitter_ms,
+            reorder,
+            fault_seed,
+            config,
+        } = self;
+        let sim = experiment::config::training_cell(config.as_ref())?;
+        let faults = robot_udp::emulator::Faults {
+            loss,
+            duplicate,
+            corrupt,
+            delay_ms,
+            jitter_ms,
+            reorder,
+            seed: fault_seed,
+        };
+        faults.validate().map_err(|e| anyhow::anyhow!("--{e}"))?;
+        let pace = match pace.as_str() {
+            "realtime" => robot_udp::emulator::Pace::RealTime,
+            _ => robot_udp::emulator::Pace::Lockstep,
+        };
+        sim_robot(&bind, sim, pace, faults)?;
+        Ok(())
+    }
 }

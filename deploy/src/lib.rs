@@ -21,11 +21,17 @@ use serde::Serialize;
 use skills::loops::LoopBreak;
 use skills::network::{NetworkError, QNetwork};
 use skills::symmetry::Greedy;
-use skills::{EpisodeError, SkillError, SkillParams, SkillSpec, insertion_spec, search_spec};
+use skills::{
+    EpisodeError, Override, SkillError, SkillFlags, SkillMetadata, SkillSettings, SkillSpec,
+    insertion_spec, search_spec,
+};
+pub use skills::{GreedyKind, LoopRule};
 
 pub mod bench;
 pub mod case;
+pub mod inspect;
 pub mod onnx;
+pub mod out;
 pub mod trial;
 
 use case::{BORE_DIAMETER_MM, Case, PaperCase};
@@ -37,39 +43,6 @@ pub const SENSOR_HEIGHT_MM: f64 = 100.0;
 
 /// The largest number of trials one command runs.
 pub const MAX_TRIALS: usize = 100_000;
-
-/// How a trained skill picks its action from its network.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum GreedyKind {
-    /// The paper's: the action of the largest Q(s, a).
-    Plain,
-    /// The largest Q averaged over the cell's eight symmetric frames (rotations and
-    /// reflections in the plate's plane, the frames training augments with): exactly
-    /// equivariant, so no start direction is learned worse than its mirror images
-    /// (`skills::symmetry::SymmetricGreedy`).
-    Symmetric,
-}
-
-impl GreedyKind {
-    pub fn symmetric(self) -> bool {
-        self == Self::Symmetric
-    }
-}
-
-/// Whether a trained search may leave its greedy action to break a closed loop.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LoopRule {
-    /// Beyond the paper: when the search's greedy action would complete the second run of a
-    /// cycle of 2 to 8 actions whose forces add up to zero (a closed loop, which goes
-    /// nowhere), take the action of the next-highest Q instead (`skills::loops::LoopBreak`).
-    /// It reads only the robot's own actions.
-    #[default]
-    Break,
-    /// The paper's: the policy's own action at every step.
-    Keep,
-}
 
 /// The trained skills' greedy policies as deployed: `kind` for both; the search's closed
 /// loops broken unless `loops` keeps them. The insertion never loops to a timeout in the
@@ -134,17 +107,81 @@ impl DeployError {
 /// A trained network of `skill` from a .safetensors file `tenon train` wrote; its shape must be
 /// the skill's (the paper's network, `NetworkShape::paper`).
 pub fn load_skill(path: &Path, skill: Skill) -> Result<QNetwork, DeployError> {
+    Ok(load_skill_file(path, skill)?.net)
+}
+
+/// A trained skill's file: its network and what the file says of itself.
+#[derive(Clone, Debug)]
+pub struct SkillFile {
+    pub path: PathBuf,
+    pub net: QNetwork,
+    /// `None` for a file written before skill files carried their settings (schema 1).
+    pub metadata: Option<SkillMetadata>,
+}
+
+/// [`load_skill`] with the file's metadata, which must be a skill's of `skill` if present.
+pub fn load_skill_file(path: &Path, skill: Skill) -> Result<SkillFile, DeployError> {
     let bytes = std::fs::read(path).map_err(|why| DeployError::Read {
         path: path.to_path_buf(),
         why,
     })?;
     let shape = NetworkShape::paper(skill);
-    QNetwork::from_safetensors(shape, &bytes).map_err(|why| DeployError::Checkpoint {
+    let refused = |why| DeployError::Checkpoint {
         path: path.to_path_buf(),
         skill,
         actions: usize::from(shape.actions),
         why,
+    };
+    let net = QNetwork::from_safetensors(shape, &bytes).map_err(refused)?;
+    let metadata = QNetwork::read_metadata(&bytes).map_err(refused)?;
+    if let Some(m) = &metadata
+        && (m.skill != skill || m.network != shape)
+    {
+        return Err(DeployError::Config(format!(
+            "{}: the file says it is the {} skill's network {:?}, but its tensors are the {skill} skill's {:?}",
+            path.display(),
+            m.skill,
+            m.network,
+            shape
+        )));
+    }
+    Ok(SkillFile {
+        path: path.to_path_buf(),
+        net,
+        metadata,
     })
+}
+
+/// The settings a search and an insertion run with: what their files say (b9a7abd's for
+/// files that say nothing), each flag given over it, and the flags given that differ from the
+/// files. Files that disagree on a setting no flag decides are refused, both values named.
+pub fn settings_of_pair(
+    (search, insertion): (&SkillFile, &SkillFile),
+    flags: &SkillFlags,
+) -> Result<(SkillSettings, Vec<Override>), DeployError> {
+    let chosen = match (&search.metadata, &insertion.metadata) {
+        (None, None) => flags.over_b9a7abd(),
+        (Some(m), None) | (None, Some(m)) => flags.over(&m.settings),
+        (Some(s), Some(i)) => {
+            let disagree: Vec<String> = s
+                .settings
+                .differences(&i.settings)
+                .into_iter()
+                .filter(|(flag, _, _)| !flags.sets(flag))
+                .map(|(flag, a, b)| format!("{flag} {a} in the search, {b} in the insertion"))
+                .collect();
+            if !disagree.is_empty() {
+                return Err(DeployError::Config(format!(
+                    "the skill files {} and {} were trained with different settings: {}; give the flag to choose",
+                    search.path.display(),
+                    insertion.path.display(),
+                    disagree.join("; ")
+                )));
+            }
+            flags.over(&s.settings)
+        }
+    };
+    chosen.map_err(DeployError::Config)
 }
 
 /// A trained network of either skill, told apart by its shape (the search's head has four
@@ -187,29 +224,11 @@ pub struct DeployArgs {
     /// seed as `tenon eval --seed` gives the same trials.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// How the skills act on their networks' Q-values.
-    #[arg(long, value_enum, default_value_t = GreedyKind::Symmetric)]
-    pub policy: GreedyKind,
-    /// Whether the search breaks its closed loops (`keep`: the paper's greedy action at every
-    /// step).
-    #[arg(long, value_enum, default_value_t = LoopRule::Break)]
-    pub loops: LoopRule,
     /// Height of the F/T sensor's origin above the peg's tip, mm: the state's moment is taken
     /// about the tip, as `tenon train` learned it [default: the simulated cell's; on a UDP
     /// controller, the training cell's 100 mm].
     #[arg(long)]
     pub sensor_height_mm: Option<f64>,
-    /// The search's success drop Δzs, mm (the paper's 0.5), as the skill was trained.
-    #[arg(long, default_value_t = 0.5)]
-    pub search_drop_mm: f64,
-    /// Rotation step Rd of the insertion, degrees, as the skill was trained [default: 0.02;
-    /// 0.1 with --no-calibration, as `tenon train`'s].
-    #[arg(long)]
-    pub rotation_step_deg: Option<f64>,
-    /// Search with the paper's vertical peg, without the orientation calibration on the
-    /// plate before each search (as `tenon train --no-calibration` trained it).
-    #[arg(long)]
-    pub no_calibration: bool,
     /// Where the insertion's goal depth Z = 19 mm is measured from.
     #[arg(long, value_enum, default_value_t = trial::InsertionGoal::Face)]
     pub insertion_goal: trial::InsertionGoal,
@@ -217,6 +236,8 @@ pub struct DeployArgs {
     /// (one line per trial: outcome, times, each skill's actions).
     #[arg(long, default_value = "runs/deploy")]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub skill: SkillFlags,
 }
 
 /// A checked deployment: the case, the skills' specifications and their greedy policies.
@@ -226,24 +247,26 @@ pub struct Deployment {
     policies: (Greedy, Greedy),
     seed: u64,
     trials: usize,
-    policy: GreedyKind,
-    loops: LoopRule,
+    /// The settings the skills run with, and the flags given that override their files.
+    pub skills: SkillSettings,
+    pub overrides: Vec<Override>,
     goal: trial::InsertionGoal,
     out: PathBuf,
 }
 
 /// The skills' specifications for a case: the search from the case's d0, the insertion, with
-/// the settings the skills were trained with.
+/// the settings the skills were trained with and the state's moment about the tip,
+/// `sensor_height_mm` below the sensor. Greedy trials earn no reward, so the training-only
+/// settings (the turning cost, rehearsal) are left out, as they were before they were settings.
 pub fn specs(
     offset_m: f64,
-    (sensor_height_mm, search_drop_mm, rotation_step_deg, calibrate): (f64, f64, f64, bool),
+    sensor_height_mm: f64,
+    settings: &SkillSettings,
 ) -> Result<(SkillSpec, SkillSpec), SkillError> {
-    let params = SkillParams {
-        rotation_step_rad: rotation_step_deg.to_radians(),
-        moment_reference_m: sensor_height_mm * 1e-3,
-        search_drop_m: search_drop_mm * 1e-3,
-        calibrate_orientation: calibrate,
-        ..SkillParams::default()
+    let params = skills::SkillParams {
+        rotation_cost: 0.0,
+        rehearse: false,
+        ..settings.params(sensor_height_mm * 1e-3)
     };
     let specs = (search_spec(&params, offset_m), insertion_spec(&params));
     specs.0.validate()?;
@@ -268,25 +291,18 @@ impl DeployArgs {
             )));
         }
         let case = self.case.case(BORE_DIAMETER_MM);
-        let specs = specs(
-            case.offset_mm * 1e-3,
-            (
-                sensor_height_mm,
-                self.search_drop_mm,
-                skills::rotation_step_deg_or_default(self.rotation_step_deg, !self.no_calibration),
-                !self.no_calibration,
-            ),
-        )?;
-        let search = load_skill(&self.search, Skill::Search)?;
-        let insertion = load_skill(&self.insertion, Skill::Insertion)?;
+        let search = load_skill_file(&self.search, Skill::Search)?;
+        let insertion = load_skill_file(&self.insertion, Skill::Insertion)?;
+        let (skills, overrides) = settings_of_pair((&search, &insertion), &self.skill)?;
+        let specs = specs(case.offset_mm * 1e-3, sensor_height_mm, &skills)?;
         Ok(Deployment {
             case,
             specs,
-            policies: greedy_pair((search, insertion), self.policy, self.loops)?,
+            policies: greedy_pair((search.net, insertion.net), skills.policy, skills.loops)?,
             seed: self.seed,
             trials: self.trials,
-            policy: self.policy,
-            loops: self.loops,
+            skills,
+            overrides,
             goal: self.insertion_goal,
             out: self.out.clone(),
         })
@@ -301,6 +317,9 @@ pub struct Summary {
     pub robot: String,
     pub policy: GreedyKind,
     pub loops: LoopRule,
+    /// The settings the skills ran with, and the flags given that overrode their files.
+    pub skills: SkillSettings,
+    pub overrides: Vec<Override>,
     pub seed: u64,
     pub trials: usize,
     pub successes: usize,
@@ -317,7 +336,7 @@ impl Summary {
     pub fn of(
         case: &Case,
         robot: &str,
-        (policy, loops, seed): (GreedyKind, LoopRule, u64),
+        (skills, overrides, seed): (&SkillSettings, &[Override], u64),
         trials: &[Trial],
     ) -> Self {
         let ok: Vec<&Trial> = trials.iter().filter(|t| t.success).collect();
@@ -334,8 +353,10 @@ impl Summary {
         Self {
             case: case.clone(),
             robot: robot.to_string(),
-            policy,
-            loops,
+            policy: skills.policy,
+            loops: skills.loops,
+            skills: *skills,
+            overrides: overrides.to_vec(),
             seed,
             trials: trials.len(),
             successes: ok.len(),
@@ -427,6 +448,9 @@ impl Deployment {
         })?;
         let name = format!("deploy-{}", self.case.name);
         let lines_path = out.join(format!("{name}-trials.jsonl"));
+        for o in &self.overrides {
+            let _ = writeln!(log, "note: {}", o.line());
+        }
         let mut lines = String::new();
         let trials = self.run(robot, &mut |j, t| {
             // A closed pipe (`… | head`) is not an error of the deployment.
@@ -448,7 +472,7 @@ impl Deployment {
         let summary = Summary::of(
             &self.case,
             robot_name,
-            (self.policy, self.loops, self.seed),
+            (&self.skills, &self.overrides, self.seed),
             &trials,
         );
         let json = out.join(format!("{name}.json"));
@@ -494,6 +518,11 @@ mod tests {
     #[test]
     fn the_summary_counts_failures_by_cause_and_averages_the_successful_trials_only() {
         let case = PaperCase::Paper1.case(BORE_DIAMETER_MM);
+        let plain = SkillSettings {
+            policy: GreedyKind::Plain,
+            loops: LoopRule::Keep,
+            ..SkillSettings::default()
+        };
         let trials = [
             trial(true, None, 1.0, Some(1.4)),
             trial(false, Some(Failure::SearchTimeout), 4.0, None),
@@ -501,12 +530,7 @@ mod tests {
             trial(false, Some(Failure::InsertionTimeout), 0.8, Some(12.0)),
             trial(false, Some(Failure::SearchTimeout), 4.0, None),
         ];
-        let s = Summary::of(
-            &case,
-            "sim",
-            (GreedyKind::Plain, LoopRule::Keep, 3),
-            &trials,
-        );
+        let s = Summary::of(&case, "sim", (&plain, &[], 3), &trials);
         assert_eq!((s.trials, s.successes), (5, 2));
         assert_eq!(
             s.failures,
@@ -522,24 +546,14 @@ mod tests {
             line.contains("2 search_timeout, 1 insertion_timeout"),
             "{line}"
         );
-        let none = Summary::of(
-            &case,
-            "sim",
-            (GreedyKind::Plain, LoopRule::Keep, 3),
-            &trials[1..2],
-        );
+        let none = Summary::of(&case, "sim", (&plain, &[], 3), &trials[1..2]);
         assert_eq!(none.search_s, None);
         assert!(none.line().contains("search –"), "{}", none.line());
         assert!(!line.contains("loop"), "{line}");
         let mut looped = trials.clone();
         looped[0].search_loops_broken = 2;
         looped[3].search_loops_broken = 1;
-        let s = Summary::of(
-            &case,
-            "sim",
-            (GreedyKind::Symmetric, LoopRule::Break, 3),
-            &looped,
-        );
+        let s = Summary::of(&case, "sim", (&SkillSettings::default(), &[], 3), &looped);
         assert_eq!(s.searches_with_loops_broken, 2);
         assert!(
             s.line().ends_with("; 2 searches broke a closed loop"),

@@ -129,6 +129,13 @@ fn onnx_gates(values: &[f32], hidden: usize) -> Vec<f32> {
 /// The network as ONNX bytes (a `ModelProto`: ir_version = 1, producer_name = 2, graph = 7,
 /// opset_import = 8).
 pub fn export(net: &QNetwork) -> Vec<u8> {
+    export_with(net, &[])
+}
+
+/// [`export`] with `metadata` as the model's `metadata_props` (ModelProto field 14, each a
+/// `StringStringEntryProto`: key = 1, value = 2), where ONNX runtimes show a model's own
+/// description: `tenon export` writes the skill file's metadata there.
+pub fn export_with(net: &QNetwork, metadata: &[(&str, &str)]) -> Vec<u8> {
     let shape = net.shape();
     let (inputs, h1, h2, actions) = (
         usize::from(shape.inputs),
@@ -248,6 +255,11 @@ pub fn export(net: &QNetwork) -> Vec<u8> {
         .str(2, "tenon")
         .msg(7, &g)
         .msg(8, &opset);
+    for (key, value) in metadata {
+        let mut entry = Msg::default();
+        entry.str(1, key).str(2, value);
+        m.msg(14, &entry);
+    }
     m.0
 }
 

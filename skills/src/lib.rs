@@ -29,6 +29,7 @@ mod episode;
 pub mod loops;
 pub mod network;
 mod observation;
+pub mod settings;
 mod spec;
 pub mod symmetry;
 
@@ -39,8 +40,11 @@ pub use episode::{
 pub use observation::{
     FORCE_SCALE_N, MOMENT_SCALE_NM, OBSERVATION_DIM, Observation, grid_round, observe,
 };
+pub use settings::{
+    GreedyKind, LoopRule, Override, SkillFlags, SkillMetadata, SkillSettings,
+    default_rotation_step_deg,
+};
 pub use spec::{
     DEFAULT_ROTATION_COST, EpsilonSchedule, MAX_ROTATION_COST, Skill, SkillError, SkillParams,
-    SkillSpec, default_rotation_step_deg, insertion_spec, rotation_step_deg_or_default,
-    search_spec,
+    SkillSpec, insertion_spec, search_spec,
 };

@@ -21,6 +21,8 @@
 use protocol::wire::{NetworkShape, OBSERVATION_DIM};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
+use crate::settings::SkillMetadata;
+
 #[derive(Debug, thiserror::Error)]
 pub enum NetworkError {
     #[error("invalid network shape: {0}")]
@@ -312,8 +314,17 @@ impl QNetwork {
         out
     }
 
-    /// The checkpoint: safetensors, f32 little-endian, PyTorch names.
+    /// The checkpoint: safetensors, f32 little-endian, PyTorch names, no metadata.
     pub fn to_safetensors(&self) -> Result<Vec<u8>, NetworkError> {
+        self.to_safetensors_with(None)
+    }
+
+    /// The checkpoint with what the skill's file says of itself in `__metadata__`
+    /// ([`SkillMetadata`]); the tensors are the same bytes as [`Self::to_safetensors`]'.
+    pub fn to_safetensors_with(
+        &self,
+        metadata: Option<&SkillMetadata>,
+    ) -> Result<Vec<u8>, NetworkError> {
         let tensors = self.named_tensors();
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
             .into_iter()
@@ -327,7 +338,8 @@ impl QNetwork {
                     .map_err(|e| NetworkError::Format(e.to_string()))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        safetensors::tensor::serialize(views, None).map_err(|e| NetworkError::Format(e.to_string()))
+        safetensors::tensor::serialize(views, metadata.map(SkillMetadata::to_map))
+            .map_err(|e| NetworkError::Format(e.to_string()))
     }
 
     /// Loads a checkpoint for `shape` from untrusted bytes: every tensor present, f32, of the
@@ -377,6 +389,15 @@ impl QNetwork {
             slot.copy_from_slice(&values);
         }
         Ok(net)
+    }
+
+    /// What a checkpoint says of itself: `None` for a file written before skill files carried
+    /// metadata; an error for bytes that are not safetensors or metadata that is not a skill's.
+    pub fn read_metadata(bytes: &[u8]) -> Result<Option<SkillMetadata>, NetworkError> {
+        let (_, header) =
+            SafeTensors::read_metadata(bytes).map_err(|e| NetworkError::Format(e.to_string()))?;
+        SkillMetadata::from_map(header.metadata().as_ref())
+            .map_err(|e| NetworkError::Format(e.to_string()))
     }
 
     fn slot_mut(&mut self, name: &str) -> Option<&mut Vec<f32>> {

@@ -266,22 +266,6 @@ pub struct SkillParams {
 /// docs/RESULTS.md, "an effort cost for turning").
 pub const DEFAULT_ROTATION_COST: f64 = 0.01;
 
-/// The default rotation step Rd, degrees: 0.02° when the peg's orientation is calibrated before
-/// the search, 0.1° without. With the calibration every peg that enters the bore inserts by
-/// pushing alone, and a 0.1° turn wedges the 10 µm peg after about 6 mm of depth (the tilt
-/// limit c/L); a 0.02° turn would wedge only past 29 mm, deeper than the bore, and the learned
-/// flat insertions take 1.45 s at 0.02° against 1.71 s at 0.1° (seeds 1–3, docs/RESULTS.md
-/// 2026-12-19). Without the calibration the vertical peg must be turned 1.6° to the tilted
-/// plate, 16 steps of 0.1° but 80 of 0.02°: too slow within kmax.
-pub fn default_rotation_step_deg(calibrated: bool) -> f64 {
-    if calibrated { 0.02 } else { 0.1 }
-}
-
-/// Rd, degrees: the one a flag chose, else `default_rotation_step_deg` for the calibration.
-pub fn rotation_step_deg_or_default(chosen: Option<f64>, calibrated: bool) -> f64 {
-    chosen.unwrap_or_else(|| default_rotation_step_deg(calibrated))
-}
-
 /// The largest effort cost of a turning step `SkillSpec::validate` accepts: thirty steps'
 /// share of eq. (5).
 pub const MAX_ROTATION_COST: f64 = 0.1;
@@ -292,7 +276,7 @@ impl Default for SkillParams {
     /// 3 mm (no rehearsal), the paper's rewards.
     fn default() -> Self {
         Self {
-            rotation_step_rad: default_rotation_step_deg(false).to_radians(),
+            rotation_step_rad: crate::settings::default_rotation_step_deg(false).to_radians(),
             moment_reference_m: 0.0,
             search_drop_m: 0.5e-3,
             calibrate_orientation: false,

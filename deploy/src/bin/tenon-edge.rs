@@ -6,6 +6,7 @@
 //! tenon-edge run --robot udp://10.0.0.2:7600 --search search-3mm.safetensors \
 //!     --insertion insertion.safetensors --case paper-1 --trials 100
 //! tenon-edge bench --insertion insertion.safetensors
+//! tenon-edge inspect insertion.safetensors
 //! ```
 
 use std::path::PathBuf;
@@ -36,6 +37,16 @@ enum Command {
         robot: String,
         #[command(flatten)]
         deploy: DeployArgs,
+    },
+    /// What a trained skill's file says of itself: the skill, its network, the settings it
+    /// was trained with and runs with, the stage, cell and commit that trained it, and a
+    /// fingerprint of its tensors.
+    Inspect {
+        /// The skill file (.safetensors).
+        ckpt: PathBuf,
+        /// One JSON object instead of lines for a person.
+        #[arg(long)]
+        json: bool,
     },
     /// Time one greedy step of a skill's network on this machine (one JSON line: act_us for
     /// the paper's argmax, act_us_symmetric for the symmetric policy).
@@ -72,6 +83,16 @@ fn run(command: Command) -> Result<(), DeployError> {
             }
             out.map(|_| ())
         }
+        Command::Inspect { ckpt, json } => {
+            let i = deploy::inspect::inspect(&ckpt)?;
+            let text = if json {
+                serde_json::to_string(&i).map_err(|e| DeployError::Config(e.to_string()))? + "\n"
+            } else {
+                i.text()
+            };
+            deploy::out::write(&text);
+            Ok(())
+        }
         Command::Bench {
             insertion,
             search,
@@ -84,7 +105,7 @@ fn run(command: Command) -> Result<(), DeployError> {
             };
             let line = deploy::bench::policy(steps, net)
                 .map_err(|e| DeployError::Config(e.to_string()))?;
-            println!("{line}");
+            deploy::outln!("{line}");
             Ok(())
         }
     }

@@ -120,9 +120,13 @@ impl<'a> Run<'a> {
         let give_up = (!opts.full_evaluations)
             .then(|| opts.eval_episodes - (opts.eval_episodes * 95).div_ceil(100));
         if !tty {
-            println!(
+            deploy::outln!(
                 "stage {}: {} episodes over {} actor(s), evaluation every {} with {} greedy episodes",
-                stage.name, opts.episodes, opts.actors, opts.eval_every, opts.eval_episodes
+                stage.name,
+                opts.episodes,
+                opts.actors,
+                opts.eval_every,
+                opts.eval_episodes
             );
         }
         self.log.begin_stage();
@@ -193,7 +197,9 @@ impl<'a> Run<'a> {
         learner.publish_every = Some(cfg.publish_every);
         learner.lockstep = Some(cfg.lockstep);
         learner.seed = Some(cfg.train.seed);
-        let exe = std::env::current_exe().context("finding the tenon binary to run")?;
+        let exe = opts.tenon_exe.clone().context(
+            "--processes runs the tenon binary's learner and actor commands: the run's options name no binary (TrainOptions::tenon_exe)",
+        )?;
         let chaos = opts.chaos_every.map(|every| ChaosPlan {
             every,
             learner_at: last.then_some(opts.episodes as u64 / 2),
@@ -216,11 +222,7 @@ impl<'a> Run<'a> {
                 actors: opts.actors,
                 actor_seed: self.rng.next_u64(),
                 cell: opts.actor_cell(),
-                rotation_step_deg: opts.rotation_step_deg,
-                rotation_cost: opts.rotation_cost,
-                search_drop_mm: opts.search_drop_mm,
-                calibrate_orientation: opts.calibrate_orientation,
-                rehearse: opts.rehearse,
+                skills: opts.skills,
                 search: search.map(|s| s.net.clone()),
                 chaos,
             },
@@ -238,7 +240,7 @@ impl<'a> Run<'a> {
             return Ok(None);
         }
         let Some(w) = search_weights else {
-            println!(
+            deploy::outln!(
                 "insertion without a search stage in this run: episodes start from the simulator's placement just inside the mouth"
             );
             return Ok(None);

@@ -34,9 +34,12 @@ use learner::config::LearnerFile;
 use learner::service::ServiceConfig;
 use protocol::Skill;
 use protocol::rng::SplitMix64;
+use protocol::wire::NetworkShape;
 use serde::Serialize;
 use sim_robot::SimConfig;
+use skills::{SkillMetadata, SkillSettings};
 
+mod args;
 mod eval;
 mod log;
 mod priority;
@@ -47,6 +50,8 @@ mod results;
 mod services;
 mod stage;
 mod stage_loop;
+
+pub use args::TrainArgs;
 
 /// The run's name: its keys live under `tenon/train/`.
 const RUN: &str = "train";
@@ -68,17 +73,9 @@ pub struct TrainOptions {
     pub learner: LearnerFile,
     /// Only these stages, in curriculum order.
     pub stages: Vec<String>,
-    /// Rotation step Rd of the insertion's rotating actions, degrees (left open by the paper).
-    pub rotation_step_deg: f64,
-    /// The insertion's cost of a turning step (`skills::SkillSpec::rotation_cost`; 0: the
-    /// paper's rewards).
-    pub rotation_cost: f64,
-    /// The search's success drop Δzs, mm (the paper's 0.5).
-    pub search_drop_mm: f64,
-    /// Calibrate the peg's orientation on the plate before each search.
-    pub calibrate_orientation: bool,
-    /// The search from 3 mm rehearses the 1 mm cases (`SkillParams::rehearse`).
-    pub rehearse: bool,
+    /// The skills' settings (Rd, the turning cost, Δzs, the calibration, rehearsal, the
+    /// deployed policy and loop rule): written into every skill file the run saves.
+    pub skills: SkillSettings,
     /// Run every periodic evaluation to the end, even once 95 % is out of reach.
     pub full_evaluations: bool,
     /// One skill per Table II configuration, as the paper trained them (seven stages),
@@ -91,13 +88,6 @@ pub struct TrainOptions {
     pub keep_within_pct: f64,
     /// Trials per case of `report.md`.
     pub report_trials: usize,
-    /// How the trained skills act in `report.md` (as `tenon eval --policy`); the periodic
-    /// and final evaluations and the search an insertion stage starts from act on the
-    /// network's own argmax.
-    pub policy: crate::eval::GreedyKind,
-    /// Whether the trained search breaks its closed loops in `report.md` (as `tenon eval
-    /// --loops`); training acts on the network's own argmax.
-    pub loops: crate::eval::LoopRule,
     /// The actors' cells draw friction from `sim.friction ± this` per episode (domain
     /// randomisation); evaluations and the report stay on `sim`.
     pub friction_spread: f64,
@@ -107,6 +97,9 @@ pub struct TrainOptions {
     /// With `processes`: SIGKILL a random actor this often, and the learner once, halfway
     /// through the last stage.
     pub chaos_every: Option<std::time::Duration>,
+    /// The `tenon` binary `processes` starts its children with (`std::env::current_exe()`
+    /// in the binary itself).
+    pub tenon_exe: Option<PathBuf>,
 }
 
 /// Which weights a stage ends with, saves and hands on.
@@ -124,13 +117,20 @@ pub enum Keep {
 impl TrainOptions {
     /// Rd from the options; the state's moment about the peg tip of the training cell.
     fn skill_params(&self) -> SkillParams {
-        SkillParams {
-            rotation_step_rad: self.rotation_step_deg.to_radians(),
-            moment_reference_m: self.sim.sensor_height_mm * 1e-3,
-            search_drop_m: self.search_drop_mm * 1e-3,
-            calibrate_orientation: self.calibrate_orientation,
-            rehearse: self.rehearse,
-            rotation_cost: self.rotation_cost,
+        self.skills.params(self.sim.sensor_height_mm * 1e-3)
+    }
+
+    /// What a skill file this run writes for `stage` says of itself: the skill, its network,
+    /// the run's settings, the stage, the actors' cell and the commit.
+    fn skill_metadata(&self, stage: &Stage, network: NetworkShape) -> SkillMetadata {
+        SkillMetadata {
+            schema: skills::settings::METADATA_SCHEMA,
+            skill: stage.spec.skill,
+            network,
+            settings: self.skills,
+            stage: Some(stage.name.to_string()),
+            cell: serde_json::to_value(self.actor_cell()).ok(),
+            commit: crate::commit().map(str::to_string),
         }
     }
 
@@ -254,14 +254,15 @@ struct StageSummary {
 struct Summary {
     wall_s: f64,
     actors: usize,
-    /// The skill settings the run trained with, which `tenon eval`, `tenon actor` and `tenon
-    /// deploy` must be given again where they differ from those tools' defaults.
-    skills: SkillSettings,
+    /// The skill settings the run trained with (each skill file it writes says them all, so
+    /// `tenon eval` and `tenon deploy` need none given again).
+    skills: TrainedWith,
     stages: Vec<StageSummary>,
 }
 
+/// The settings `summary.json` lists (the skill files carry them all).
 #[derive(Serialize)]
-struct SkillSettings {
+struct TrainedWith {
     rotation_step_deg: f64,
     rotation_cost: f64,
     search_drop_mm: f64,
@@ -303,12 +304,12 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     let summary = Summary {
         wall_s: start.elapsed().as_secs_f64(),
         actors: opts.actors,
-        skills: SkillSettings {
-            rotation_step_deg: opts.rotation_step_deg,
-            rotation_cost: opts.rotation_cost,
-            search_drop_mm: opts.search_drop_mm,
-            calibrate_orientation: opts.calibrate_orientation,
-            rehearse: opts.rehearse,
+        skills: TrainedWith {
+            rotation_step_deg: opts.skills.rotation_step_deg,
+            rotation_cost: opts.skills.rotation_cost,
+            search_drop_mm: opts.skills.search_drop_mm,
+            calibrate_orientation: opts.skills.calibrate_orientation,
+            rehearse: opts.skills.rehearse,
         },
         stages: summaries,
     };
@@ -316,7 +317,7 @@ pub fn run(opts: &TrainOptions) -> Result<PathBuf> {
     write_text(&path, &serde_json::to_string_pretty(&summary)?)?;
     let table = results::table_ii(&summary.stages);
     write_text(&opts.out.join("results.md"), &table)?;
-    println!("\n{table}");
-    println!("\n{}", report::write(opts, &trained)?);
+    deploy::outln!("\n{table}");
+    deploy::outln!("\n{}", report::write(opts, &trained)?);
     Ok(path)
 }

@@ -25,16 +25,11 @@ use deploy::trial::InsertionGoal;
 use skills::baseline::{
     ApproachThenAcross, ComplyWithMoment, FollowMomentAcrossSlide, FollowTipMoment, SquareSpiral,
 };
-use skills::{Policy, SkillSpec};
+use skills::{Override, Policy, SkillSettings, SkillSpec};
 use trial::{Case, Trace, Trial};
 
 pub use args::{BaselineArgs, CaseArgs, EvalArgs, GreedyKind, LoopRule, PaperCaseArg};
 use args::{MAX_TRIALS, MomentPoint, Program};
-
-/// A network of `skill` from a .safetensors file: its shape must be the skill's.
-fn load(path: &Path, skill: Skill) -> Result<QNetwork> {
-    Ok(deploy::load_skill(path, skill)?)
-}
 
 /// A search and an insertion policy.
 type Pair = (Box<dyn Policy>, Box<dyn Policy>);
@@ -105,17 +100,26 @@ fn write_trials(path: &Path, trials: &[Trial], traces: &[Trace]) -> Result<()> {
     std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
 }
 
-/// A checked case on its cell, with the skills' specifications and the cells to run.
+/// A checked case on its cell, with the skills' settings and specifications and the cells to
+/// run.
 struct Setup {
     sim: SimConfig,
     case: Case,
+    skills: SkillSettings,
+    /// The flags given that override the skill files' settings.
+    overrides: Vec<Override>,
     specs: (SkillSpec, SkillSpec),
     goal: InsertionGoal,
     jobs: usize,
 }
 
 impl CaseArgs {
-    fn setup(&self, mut sim: SimConfig) -> Result<Setup> {
+    /// The case on `sim`, run with `skills` (`overrides`: the flags given over the files).
+    fn setup(
+        &self,
+        mut sim: SimConfig,
+        (skills, overrides): (SkillSettings, Vec<Override>),
+    ) -> Result<Setup> {
         if self.trials == 0 || self.trials > MAX_TRIALS {
             bail!("--trials {}: choose 1 to {MAX_TRIALS}", self.trials);
         }
@@ -127,21 +131,15 @@ impl CaseArgs {
         }
         sim.validate()?;
         let case = self.case(&sim)?;
-        let specs = deploy::specs(
-            case.offset_mm * 1e-3,
-            (
-                sim.sensor_height_mm,
-                self.search_drop_mm,
-                self.rotation_step_deg(),
-                !self.no_calibration,
-            ),
-        )?;
+        let specs = deploy::specs(case.offset_mm * 1e-3, sim.sensor_height_mm, &skills)?;
         let jobs = self
             .jobs
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
         Ok(Setup {
             sim,
             case,
+            skills,
+            overrides,
             specs,
             goal: self.insertion_goal,
             jobs,
@@ -162,7 +160,6 @@ impl CaseArgs {
                 .into_iter()
                 .unzip();
         let name = format!("{prefix}-{}", setup.case.name);
-        let settings = (self.seed, self.search_drop_mm, self.rotation_step_deg());
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating the output folder {}", self.out.display()))?;
         write_trials(
@@ -171,6 +168,7 @@ impl CaseArgs {
             &traces,
         )?;
         report::histogram(&self.out, prefix, &setup.case, &trials)?;
+        let settings = (self.seed, &setup.skills, &setup.overrides[..]);
         let r = report::Report::of(setup.case, setup.sim, &trials, settings, program);
         let json = self.out.join(format!("{name}.json"));
         std::fs::write(&json, serde_json::to_string_pretty(&r)?)
@@ -187,6 +185,9 @@ impl CaseArgs {
         prefix: &str,
         program: serde_json::Value,
     ) -> Result<()> {
+        for o in &setup.overrides {
+            tracing::warn!("{}", o.line());
+        }
         let (r, json) = self.measured(setup, policies, prefix, program)?;
         // A closed pipe (`tenon eval … | head`) is not an error of the measurement.
         let _ = writeln!(
@@ -311,8 +312,7 @@ pub fn after_training(
     case: PaperCaseArg,
     (search, insertion): (QNetwork, QNetwork),
     (trials, seed): (usize, u64),
-    (search_drop_mm, rotation_step_deg, calibrate): (f64, f64, bool),
-    (policy, loops): (GreedyKind, LoopRule),
+    skills: &SkillSettings,
 ) -> Result<([String; 2], String)> {
     let args = CaseArgs {
         case: Some(case),
@@ -325,31 +325,34 @@ pub fn after_training(
         seed,
         jobs: None,
         out: out.to_path_buf(),
-        search_drop_mm,
-        no_calibration: !calibrate,
-        rotation_step_deg: Some(rotation_step_deg),
         insertion_goal: InsertionGoal::Face,
         config: None,
+        skill: skills::SkillFlags::default(),
     };
     let program = serde_json::json!({
         "search": "the run's search skill",
         "insertion": "the run's insertion skill",
-        "policy": policy,
-        "loops": loops,
+        "policy": skills.policy,
+        "loops": skills.loops,
     });
-    let setup = args.setup(sim.clone())?;
+    let setup = args.setup(sim.clone(), (*skills, vec![]))?;
     let (reference, point) = reference_program(&setup.sim, setup.case.tilt_deg);
     let about = about_m(&setup.sim, point);
     let (learned, _) = args.measured(
         setup,
-        &greedy((search, insertion), policy, loops)?,
+        &greedy((search, insertion), skills.policy, skills.loops)?,
         "eval",
         program,
     )?;
-    let threshold = baseline_threshold(calibrate);
+    let threshold = baseline_threshold(skills.calibrate_orientation);
     let (policies, name, described) = programs(reference, 1, threshold, about);
     let prefix = format!("baseline-{name}");
-    let (baseline, _) = args.measured(args.setup(sim.clone())?, &policies, &prefix, described)?;
+    let (baseline, _) = args.measured(
+        args.setup(sim.clone(), (*skills, vec![]))?,
+        &policies,
+        &prefix,
+        described,
+    )?;
     Ok((
         [
             learned.row(Some("learned")),
@@ -359,22 +362,23 @@ pub fn after_training(
     ))
 }
 
-/// Runs `tenon eval`: the trained skills, greedily; `sim` is the cell `--config` gave.
+/// Runs `tenon eval`: the trained skills, greedily, with the settings their files say (the
+/// flags given over them); `sim` is the cell `--config` gave.
 pub fn eval(args: &EvalArgs, sim: SimConfig) -> Result<()> {
-    let setup = args.run.setup(sim)?;
-    let nets = (
-        load(&args.search, Skill::Search)?,
-        load(&args.insertion, Skill::Insertion)?,
-    );
+    let search = deploy::load_skill_file(&args.search, Skill::Search)?;
+    let insertion = deploy::load_skill_file(&args.insertion, Skill::Insertion)?;
+    let settings = deploy::settings_of_pair((&search, &insertion), &args.run.skill)?;
+    let skills = settings.0;
+    let setup = args.run.setup(sim, settings)?;
     let program = serde_json::json!({
         "search": args.search.display().to_string(),
         "insertion": args.insertion.display().to_string(),
-        "policy": args.policy,
-        "loops": args.loops,
+        "policy": skills.policy,
+        "loops": skills.loops,
     });
     args.run.measure(
         setup,
-        &greedy(nets, args.policy, args.loops)?,
+        &greedy((search.net, insertion.net), skills.policy, skills.loops)?,
         "eval",
         program,
     )
@@ -388,9 +392,23 @@ pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
             args.spiral_leg_steps
         );
     }
+    let flags = &args.run.skill;
+    for (given, flag) in [
+        (flags.policy.is_some(), "--policy"),
+        (flags.loops.is_some(), "--loops"),
+        (flags.rotation_cost.is_some(), "--rotation-cost"),
+        (flags.no_rehearsal || flags.rehearsal, "--rehearsal"),
+    ] {
+        if given {
+            bail!(
+                "{flag} is a trained skill's setting: a hand-written program has no Q-values and is not trained"
+            );
+        }
+    }
+    let skills = flags.with_defaults().map_err(anyhow::Error::msg)?;
     let threshold = args
         .comply_threshold
-        .unwrap_or_else(|| baseline_threshold(!args.run.no_calibration));
+        .unwrap_or_else(|| baseline_threshold(skills.calibrate_orientation));
     if !(threshold.is_finite() && threshold > 0.0) {
         bail!("--comply-threshold {threshold}: must be a positive number");
     }
@@ -400,7 +418,7 @@ pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
         );
     }
     // The cell the trials run on (`--friction` applied), which the reference is chosen for.
-    let setup = args.run.setup(sim)?;
+    let setup = args.run.setup(sim, (skills, vec![]))?;
     let (reference, reference_point) = reference_program(&setup.sim, setup.case.tilt_deg);
     let search = args.search.unwrap_or(reference);
     let point = match search {

@@ -99,7 +99,7 @@ impl Progress {
             self.bar.set_position(episodes.min(self.total as u64));
             self.bar.set_message(self.message());
         } else if line {
-            println!(
+            deploy::outln!(
                 "{:>10} {episodes:>4}/{} episodes  {}",
                 self.stage,
                 self.total,

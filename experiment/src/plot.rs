@@ -1,5 +1,5 @@
 //! The paper's figures as PNGs, drawn with `plotters` in DejaVu Sans embedded in the binary
-//! (`cli/assets/`, its licence beside it), so no system font is needed at run time.
+//! (`experiment/assets/`, its licence beside it), so no system font is needed at run time.
 //!
 //! - Fig. 9, the learning curves of one stage: reward and steps per training episode, the mean
 //!   over a moving window of 20 episodes and its 90% confidence bounds (mean ± 1.645·σ/√n, the
@@ -15,7 +15,7 @@ use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use plotters::style::register_font;
 
-/// DejaVu Sans 2.37, unmodified (Bitstream Vera licence: `cli/assets/DejaVuSans-LICENSE.txt`).
+/// DejaVu Sans 2.37, unmodified (Bitstream Vera licence: `experiment/assets/DejaVuSans-LICENSE.txt`).
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 /// The family every text style below names; the embedded font is registered under it.
 const FAMILY: &str = "sans-serif";

@@ -8,9 +8,11 @@ use sim_robot::SimConfig;
 use super::trial::Case;
 pub use deploy::trial::InsertionGoal;
 
+pub use deploy::MAX_TRIALS;
 /// The paper's Table II cases (`deploy::case::PaperCase`).
 pub use deploy::case::PaperCase as PaperCaseArg;
-pub use deploy::{GreedyKind, LoopRule, MAX_TRIALS};
+use skills::SkillFlags;
+pub use skills::{GreedyKind, LoopRule};
 
 /// What `tenon eval` was asked.
 #[derive(clap::Args)]
@@ -21,13 +23,6 @@ pub struct EvalArgs {
     /// The trained insertion skill.
     #[arg(long)]
     pub insertion: PathBuf,
-    /// How the skills act on their networks' Q-values.
-    #[arg(long, value_enum, default_value_t = GreedyKind::Symmetric)]
-    pub policy: GreedyKind,
-    /// Whether the search breaks its closed loops (`keep`: the paper's greedy action at every
-    /// step).
-    #[arg(long, value_enum, default_value_t = LoopRule::Break)]
-    pub loops: LoopRule,
     #[command(flatten)]
     pub run: CaseArgs,
 }
@@ -132,17 +127,6 @@ pub struct CaseArgs {
     /// Output folder.
     #[arg(long, default_value = "runs/eval")]
     pub out: PathBuf,
-    /// The search's success drop Δzs, mm (the paper's 0.5), as the skill was trained.
-    #[arg(long, default_value_t = 0.5)]
-    pub search_drop_mm: f64,
-    /// Search with the paper's vertical peg, without the orientation calibration on the
-    /// plate before each search (as `tenon train --no-calibration` trained it).
-    #[arg(long)]
-    pub no_calibration: bool,
-    /// Rotation step Rd of the insertion, degrees, as the skill was trained [default: 0.02;
-    /// 0.1 with --no-calibration, as `tenon train`'s].
-    #[arg(long)]
-    pub rotation_step_deg: Option<f64>,
     /// Where the insertion's goal depth Z = 19 mm is measured from.
     #[arg(long, value_enum, default_value_t = InsertionGoal::Face)]
     pub insertion_goal: InsertionGoal,
@@ -150,14 +134,11 @@ pub struct CaseArgs {
     /// included), over the training cell.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub skill: SkillFlags,
 }
 
 impl CaseArgs {
-    /// Rd, degrees: `--rotation-step-deg`, else the default that follows the calibration.
-    pub fn rotation_step_deg(&self) -> f64 {
-        skills::rotation_step_deg_or_default(self.rotation_step_deg, !self.no_calibration)
-    }
-
     /// The case the options describe, checked.
     pub fn case(&self, sim: &SimConfig) -> Result<Case> {
         let (name, clearance_um, tilt_deg, offset_mm) = self
@@ -224,11 +205,9 @@ mod tests {
             seed: 1,
             jobs: None,
             out: PathBuf::from("unused"),
-            search_drop_mm: 0.5,
-            no_calibration: false,
-            rotation_step_deg: None,
             insertion_goal: InsertionGoal::Face,
             config: None,
+            skill: SkillFlags::default(),
         }
     }
 

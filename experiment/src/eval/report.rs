@@ -8,6 +8,7 @@ use anyhow::Context;
 
 use serde::Serialize;
 use sim_robot::SimConfig;
+use skills::{Override, SkillSettings};
 
 use super::stats::{Spread, wilson95};
 use super::trial::{Case, Failure, Handover, Trial};
@@ -37,6 +38,10 @@ pub struct Report {
     seed: u64,
     search_drop_mm: f64,
     rotation_step_deg: f64,
+    /// The skill settings the trials ran with (for a program: the calibration, Δzs and Rd),
+    /// and the flags given that overrode the skill files' own.
+    skills: SkillSettings,
+    overrides: Vec<Override>,
     /// End to end: the peg at the goal depth.
     success: Proportion,
     /// Searches that met the search's rule, and of those, by the simulator's ground truth,
@@ -56,12 +61,13 @@ pub struct Report {
 }
 
 impl Report {
-    /// The report of `trials` of `case` on `sim`, run with (seed, Δzs in mm, Rd in degrees).
+    /// The report of `trials` of `case` on `sim`, run from `seed` with `skills` (`overrides`:
+    /// the flags given over the skill files).
     pub fn of(
         case: Case,
         sim: SimConfig,
         trials: &[Trial],
-        (seed, search_drop_mm, rotation_step_deg): (u64, f64, f64),
+        (seed, skills, overrides): (u64, &SkillSettings, &[Override]),
         program: serde_json::Value,
     ) -> Self {
         let ok: Vec<&Trial> = trials.iter().filter(|t| t.success).collect();
@@ -85,8 +91,10 @@ impl Report {
             case,
             trials: trials.len(),
             seed,
-            search_drop_mm,
-            rotation_step_deg,
+            search_drop_mm: skills.search_drop_mm,
+            rotation_step_deg: skills.rotation_step_deg,
+            skills: *skills,
+            overrides: overrides.to_vec(),
             success: Proportion {
                 count: ok.len(),
                 rate: ok.len() as f64 / trials.len().max(1) as f64,

@@ -265,7 +265,8 @@ impl<'r> StageLoop<'r> {
         let rate = final_eval.rate.unwrap_or(0.0);
         self.progress.finish(self.svc.episodes());
         let weights = opts.out.join(format!("{name}.safetensors"));
-        std::fs::write(&weights, net.to_safetensors()?)
+        let metadata = opts.skill_metadata(self.stage, net.shape());
+        std::fs::write(&weights, net.to_safetensors_with(Some(&metadata))?)
             .with_context(|| format!("writing {}", weights.display()))?;
         let by_case = final_eval.case_rates();
         let cases: Vec<String> = by_case
@@ -274,7 +275,7 @@ impl<'r> StageLoop<'r> {
             .collect();
         let wall_s = self.started.elapsed().as_secs_f64();
         let kept = kept_from.map_or("the last".to_string(), |at| format!("episode {at}'s"));
-        println!(
+        deploy::outln!(
             "stage {name} done: {} episodes, greedy success {:.0}% ({}) with {kept} weights, episodes to 95%: {}, {wall_s:.0} s",
             self.svc.episodes(),
             100.0 * rate,
@@ -288,7 +289,7 @@ impl<'r> StageLoop<'r> {
         }
         let accounting = self.svc.accounting()?;
         if let Some(a) = &accounting {
-            println!(
+            deploy::outln!(
                 "stage {name} accounting: {} episodes completed by the actors, {} in the learner's pool, {} after the stage's end, {} lost, {} duplicate chunks dropped; {} actor and {} learner kills, {} crashes, {} restarts",
                 a.completed,
                 a.ingested,

@@ -61,19 +61,13 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
             ));
             continue;
         };
-        let settings = (
-            opts.search_drop_mm,
-            opts.rotation_step_deg,
-            opts.calibrate_orientation,
-        );
         let (measured, baseline) = after_training(
             &opts.out,
             &opts.sim,
             CASES[i],
             (search, insertion),
             (trials, seed),
-            settings,
-            (opts.policy, opts.loops),
+            &opts.skills,
         )
         .with_context(|| format!("measuring {name} end to end"))?;
         rows.push_str(&measured.concat());
@@ -86,7 +80,7 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
         .iter()
         .map(|(s, _)| format!("![{0}](learning-{0}.png)", s.name))
         .collect();
-    let calibration = if opts.calibrate_orientation {
+    let calibration = if opts.skills.calibrate_orientation {
         "Before each search the robot calibrated its orientation on the plate (none needed on \
          the flat one; the time is `time_s.calibration` in the JSON, not in the search's, as the \
          paper's calibration is not in its Table II); `--no-calibration` searches with the \
@@ -94,14 +88,14 @@ pub fn write(opts: &TrainOptions, trained: &[(Stage, QNetwork)]) -> Result<Strin
     } else {
         "The searches ran with the paper's vertical peg (`--no-calibration`)."
     };
-    let policy = match opts.policy {
+    let policy = match opts.skills.policy {
         GreedyKind::Symmetric => {
             "Each skill acted on its Q-values averaged over the cell's eight symmetric frames \
              (`--policy symmetric`, beyond the paper; `--policy plain` is the paper's argmax)."
         }
         GreedyKind::Plain => "Each skill acted on the argmax of its Q-values, as the paper's.",
     };
-    let loops = match opts.loops {
+    let loops = match opts.skills.loops {
         LoopRule::Break => {
             "Where the search's greedy action would have completed the second run of a closed \
              loop (a cycle of 2 to 8 actions whose forces add up to zero), it took the action of \

@@ -58,13 +58,8 @@ pub struct Launch<'a> {
     pub actor_seed: u64,
     /// The actors' cell, whole.
     pub cell: sim_robot::SimConfig,
-    pub rotation_step_deg: f64,
-    /// The insertion's cost of a turning step (`skills::SkillSpec::rotation_cost`).
-    pub rotation_cost: f64,
-    pub search_drop_mm: f64,
-    pub calibrate_orientation: bool,
-    /// The search from 3 mm rehearses the 1 mm cases.
-    pub rehearse: bool,
+    /// The skills' settings, given to every actor as flags.
+    pub skills: skills::SkillSettings,
     /// The trained search an insertion episode starts from.
     pub search: Option<QNetwork>,
     pub chaos: Option<ChaosPlan>,
@@ -326,21 +321,10 @@ impl Remote {
                     (l.actor_seed ^ (i as u64 + 1)).to_string(),
                     s("--config"),
                     cell.clone(),
-                    s("--rotation-step-deg"),
-                    l.rotation_step_deg.to_string(),
-                    s("--rotation-cost"),
-                    l.rotation_cost.to_string(),
-                    s("--search-drop-mm"),
-                    l.search_drop_mm.to_string(),
                     s("--spool"),
                     l.dir.join("spool").join(&id).display().to_string(),
                 ];
-                if !l.calibrate_orientation {
-                    a.push(s("--no-calibration"));
-                }
-                if !l.rehearse {
-                    a.push(s("--no-rehearsal"));
-                }
+                a.extend(l.skills.training_flags());
                 if let Some(p) = &search {
                     // As the in-process stage runs it: the network's own argmax.
                     a.extend([

@@ -35,7 +35,7 @@ impl Log {
         let tb_dir = out.join("tb");
         let tb = crate::tb::EventWriter::create(&tb_dir)
             .with_context(|| format!("creating TensorBoard events in {}", tb_dir.display()))?;
-        println!(
+        deploy::outln!(
             "writing {} (TensorBoard: tensorboard --logdir {})",
             tb.path().display(),
             tb_dir.display()
