@@ -85,8 +85,8 @@ pub enum Bench {
         #[arg(long, value_enum, default_value_t = learner::update::Backend::Fused)]
         backend: learner::update::Backend,
         /// Where the candle backend computes.
-        #[arg(long, value_enum, default_value_t = learner::stock::ComputeDevice::Cpu)]
-        device: learner::stock::ComputeDevice,
+        #[arg(long, value_enum, default_value_t = learner::candle_backend::ComputeDevice::Cpu)]
+        device: learner::candle_backend::ComputeDevice,
         /// Threads per update; 0: every core.
         #[arg(long, default_value_t = 0)]
         threads: usize,

@@ -8,8 +8,8 @@ use protocol::Skill;
 use protocol::rng::SplitMix64;
 use protocol::wire::{ExperienceChunk, NetworkShape, OBSERVATION_DIM, SCHEMA_VERSION, WireStep};
 
+use crate::candle_backend::ComputeDevice;
 use crate::replay::{SequenceSpec, StartState};
-use crate::stock::ComputeDevice;
 use crate::trainer::{Trainer, TrainerConfig};
 use crate::update::{Backend, UpdateConfig};
 

@@ -17,9 +17,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::candle_backend::ComputeDevice;
 use crate::replay::StartState;
 use crate::service::ServiceConfig;
-use crate::stock::ComputeDevice;
 use crate::update::Backend;
 
 /// How a preset's value for a knob lands in the field it sets, and is read back from it.

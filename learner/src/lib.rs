@@ -3,11 +3,12 @@
 //!
 //! - [`replay`]: the pool of whole episodes assembled from the actors' experience chunks, its
 //!   R2D2 sequence sampling, and Reverb's samples-per-insert rate limiter;
-//! - [`recurrent`]: the training network's fused forward and backward passes (the `fused`
-//!   backend); [`stock`]: the same network as candle-nn's stock layers, and Adam as a candle
+//! - [`fused_lstm`]: the training network's fused forward and backward passes (the `fused`
+//!   backend); [`candle_backend`]: the same network as candle-nn's stock layers, and Adam as a candle
 //!   graph (the `candle` backend, on any device the build enables);
-//! - [`update`]: the double-DQN update (target network, n-step returns, Huber loss, clipping,
-//!   Adam) on either backend, the minibatch split in shards over the threads it is given;
+//! - [`update`]: the double-DQN update (clipping, Adam, the target network's period) on either
+//!   backend, the minibatch split in shards over the threads it is given; its TD maths
+//!   (n-step returns, the double-DQN bootstrap, advantage learning, the Huber loss) in `td`;
 //! - [`trainer`]: the training step without transport (pool, update, rate limiter,
 //!   augmentation, priorities), one type for the service, the benchmark and the studies;
 //! - [`service`]: the [`trainer::Trainer`] fed over Zenoh, with checkpoints; [`config`]: the
@@ -22,10 +23,11 @@
 //! ```
 
 pub mod bench;
+pub mod candle_backend;
 pub mod config;
-pub mod recurrent;
+pub mod fused_lstm;
 pub mod replay;
 pub mod service;
-pub mod stock;
+mod td;
 pub mod trainer;
 pub mod update;

@@ -4,9 +4,9 @@
 //! clipping by global norm and Adam (Kingma & Ba 2015).
 //!
 //! Two backends compute the same update ([`Backend`]): `fused`, the CPU kernels of
-//! [`recurrent`](crate::recurrent) with the Huber loss's gradient written out, and `candle`,
+//! [`fused_lstm`](crate::fused_lstm) with the Huber loss's gradient written out, and `candle`,
 //! candle-nn's stock layers and candle's autograd on any device the build enables
-//! ([`stock`](crate::stock)). Both split the minibatch into shards, each shard's loss and
+//! ([`candle_backend`](crate::candle_backend)). Both split the minibatch into shards, each shard's loss and
 //! gradient computed on its own (the sequences are independent), on as many threads as the
 //! configuration gives, and add the shards' gradients in shard order. The fused backend's
 //! shards are [`SHARD_SEQUENCES`] sequences whatever the threads, so its update does not depend
@@ -18,10 +18,10 @@ use std::sync::OnceLock;
 use candle_core::{DType, Device, Tensor, Var};
 use protocol::wire::{NetworkShape, OBSERVATION_DIM};
 
-use crate::recurrent::{Buffers, Layout, Trace, time_major};
+use crate::candle_backend::{self, ComputeDevice};
+use crate::fused_lstm::{Buffers, Layout, Trace, time_major};
 use crate::replay::Sequence;
-use crate::stock::{self, ComputeDevice};
-use skills::network::argmax;
+use crate::td::{BatchQ, huber, trained_steps};
 
 /// An update that could not be computed (a fault of this crate or of the device: the inputs
 /// are checked before they reach the pool).
@@ -47,7 +47,7 @@ pub enum UpdateError {
 )]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
-    /// The fused CPU kernels of `recurrent` (forward and backpropagation through time over a
+    /// The fused CPU kernels of `fused_lstm` (forward and backpropagation through time over a
     /// whole shard in a few matrix products) and Adam on the flat vector: the fastest at the
     /// paper's size.
     #[default]
@@ -393,121 +393,6 @@ fn job_dims(seqs: &[Sequence]) -> (usize, usize) {
     (t_len, seqs.len())
 }
 
-/// Huber's loss of δ: ½δ² for |δ| ≤ κ, κ(|δ| − ½κ) beyond, as ½q² + κ(|δ| − q) with
-/// q = min(|δ|, κ). Its derivative is clamp(δ, −κ, κ).
-fn huber(delta: f32, kappa: f32) -> f32 {
-    let a = delta.abs();
-    let q = a.min(kappa);
-    0.5 * q * q + kappa * (a - q)
-}
-
-/// The two networks' Q-values over a batch, time-major: [t][b][a] for the T + 1 inputs.
-struct BatchQ<'a> {
-    online: &'a [f32],
-    target: &'a [f32],
-    b_len: usize,
-    a_len: usize,
-}
-
-impl BatchQ<'_> {
-    fn at(&self, t: usize, b: usize) -> std::ops::Range<usize> {
-        let i = (t * self.b_len + b) * self.a_len;
-        i..i + self.a_len
-    }
-
-    /// Q(s_t, ·) of sequence b, online network.
-    fn online(&self, t: usize, b: usize) -> &[f32] {
-        &self.online[self.at(t, b)]
-    }
-
-    /// Q̂(s_t, ·) of sequence b, target network.
-    fn target(&self, t: usize, b: usize) -> &[f32] {
-        &self.target[self.at(t, b)]
-    }
-}
-
-/// The n-step return of step t: G = Σ_{k<n} γ^k r_{t+k} (eq. 4 summed over n steps, n = 1
-/// the paper's), stopped at the episode's end or the sequence's padding, where nothing is
-/// bootstrapped; otherwise also the step j = t + n (or the sequence's end) whose value
-/// completes it, and γ^(j − t).
-fn n_step_return(c: &UpdateConfig, s: &Sequence, t: usize) -> (f32, Option<(usize, f32)>) {
-    let len = s.actions.len();
-    let (mut g, mut discount, mut j) = (0.0f32, 1.0f32, t);
-    loop {
-        g += discount * s.rewards[j];
-        discount *= c.gamma;
-        if s.dones[j] != 0.0 || s.valid[j] == 0.0 {
-            return (g, None);
-        }
-        j += 1;
-        if j == t + c.n_step.max(1) || j == len {
-            return (g, Some((j, discount)));
-        }
-    }
-}
-
-/// The bootstrap value of s_j: max_a Q̂(s_j, a) with the target network (eq. 8, Mnih et al.
-/// 2015), or with double DQN Q̂(s_j, argmax_a Q(s_j, a)), the action the online network picks
-/// (van Hasselt et al. 2016).
-fn bootstrap_value(c: &UpdateConfig, q: &BatchQ, j: usize, b: usize) -> f32 {
-    let q_next = q.target(j, b);
-    let a_star = if c.double_dqn {
-        argmax(q.online(j, b))
-    } else {
-        argmax(q_next)
-    };
-    q_next[a_star]
-}
-
-/// The TD target of step t of sequence b (eqs. 8–10): y = G + γ^n·V(s_{t+n}) where the return
-/// bootstraps, G where the episode ended; with advantage learning (Baird 1999; Bellemare et
-/// al. 2016) less by α·(max_b Q̂(s_t, b) − Q̂(s_t, a_t)), for an action the target network
-/// ranks below its best.
-fn td_target(c: &UpdateConfig, s: &Sequence, t: usize, b: usize, q: &BatchQ) -> f32 {
-    let (g, next) = n_step_return(c, s, t);
-    let y = match next {
-        Some((j, discount)) => g + discount * bootstrap_value(c, q, j, b),
-        None => g,
-    };
-    if c.advantage_alpha > 0.0 {
-        let qt = q.target(t, b);
-        y - c.advantage_alpha * (qt[argmax(qt)] - qt[s.actions[t] as usize])
-    } else {
-        y
-    }
-}
-
-/// The steps that carry a loss: where Q(s_t, a_t) sits in the online Q-values, its target and
-/// its importance weight (1 when sampling is uniform), and the sum of their Q(s_t, a_t).
-struct Trained {
-    index: Vec<u32>,
-    targets: Vec<f32>,
-    weights: Vec<f32>,
-    sum_q: f64,
-}
-
-/// Every step with a loss, its TD error δ = Q(s_t, a_t) − y_t written into `td`.
-fn trained_steps(c: &UpdateConfig, batch: &[Sequence], q: &BatchQ, td: &mut [Vec<f32>]) -> Trained {
-    let mut out = Trained {
-        index: Vec::new(),
-        targets: Vec::new(),
-        weights: Vec::new(),
-        sum_q: 0.0,
-    };
-    for (b, s) in batch.iter().enumerate() {
-        for t in (0..s.actions.len()).filter(|&t| s.loss_mask[t] != 0.0) {
-            let y = td_target(c, s, t, b, q);
-            let i = q.at(t, b).start + s.actions[t] as usize;
-            td[b][t] = q.online[i] - y;
-            out.sum_q += q.online[i] as f64;
-            out.index.push(i as u32);
-            out.targets.push(y);
-            out.weights.push(s.weight);
-        }
-    }
-    out
-}
-
 /// One shard's part of the loss L = Σ w·huber(Q(s_t, a_t) − y_t) / N over the batch's N
 /// trained steps, and its gradient ∂L/∂θ, by the fused kernels: the forward passes of both
 /// networks, the TD targets, ∂L/∂Q(s_t, a_t) = w·clamp(δ, −κ, κ) / N (zero elsewhere), and
@@ -557,7 +442,7 @@ fn fused_shard(cx: ShardContext, job: &mut ShardJob, s: &mut Scratch) {
 }
 
 /// The same as [`fused_shard`] as a candle graph on `dev`: the stock network
-/// ([`stock::q_values`]) over the online weights as `Var`s and the target weights, the TD
+/// ([`candle_backend::q_values`]) over the online weights as `Var`s and the target weights, the TD
 /// targets from their Q-values, the Huber loss over the gathered Q(s_t, a_t), and candle's
 /// autograd; the gradient stays on the device, flat.
 fn candle_shard(cx: ShardContext, job: &mut ShardJob, dev: &Device) -> Result<(), UpdateError> {
@@ -579,7 +464,7 @@ fn candle_shard(cx: ShardContext, job: &mut ShardJob, dev: &Device) -> Result<()
         }
     }
     let s0 = Tensor::from_vec(states, (b_len, sl), dev)?;
-    let vars = stock::tensors(layout, params, dev)?
+    let vars = candle_backend::tensors(layout, params, dev)?
         .into_iter()
         .map(|(name, t)| Ok((name, Var::from_tensor(&t)?)))
         .collect::<Result<Vec<_>, candle_core::Error>>()?;
@@ -587,8 +472,13 @@ fn candle_shard(cx: ShardContext, job: &mut ShardJob, dev: &Device) -> Result<()
         .iter()
         .map(|(name, v)| (name.clone(), v.as_tensor().clone()))
         .collect();
-    let q_online = stock::q_values(layout, &named, &x, &s0)?;
-    let q_target = stock::q_values(layout, &stock::tensors(layout, target, dev)?, &x, &s0)?;
+    let q_online = candle_backend::q_values(layout, &named, &x, &s0)?;
+    let q_target = candle_backend::q_values(
+        layout,
+        &candle_backend::tensors(layout, target, dev)?,
+        &x,
+        &s0,
+    )?;
     let online = q_online.flatten_all()?.to_vec1::<f32>()?;
     let targets = q_target.flatten_all()?.to_vec1::<f32>()?;
     let q = BatchQ {
@@ -928,7 +818,7 @@ impl QLearner {
     }
 
     /// The candle backend's step, a graph on the device: the shards' gradients added in shard
-    /// order, clipped by global norm, and candle-nn's Adam step ([`stock::adam_step`]); the
+    /// order, clipped by global norm, and candle-nn's Adam step ([`candle_backend::adam_step`]); the
     /// weights and moments come back to the flat vectors a checkpoint keeps.
     fn candle_step(
         &mut self,
@@ -962,7 +852,7 @@ impl QLearner {
         }
         let total = self.layout.total;
         let flat = |v: &[f32]| Tensor::from_slice(v, total, &dev);
-        let next = stock::adam_step(
+        let next = candle_backend::adam_step(
             &flat(&self.params)?,
             &flat(&self.adam_m)?,
             &flat(&self.adam_v)?,

@@ -6,8 +6,8 @@
 
 use candle_core::{Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use learner::candle_backend::{self, ComputeDevice};
 use learner::replay::Sequence;
-use learner::stock::{self, ComputeDevice};
 use learner::update::{Backend, QLearner, SHARD_SEQUENCES, UpdateConfig};
 use protocol::rng::SplitMix64;
 use protocol::wire::NetworkShape;
@@ -172,7 +172,7 @@ fn a_candle_update_is_the_same_within_rounding_on_any_number_of_threads() {
     }
 }
 
-/// The candle backend's Adam ([`stock::adam_step`]) is candle-nn's `AdamW` with weight decay 0,
+/// The candle backend's Adam ([`candle_backend::adam_step`]) is candle-nn's `AdamW` with weight decay 0,
 /// step for step.
 #[test]
 fn the_candle_adam_step_is_candle_nns_adamw_without_decay() {
@@ -205,7 +205,7 @@ fn the_candle_adam_step_is_candle_nns_adamw_without_decay() {
             .backward()
             .unwrap();
         adamw.step(&grads).unwrap();
-        let next = stock::adam_step(&p, &m, &v, &g, t, 2e-3, (0.9, 0.999, 1e-8)).unwrap();
+        let next = candle_backend::adam_step(&p, &m, &v, &g, t, 2e-3, (0.9, 0.999, 1e-8)).unwrap();
         (p, m, v) = (next.params, next.m, next.v);
         let want = var.as_tensor().to_vec1::<f32>().unwrap();
         let got = p.to_vec1::<f32>().unwrap();

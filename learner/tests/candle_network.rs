@@ -1,11 +1,11 @@
-//! The fused kernels of the training network (`learner::recurrent`, the `fused` backend)
+//! The fused kernels of the training network (`learner::fused_lstm`, the `fused` backend)
 //! against candle's own LSTM (`candle_nn::lstm`, one op per gate and step, PyTorch's parameter
-//! names) as the `candle` backend builds it (`learner::stock`): the same Q-values from the same
+//! names) as the `candle` backend builds it (`learner::candle_backend`): the same Q-values from the same
 //! weights, inputs and stored states, and the same gradient through candle's autograd.
 
 use candle_core::{Device, Tensor, Var};
-use learner::recurrent::Layout;
-use learner::stock;
+use learner::candle_backend;
+use learner::fused_lstm::Layout;
 use protocol::Skill;
 use protocol::rng::SplitMix64;
 use protocol::wire::NetworkShape;
@@ -66,7 +66,7 @@ fn case(shape: NetworkShape, seed: u64) -> Case {
 /// The stock candle network over Vars named as PyTorch names them: Q [T, B, A] and the Vars.
 fn stock_q(c: &Case) -> (Tensor, Vec<(String, Var)>) {
     let dev = Device::Cpu;
-    let vars: Vec<(String, Var)> = stock::tensors(&c.layout, &c.net.to_flat(), &dev)
+    let vars: Vec<(String, Var)> = candle_backend::tensors(&c.layout, &c.net.to_flat(), &dev)
         .unwrap()
         .into_iter()
         .map(|(name, t)| (name, Var::from_tensor(&t).unwrap()))
@@ -94,7 +94,7 @@ fn stock_q(c: &Case) -> (Tensor, Vec<(String, Var)>) {
         .unwrap();
     let s0: Vec<f32> = c.states.concat();
     let s0 = Tensor::from_vec(s0, (B, c.layout.state_len()), &dev).unwrap();
-    let q = stock::q_values(&c.layout, &named, &x, &s0).unwrap();
+    let q = candle_backend::q_values(&c.layout, &named, &x, &s0).unwrap();
     (q, vars)
 }
 

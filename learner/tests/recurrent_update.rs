@@ -1,7 +1,7 @@
 //! The training network against the actors' network, its gradient against finite differences,
 //! and the update learning what only memory can solve.
 
-use learner::recurrent::{Layout, time_major};
+use learner::fused_lstm::{Layout, time_major};
 use learner::replay::{ReplayConfig, ReplayPool, Sequence, SequenceSpec, StartState};
 use learner::update::{QLearner, UpdateConfig};
 use protocol::Skill;

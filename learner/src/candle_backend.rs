@@ -2,7 +2,7 @@
 //! twice, `candle_nn::Linear`), differentiated by candle's autograd, and Adam as a candle graph,
 //! on any device the build enables.
 //!
-//! The same function as the fused kernels of [`recurrent`](crate::recurrent), one candle op per
+//! The same function as the fused kernels of [`fused_lstm`](crate::fused_lstm), one candle op per
 //! gate and step: slower on a CPU at the paper's size (docs/RESULTS.md), but a graph that runs
 //! wherever candle does, for any network size.
 //!
@@ -18,7 +18,7 @@ use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::rnn::LSTMState;
 use candle_nn::{LSTMConfig, RNN, VarBuilder};
 
-use crate::recurrent::Layout;
+use crate::fused_lstm::Layout;
 
 /// Where the `candle` backend computes; a preset spells it "cpu" or "cuda".
 #[derive(
