@@ -251,9 +251,8 @@ fn run() -> Result<()> {
             deploy,
             config,
         } => {
-            let robot = service::RobotChoice::parse(&robot)?;
             let sim = experiment::config::training_cell(config.as_ref())?;
-            service::deploy(&deploy, robot, sim)?
+            service::deploy(&deploy, &robot, sim)?
         }
         Command::Export { onnx } => {
             let [ckpt, out] = &onnx[..] else {

@@ -198,25 +198,23 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     Ok(())
 }
 
-/// The robot an actor drives.
-#[derive(Clone, Debug, PartialEq)]
-pub enum RobotChoice {
-    /// The simulated cell in this process.
-    Sim,
-    /// A controller behind tenon's robot protocol over UDP.
-    Udp(std::net::SocketAddr),
-}
-
-impl RobotChoice {
-    /// `sim` or `udp://HOST:PORT`.
-    pub fn parse(s: &str) -> Result<Self> {
-        if s == "sim" {
-            return Ok(RobotChoice::Sim);
-        }
-        let addr = robot_udp::client::parse_address(s)
-            .map_err(|e| anyhow::anyhow!("--robot {e}, or `sim`"))?;
-        Ok(RobotChoice::Udp(addr))
-    }
+/// The robots `tenon deploy` and `tenon actor` can drive: `deploy`'s (`udp://HOST:PORT`) and
+/// `sim`, the simulated cell `sim` in this process.
+pub fn robots(sim: SimConfig) -> deploy::robots::Robots {
+    let mut robots = deploy::robots::Robots::standard();
+    let height = sim.sensor_height_mm;
+    robots.register(deploy::robots::RobotKind {
+        form: "sim",
+        about: "the simulated cell in this process",
+        matches: |uri| uri == "sim",
+        sensor_height_mm: height,
+        open: Box::new(move |_| {
+            let robot = SimRobot::new(sim.clone())
+                .map_err(|e| deploy::DeployError::Config(format!("the simulated cell: {e}")))?;
+            Ok(Box::new(robot))
+        }),
+    });
+    robots
 }
 
 /// `tenon sim-robot`: the simulated cell behind the UDP protocol until Ctrl-C.
@@ -254,40 +252,28 @@ pub fn sim_robot(
     Ok(())
 }
 
-/// `tenon deploy`: the trained skills on the simulated cell or a UDP controller, trial by
-/// trial, no learner (`deploy::Deployment`).
-pub fn deploy(args: &deploy::DeployArgs, robot: RobotChoice, sim: SimConfig) -> Result<()> {
-    // The state's moment about the peg's tip: the simulated cell's sensor height, or the
-    // training cell's for a controller (`--sensor-height-mm` says otherwise).
-    let height = match robot {
-        RobotChoice::Sim => sim.sensor_height_mm,
-        RobotChoice::Udp(_) => deploy::SENSOR_HEIGHT_MM,
-    };
-    let mut d = args.prepare(height)?;
-    let out = &mut std::io::stdout();
-    match robot {
-        RobotChoice::Sim => {
-            let mut r = SimRobot::new(sim)?;
-            d.run_and_report(&mut r, "sim", out)?;
-        }
-        RobotChoice::Udp(addr) => {
-            let mut r = robot_udp::client::UdpRobot::connect_new_session(addr)
-                .with_context(|| format!("connecting to the robot at udp://{addr}"))?;
-            tracing::info!(controller = %r.hello.name, %addr, "robot connected");
-            let result = d.run_and_report(&mut r, &format!("udp://{addr}"), out);
-            // Leave the controller holding position at zero force, whatever happened.
-            if let Err(e) = r.stop() {
-                tracing::warn!(error = %e, "stopping the controller");
-            }
-            result?;
-        }
+/// `tenon deploy`: the trained skills on the robot `robot` names (the simulated cell `sim`, or
+/// a UDP controller), trial by trial, no learner (`deploy::Deployment`).
+pub fn deploy(args: &deploy::DeployArgs, robot: &str, sim: SimConfig) -> Result<()> {
+    let robots = robots(sim);
+    let kind = robots.find(robot)?;
+    // The state's moment about the peg's tip, at the robot's sensor height unless
+    // `--sensor-height-mm` says otherwise; the skills are checked before anything connects.
+    let mut d = args.prepare(kind.sensor_height_mm)?;
+    let mut r = (kind.open)(robot)?;
+    let result = d.run_and_report(r.as_mut(), robot, &mut std::io::stdout());
+    // Leave a controller holding position at zero force, whatever happened.
+    if let Err(e) = r.release() {
+        tracing::warn!(error = %e, "stopping the controller");
     }
+    result?;
     Ok(())
 }
 
 /// What `tenon actor` was asked.
 pub struct ActorArgs {
-    pub robot: RobotChoice,
+    /// The robot's URI (`sim`, `udp://HOST:PORT`).
+    pub robot: String,
     pub connect: String,
     pub zenoh_config: Option<std::path::PathBuf>,
     pub run: String,
@@ -330,15 +316,7 @@ pub fn actor(args: ActorArgs) -> Result<()> {
         args.zenoh_config.as_deref(),
     )
     .with_context(|| format!("connecting to {}", args.connect))?;
-    let mut robot: Box<dyn protocol::Robot> = match args.robot {
-        RobotChoice::Sim => Box::new(SimRobot::new(args.sim.clone())?),
-        RobotChoice::Udp(addr) => {
-            let r = robot_udp::client::UdpRobot::connect_new_session(addr)
-                .with_context(|| format!("connecting to the robot at udp://{addr}"))?;
-            tracing::info!(controller = %r.hello.name, %addr, "robot connected");
-            Box::new(r)
-        }
-    };
+    let mut robot = robots(args.sim.clone()).open(&args.robot)?;
     tracing::info!(endpoint = %args.connect, actor = %args.id, "actor started");
     let report = run_actor(&session, robot.as_mut(), &cfg, &stop)?;
     tracing::info!(
@@ -617,7 +595,8 @@ impl ActorCommand {
             zenoh_config,
             skill,
         } = self;
-        let robot = RobotChoice::parse(&robot)?;
+        // A URI no robot answers to is refused before anything starts.
+        robots(SimConfig::training()).find(&robot)?;
         let sim = experiment::config::training_cell(config.as_ref())?;
         let id = id.unwrap_or_else(|| format!("sim-{}", std::process::id()));
         if spool_max_episodes == 0 {

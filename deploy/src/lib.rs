@@ -32,6 +32,7 @@ pub mod case;
 pub mod inspect;
 pub mod onnx;
 pub mod out;
+pub mod robots;
 pub mod trial;
 
 use case::{BORE_DIAMETER_MM, Case, PaperCase};

@@ -209,6 +209,11 @@ pub trait Robot {
     fn send(&mut self, command: &Command) -> Result<(), RobotError>;
     /// Waits for the next 40 ms and returns its 20 samples, oldest first.
     fn poll(&mut self) -> Result<[SensorSample; SAMPLES_PER_STEP], RobotError>;
+    /// Tells the controller this host is done with it: it holds position at zero force. A
+    /// robot in this process (a simulated cell) has nothing to be told.
+    fn release(&mut self) -> Result<(), RobotError> {
+        Ok(())
+    }
 }
 
 /// A robot whose controller cycles can be run one at a time (a simulated cell): what a

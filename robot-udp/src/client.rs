@@ -602,6 +602,10 @@ impl Robot for UdpRobot {
             self.poll_lockstep()
         }
     }
+
+    fn release(&mut self) -> Result<(), RobotError> {
+        self.stop().map(|_| ())
+    }
 }
 
 impl Drop for UdpRobot {

@@ -438,3 +438,80 @@ mod tests {
         assert_eq!(p.act(&o), 0, "each episode starts the pattern again");
     }
 }
+
+/// What a hand-written search program is built with.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ProgramParams {
+    /// The spiral's steps per unit of leg length.
+    pub leg_steps: usize,
+    /// Height above the tip of the point a moment-following search reads the moment about,
+    /// metres (0: the tip, where the state's moment already is).
+    pub about_m: f64,
+}
+
+/// A hand-written search program `tenon baseline --search NAME` runs: one entry of
+/// [`SEARCH_PROGRAMS`], the one place a new baseline is registered.
+pub struct SearchProgram {
+    /// The name `--search` takes and the report files carry.
+    pub name: &'static str,
+    /// What it does, for `--help`.
+    pub about: &'static str,
+    /// Whether it reads the moment (and so `--moment-about` applies).
+    pub reads_moment: bool,
+    /// The program, for one cell.
+    pub make: fn(&ProgramParams) -> Box<dyn Policy>,
+    /// Its description in a report, given the moment it reads ("the moment about the tip").
+    pub describe: fn(&str) -> String,
+}
+
+/// The hand-written search programs, by name.
+pub const SEARCH_PROGRAMS: &[SearchProgram] = &[
+    SearchProgram {
+        name: "spiral",
+        about: "a vendor's fixed pattern: a square spiral outward at constant downward force, stopping on the Pz drop",
+        reads_moment: false,
+        make: |p| Box::new(SquareSpiral::new(p.leg_steps)),
+        describe: |_| "square spiral".to_string(),
+    },
+    SearchProgram {
+        name: "moment",
+        about: "follow the moment about the tip toward the hole",
+        reads_moment: true,
+        // The state's moment is already about the tip (`SkillSpec::moment_reference_m`).
+        make: |p| Box::new(FollowTipMoment::above_tip(p.about_m)),
+        describe: |moment| format!("follow {moment}"),
+    },
+    SearchProgram {
+        name: "across-slide",
+        about: "follow the tip's moment across the slide, x and y in turn, each step reading only the component the previous slide's friction couple leaves clean (for converged contacts, the default's two sweeps)",
+        reads_moment: true,
+        // A point above the state's reference is a negative sensor height.
+        make: |p| Box::new(FollowMomentAcrossSlide::new(-p.about_m)),
+        describe: |moment| format!("follow {moment} across the slide, x and y in turn"),
+    },
+    SearchProgram {
+        name: "approach",
+        about: "follow the moment to the hole's line on one axis (the first reversal), then across the slide, breaking the dither's cycles of positions beside the hole by one continuing step (for converged contacts, about the grip on the flat plate)",
+        reads_moment: true,
+        make: |p| Box::new(ApproachThenAcross::new(-p.about_m)),
+        describe: |moment| {
+            format!(
+                "follow {moment} to the first reversal, then across the slide, breaking the dither's cycles"
+            )
+        },
+    },
+];
+
+/// The search program named `name`, or an error listing the names.
+pub fn search_program(name: &str) -> Result<&'static SearchProgram, String> {
+    SEARCH_PROGRAMS
+        .iter()
+        .find(|p| p.name == name)
+        .ok_or_else(|| {
+            let names: Vec<&str> = SEARCH_PROGRAMS.iter().map(|p| p.name).collect();
+            format!(
+                "{name}: no such search program (choose {})",
+                names.join(", ")
+            )
+        })
+}

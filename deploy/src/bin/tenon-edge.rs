@@ -15,7 +15,6 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use deploy::{DeployArgs, DeployError};
 use protocol::Skill;
-use robot_udp::client::{UdpRobot, parse_address};
 
 /// Run trained tenon skills beside a robot: the greedy search, then the greedy insertion from
 /// wherever the search left the peg, over tenon's UDP robot protocol.
@@ -32,7 +31,7 @@ enum Command {
     /// DIR/deploy-<case>.json and DIR/deploy-<case>-trials.jsonl. Exit status 2 on a bad
     /// checkpoint or setting, 1 when the robot or the link fails.
     Run {
-        /// The controller: udp://HOST:PORT.
+        /// The controller: udp://HOST:PORT, speaking tenon's robot protocol.
         #[arg(long)]
         robot: String,
         #[command(flatten)]
@@ -67,18 +66,14 @@ enum Command {
 fn run(command: Command) -> Result<(), DeployError> {
     match command {
         Command::Run { robot, deploy } => {
-            let mut d = deploy.prepare(deploy::SENSOR_HEIGHT_MM)?;
-            let addr =
-                parse_address(&robot).map_err(|e| DeployError::Config(format!("--robot {e}")))?;
-            let mut r =
-                UdpRobot::connect_new_session(addr).map_err(|why| DeployError::Connect {
-                    robot: robot.clone(),
-                    why,
-                })?;
-            eprintln!("connected to {} at {robot}", r.hello.name);
-            let out = d.run_and_report(&mut r, &robot, &mut std::io::stdout());
+            let robots = deploy::robots::Robots::standard();
+            let kind = robots.find(&robot)?;
+            // The skills and settings first: a bad file is refused before anything connects.
+            let mut d = deploy.prepare(kind.sensor_height_mm)?;
+            let mut r = (kind.open)(&robot)?;
+            let out = d.run_and_report(r.as_mut(), &robot, &mut std::io::stdout());
             // Leave the controller holding position at zero force, whatever happened.
-            if let Err(e) = r.stop() {
+            if let Err(e) = r.release() {
                 eprintln!("tenon-edge: stopping the controller: {e}");
             }
             out.map(|_| ())

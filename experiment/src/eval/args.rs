@@ -12,6 +12,7 @@ pub use deploy::MAX_TRIALS;
 /// The paper's Table II cases (`deploy::case::PaperCase`).
 pub use deploy::case::PaperCase as PaperCaseArg;
 use skills::SkillFlags;
+use skills::baseline::{SEARCH_PROGRAMS, SearchProgram, search_program};
 pub use skills::{GreedyKind, LoopRule};
 
 /// What `tenon eval` was asked.
@@ -27,25 +28,16 @@ pub struct EvalArgs {
     pub run: CaseArgs,
 }
 
-/// The hand-written search programs `tenon baseline` runs.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum Program {
-    /// A vendor's fixed pattern: a square spiral outward at constant downward force, stopping
-    /// on the Pz drop (`skills::baseline::SquareSpiral`).
-    Spiral,
-    /// Follow the moment about the tip toward the hole (`skills::baseline::FollowTipMoment`).
-    Moment,
-    /// Follow the tip's moment across the slide: x and y in turn, each step reading only the
-    /// component the previous slide's friction couple leaves clean
-    /// (`skills::baseline::FollowMomentAcrossSlide`; for a cell whose contacts are converged,
-    /// the default's two sweeps, where the friction couple masks the offset's moment along the
-    /// slide).
-    AcrossSlide,
-    /// Follow the moment to the hole's line on one axis (the first reversal), then across the
-    /// slide, breaking the dither's cycles of positions beside the hole by one continuing step
-    /// (`skills::baseline::ApproachThenAcross`; for converged contacts, about the grip on the
-    /// flat plate).
-    Approach,
+/// `--search NAME`: a program of `skills::baseline::SEARCH_PROGRAMS`, whose names and
+/// descriptions `--help` lists.
+fn search_program_parser() -> impl clap::builder::TypedValueParser<Value = &'static SearchProgram> {
+    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
+    PossibleValuesParser::new(
+        SEARCH_PROGRAMS
+            .iter()
+            .map(|p| PossibleValue::new(p.name).help(p.about)),
+    )
+    .try_map(|name| search_program(&name))
 }
 
 /// The point the moment-following searches read the moment about.
@@ -70,8 +62,8 @@ pub struct BaselineArgs {
     /// compensation from the moments (`skills::baseline::ComplyWithMoment`) [default: the
     /// most successful measured on the cell: approach on a flat plate, across-slide on a
     /// tilted one; with `pgs_iterations = 1` in `--config`, moment].
-    #[arg(long, value_enum)]
-    pub search: Option<Program>,
+    #[arg(long, value_parser = search_program_parser())]
+    pub search: Option<&'static SearchProgram>,
     /// The spiral's steps per unit of leg length (a step moves the peg about 0.1 mm in the
     /// training cell).
     #[arg(long, default_value_t = 1)]

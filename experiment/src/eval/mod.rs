@@ -22,14 +22,12 @@ mod stats;
 mod trial;
 
 use deploy::trial::InsertionGoal;
-use skills::baseline::{
-    ApproachThenAcross, ComplyWithMoment, FollowMomentAcrossSlide, FollowTipMoment, SquareSpiral,
-};
+use skills::baseline::{ComplyWithMoment, ProgramParams, SearchProgram, search_program};
 use skills::{Override, Policy, SkillSettings, SkillSpec};
 use trial::{Case, Trace, Trial};
 
 pub use args::{BaselineArgs, CaseArgs, EvalArgs, GreedyKind, LoopRule, PaperCaseArg};
-use args::{MAX_TRIALS, MomentPoint, Program};
+use args::{MAX_TRIALS, MomentPoint};
 
 /// A search and an insertion policy.
 type Pair = (Box<dyn Policy>, Box<dyn Policy>);
@@ -214,47 +212,29 @@ fn greedy(
 /// `about_m`: the height above the tip of the point the moment-following searches read the
 /// moment about.
 fn programs(
-    program: Program,
+    program: &'static SearchProgram,
     leg_steps: usize,
     threshold: f32,
     about_m: f64,
 ) -> (impl Fn() -> Pair + Sync, String, serde_json::Value) {
+    let params = ProgramParams { leg_steps, about_m };
     let policies = move || -> Pair {
-        let search: Box<dyn Policy> = match program {
-            Program::Spiral => Box::new(SquareSpiral::new(leg_steps)),
-            // The state's moment is already about the tip (`SkillSpec::moment_reference_m`).
-            Program::Moment => Box::new(FollowTipMoment::above_tip(about_m)),
-            // A point above the state's reference is a negative sensor height.
-            Program::AcrossSlide => Box::new(FollowMomentAcrossSlide::new(-about_m)),
-            Program::Approach => Box::new(ApproachThenAcross::new(-about_m)),
-        };
-        (search, Box::new(ComplyWithMoment { threshold }))
+        (
+            (program.make)(&params),
+            Box::new(ComplyWithMoment { threshold }),
+        )
     };
-    let grip = about_m != 0.0 && !matches!(program, Program::Spiral);
+    let grip = about_m != 0.0 && program.reads_moment;
     let moment = if grip {
         "the moment about the grip's compliance centre"
     } else {
         "the moment about the tip"
     };
-    let (name, search) = match program {
-        Program::Spiral => ("spiral", "square spiral".to_string()),
-        Program::Moment => ("moment", format!("follow {moment}")),
-        Program::AcrossSlide => (
-            "across-slide",
-            format!("follow {moment} across the slide, x and y in turn"),
-        ),
-        Program::Approach => (
-            "approach",
-            format!(
-                "follow {moment} to the first reversal, then across the slide, breaking the dither's cycles"
-            ),
-        ),
-    };
-    let mut described = serde_json::json!({ "search": search });
-    if matches!(program, Program::Spiral) {
+    let mut described = serde_json::json!({ "search": (program.describe)(moment) });
+    if !program.reads_moment {
         described["leg_steps"] = serde_json::json!(leg_steps);
     }
-    let mut name = name.to_string();
+    let mut name = program.name.to_string();
     if grip {
         described["moment_about_mm_above_tip"] = serde_json::json!(about_m * 1e3);
         name.push_str("-grip");
@@ -284,14 +264,18 @@ pub fn baseline_threshold(calibrated: bool) -> f32 {
 ///   about the tip (paper-B 86 and 77 %; the approach about the tip 82 and 78 %, slower). The
 ///   moment about the tip, steered along the slide by the friction couple, finds 26–34 %.
 /// - One sweep: the moment about the tip (paper-1 100 %, paper-B 84 %, the quickest).
-pub fn reference_program(sim: &SimConfig, tilt_deg: f64) -> (Program, MomentPoint) {
-    if sim.pgs_iterations < 2 {
-        (Program::Moment, MomentPoint::Tip)
+pub fn reference_program(
+    sim: &SimConfig,
+    tilt_deg: f64,
+) -> Result<(&'static SearchProgram, MomentPoint)> {
+    let (name, point) = if sim.pgs_iterations < 2 {
+        ("moment", MomentPoint::Tip)
     } else if tilt_deg == 0.0 {
-        (Program::Approach, MomentPoint::Grip)
+        ("approach", MomentPoint::Grip)
     } else {
-        (Program::AcrossSlide, MomentPoint::Tip)
-    }
+        ("across-slide", MomentPoint::Tip)
+    };
+    Ok((search_program(name).map_err(anyhow::Error::msg)?, point))
 }
 
 /// The height above the tip of `point`, metres.
@@ -336,7 +320,7 @@ pub fn after_training(
         "loops": skills.loops,
     });
     let setup = args.setup(sim.clone(), (*skills, vec![]))?;
-    let (reference, point) = reference_program(&setup.sim, setup.case.tilt_deg);
+    let (reference, point) = reference_program(&setup.sim, setup.case.tilt_deg)?;
     let about = about_m(&setup.sim, point);
     let (learned, _) = args.measured(
         setup,
@@ -412,18 +396,22 @@ pub fn baseline(args: &BaselineArgs, sim: SimConfig) -> Result<()> {
     if !(threshold.is_finite() && threshold > 0.0) {
         bail!("--comply-threshold {threshold}: must be a positive number");
     }
-    if matches!(args.search, Some(Program::Spiral)) && args.moment_about.is_some() {
+    if let Some(p) = args.search.filter(|p| !p.reads_moment)
+        && args.moment_about.is_some()
+    {
         bail!(
-            "--moment-about is for the moment-following searches (moment, across-slide, approach); the spiral reads no moment"
+            "--moment-about is for the searches that follow the moment; {} reads no moment",
+            p.name
         );
     }
     // The cell the trials run on (`--friction` applied), which the reference is chosen for.
     let setup = args.run.setup(sim, (skills, vec![]))?;
-    let (reference, reference_point) = reference_program(&setup.sim, setup.case.tilt_deg);
+    let (reference, reference_point) = reference_program(&setup.sim, setup.case.tilt_deg)?;
     let search = args.search.unwrap_or(reference);
-    let point = match search {
-        Program::Spiral => MomentPoint::Tip,
-        _ => args.moment_about.unwrap_or(reference_point),
+    let point = if search.reads_moment {
+        args.moment_about.unwrap_or(reference_point)
+    } else {
+        MomentPoint::Tip
     };
     let (policies, name, described) = programs(
         search,
