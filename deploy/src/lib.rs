@@ -513,6 +513,7 @@ mod tests {
             search_actions: String::new(),
             search_loops_broken: 0,
             insertion_actions: None,
+            truth: None,
         }
     }
 

@@ -9,7 +9,8 @@ use serde::Serialize;
 use skills::{EpisodeError, EpisodeOutcome, EpisodeRecord, Policy, SkillSpec};
 use skills::{continue_episode, run_episode};
 
-/// Why a trial failed, as the robot sees it (the first thing that went wrong).
+/// Why a trial failed (the first thing that went wrong), as the robot sees it; and, where a
+/// simulator's ground truth is read for the report, one cause only it can tell.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Failure {
@@ -17,6 +18,10 @@ pub enum Failure {
     SearchTimeout,
     /// The search left the safe boundary D.
     LeftSafeBoundary,
+    /// By the ground truth: the search "found" the hole without the peg in the bore (on the
+    /// 1.6° plate a peg straddling the mouth falls R·tan θ ≈ 0.49 mm), and the insertion
+    /// failed. A robot alone reports it as the insertion's failure.
+    HandoverNotInBore,
     /// The insertion ended at kmax without going down (eq. 7's r = −1).
     InsertionStuck,
     /// The insertion ended at kmax part of the way down.
@@ -29,6 +34,7 @@ impl Failure {
         match self {
             Self::SearchTimeout => "search_timeout",
             Self::LeftSafeBoundary => "left_safe_boundary",
+            Self::HandoverNotInBore => "handover_not_in_bore",
             Self::InsertionStuck => "insertion_stuck",
             Self::InsertionTimeout => "insertion_timeout",
         }
@@ -80,7 +86,30 @@ impl InsertionGoal {
 /// The smallest goal [`InsertionGoal::Face`] gives an insertion: 1 mm.
 const MIN_FACE_GOAL_M: f64 = 1e-3;
 
-/// What one trial did; times are the robot's seconds (40 ms a step).
+/// Where a search left the peg, by a simulator's ground truth.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Handover {
+    /// The search failed: nothing handed over.
+    None,
+    /// The tip is below the mouth and within the wall: the bore holds the peg.
+    Entered,
+    /// The search's rule was met (Pz fell Δzs) with the peg not in the bore: on the 1.6° plate
+    /// a peg straddling the mouth falls R·tan θ ≈ 0.49 mm without entering.
+    Straddled,
+}
+
+/// What a simulator's ground truth says of a trial, read between the two skills for the
+/// report only: no rule of the trial reads it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct TruthReport {
+    pub handover: Handover,
+    /// Where the search left the tip, from the bore's axis in the plate's frame, mm.
+    pub search_end_mm: [f64; 3],
+}
+
+/// What one trial did; times are the robot's seconds (40 ms a step). The one trial model of
+/// `tenon deploy`, `tenon-edge` and `tenon eval` (which adds the ground truth's report).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Trial {
     pub success: bool,
@@ -101,6 +130,9 @@ pub struct Trial {
     /// action: 0 where it never fired or is off.
     pub search_loops_broken: usize,
     pub insertion_actions: Option<String>,
+    /// A simulator's ground truth, where one was read (`tenon eval`); none on a robot.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub truth: Option<TruthReport>,
 }
 
 /// A skill's actions as digits (both skills have fewer than ten).
@@ -143,6 +175,7 @@ pub fn run<R: Robot + ?Sized>(
         search_actions: digits(&found),
         search_loops_broken: search.loops_broken(),
         insertion_actions: None,
+        truth: None,
     };
     trial.failure = match found.outcome {
         EpisodeOutcome::Success => None,

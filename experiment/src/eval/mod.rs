@@ -24,7 +24,7 @@ mod trial;
 use deploy::trial::InsertionGoal;
 use skills::baseline::{ComplyWithMoment, ProgramParams, SearchProgram, search_program};
 use skills::{Override, Policy, SkillSettings, SkillSpec};
-use trial::{Case, Trace, Trial};
+use trial::{Case, Trial};
 
 pub use args::{BaselineArgs, CaseArgs, EvalArgs, GreedyKind, LoopRule, PaperCaseArg};
 use args::{MAX_TRIALS, MomentPoint};
@@ -36,12 +36,7 @@ type Pair = (Box<dyn Policy>, Box<dyn Policy>);
 type Policies<'a> = &'a (dyn Fn() -> Pair + Sync);
 
 /// Runs the trials over `jobs` cells, each cell with its own policies; results in trial order.
-fn run_trials(
-    setup: &Setup,
-    policies: Policies,
-    trials: usize,
-    seed: u64,
-) -> Result<Vec<(Trial, Trace)>> {
+fn run_trials(setup: &Setup, policies: Policies, trials: usize, seed: u64) -> Result<Vec<Trial>> {
     let (sim, case, specs, goal, jobs) = (
         &setup.sim,
         &setup.case,
@@ -51,7 +46,7 @@ fn run_trials(
     );
     let jobs = jobs.clamp(1, trials);
     let bore_m = sim.bore_diameter_mm * 1e-3;
-    type Share = Result<Vec<(usize, (Trial, Trace))>>;
+    type Share = Result<Vec<(usize, Trial)>>;
     let shares: Vec<Share> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..jobs)
             .map(|t| {
@@ -85,14 +80,11 @@ fn run_trials(
 }
 
 /// `DIR/<name>-trials.jsonl`: one line per trial, in trial order (the trial's index `j` picks
-/// its start, `trial::scenario`), with its outcome and its [`Trace`].
-fn write_trials(path: &Path, trials: &[Trial], traces: &[Trace]) -> Result<()> {
+/// its start, `trial::scenario`), as [`trial::line`] writes it.
+fn write_trials(path: &Path, trials: &[Trial]) -> Result<()> {
     let mut out = String::new();
-    for (j, (t, tr)) in trials.iter().zip(traces).enumerate() {
-        let mut line = serde_json::to_value(t)?;
-        line["trial"] = j.into();
-        line["trace"] = serde_json::to_value(tr)?;
-        out.push_str(&serde_json::to_string(&line)?);
+    for (j, t) in trials.iter().enumerate() {
+        out.push_str(&serde_json::to_string(&trial::line(j, t))?);
         out.push('\n');
     }
     std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
@@ -153,18 +145,11 @@ impl CaseArgs {
         prefix: &str,
         program: serde_json::Value,
     ) -> Result<(report::Report, PathBuf)> {
-        let (trials, traces): (Vec<Trial>, Vec<Trace>) =
-            run_trials(&setup, policies, self.trials, self.seed)?
-                .into_iter()
-                .unzip();
+        let trials = run_trials(&setup, policies, self.trials, self.seed)?;
         let name = format!("{prefix}-{}", setup.case.name);
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating the output folder {}", self.out.display()))?;
-        write_trials(
-            &self.out.join(format!("{name}-trials.jsonl")),
-            &trials,
-            &traces,
-        )?;
+        write_trials(&self.out.join(format!("{name}-trials.jsonl")), &trials)?;
         report::histogram(&self.out, prefix, &setup.case, &trials)?;
         let settings = (self.seed, &setup.skills, &setup.overrides[..]);
         let r = report::Report::of(setup.case, setup.sim, &trials, settings, program);

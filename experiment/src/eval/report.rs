@@ -71,7 +71,12 @@ impl Report {
         program: serde_json::Value,
     ) -> Self {
         let ok: Vec<&Trial> = trials.iter().filter(|t| t.success).collect();
-        let count = |h: Handover| trials.iter().filter(|t| t.handover == h).count();
+        let count = |h: Handover| {
+            trials
+                .iter()
+                .filter(|t| t.truth.is_some_and(|g| g.handover == h))
+                .count()
+        };
         let spread =
             |f: &dyn Fn(&Trial) -> f64| Spread::of(&ok.iter().map(|t| f(t)).collect::<Vec<_>>());
         let mut failures: BTreeMap<String, usize> = [

@@ -5,69 +5,10 @@
 
 use anyhow::{Context, Result};
 pub use deploy::case::{Case, scenario};
-use deploy::trial::Failure as DeployFailure;
-pub use deploy::trial::InsertionGoal;
+pub use deploy::trial::{Failure, Handover, InsertionGoal, Trial, TruthReport};
 use protocol::{Robot, Scenario};
-use serde::Serialize;
 use sim_robot::{SimRobot, TrueState};
 use skills::{Policy, SkillSpec};
-
-/// Where a search left the peg, by the simulator's ground truth.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Handover {
-    /// The search failed: nothing handed over.
-    None,
-    /// The tip is below the mouth and within the wall: the bore holds the peg.
-    Entered,
-    /// The search's rule was met (Pz fell Δzs) with the peg not in the bore: on the 1.6° plate
-    /// a peg straddling the mouth falls R·tan θ ≈ 0.49 mm without entering.
-    Straddled,
-}
-
-/// Why a trial failed (the first thing that went wrong).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Failure {
-    SearchTimeout,
-    LeftSafeBoundary,
-    /// The search "found" the hole without the peg in the bore, and the insertion failed.
-    HandoverNotInBore,
-    /// The insertion ended at kmax without going down (eq. 7's r = −1).
-    InsertionStuck,
-    InsertionTimeout,
-}
-
-/// What one trial did; times are simulated seconds (40 ms a step).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Trial {
-    pub success: bool,
-    pub handover: Handover,
-    pub failure: Option<Failure>,
-    pub search_s: f64,
-    /// The orientation calibration before the search (0 when off); not in `search_s`, as the
-    /// paper's calibration is not in its Table II.
-    pub calibration_s: f64,
-    /// `None` when the search failed and no insertion ran.
-    pub insertion_s: Option<f64>,
-    /// Steps of the search at which it left its greedy action to break a closed loop
-    /// (`--loops break`).
-    pub search_loops_broken: usize,
-}
-
-/// How a trial went, step by step, for `DIR/<name>-trials.jsonl`: each skill's actions as
-/// digits (the indices of the skill's action set, `SkillSpec::command`), and where the search
-/// left the tip, from the bore's axis in the plate's frame (the simulator's ground truth).
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Trace {
-    /// The start's direction from the hole (one of 16, × 22.5° from +x) and the plate's tilt
-    /// axis, degrees from +x.
-    pub direction: u8,
-    pub tilt_axis_deg: f64,
-    pub search_actions: String,
-    pub insertion_actions: Option<String>,
-    pub search_end_mm: [f64; 3],
-}
 
 /// Whether the peg is in the bore: its tip below the mouth and off the bore's axis by no more
 /// than the radial clearance plus `slack_m` (the wrist's and the contacts' give).
@@ -94,7 +35,8 @@ impl GroundTruth for SimRobot {
 /// One trial with any search and insertion policies, as a deployment runs it
 /// (`deploy::trial::run`): the search from `sc`, then the insertion from wherever it left the
 /// peg (no reset between), to the `goal`; the ground truth read in between says where the
-/// search left it.
+/// search left it ([`Trial::truth`]), and a failed insertion after a search that left the peg
+/// straddling the mouth is reported as [`Failure::HandoverNotInBore`].
 pub fn run<R: GroundTruth>(
     robot: &mut R,
     specs: (&SkillSpec, &SkillSpec),
@@ -102,48 +44,55 @@ pub fn run<R: GroundTruth>(
     sc: &Scenario,
     goal: InsertionGoal,
     bore_m: f64,
-) -> Result<(Trial, Trace)> {
+) -> Result<Trial> {
     let mut truth = None;
-    let t = deploy::trial::run(robot, specs, policies, sc, goal, &mut |r: &R, _| {
+    let mut t = deploy::trial::run(robot, specs, policies, sc, goal, &mut |r: &R, _| {
         truth = Some(r.truth());
     })?;
     let truth = truth.context("no ground truth was read after the search")?;
-    let search_loops_broken = t.search_loops_broken;
-    let trace = Trace {
-        direction: t.direction,
-        tilt_axis_deg: t.tilt_axis_deg,
-        search_actions: t.search_actions,
-        insertion_actions: t.insertion_actions,
+    let clearance = (bore_m - sc.peg_diameter_m) / 2.0;
+    let handover = match t.failure {
+        Some(Failure::SearchTimeout | Failure::LeftSafeBoundary) => Handover::None,
+        _ if in_bore(&truth, clearance, IN_BORE_SLACK_M) => Handover::Entered,
+        _ => Handover::Straddled,
+    };
+    if t.failure.is_some() && handover == Handover::Straddled {
+        t.failure = Some(Failure::HandoverNotInBore);
+    }
+    t.truth = Some(TruthReport {
+        handover,
         search_end_mm: [
             truth.tip_in_plate.x * 1e3,
             truth.tip_in_plate.y * 1e3,
             truth.tip_in_plate.z * 1e3,
         ],
-    };
-    let clearance = (bore_m - sc.peg_diameter_m) / 2.0;
-    let handover = match t.failure {
-        Some(DeployFailure::SearchTimeout | DeployFailure::LeftSafeBoundary) => Handover::None,
-        _ if in_bore(&truth, clearance, IN_BORE_SLACK_M) => Handover::Entered,
-        _ => Handover::Straddled,
-    };
-    let failure = match (t.failure, handover) {
-        (None, _) => None,
-        (Some(DeployFailure::SearchTimeout), _) => Some(Failure::SearchTimeout),
-        (Some(DeployFailure::LeftSafeBoundary), _) => Some(Failure::LeftSafeBoundary),
-        (Some(_), Handover::Straddled) => Some(Failure::HandoverNotInBore),
-        (Some(DeployFailure::InsertionStuck), _) => Some(Failure::InsertionStuck),
-        (Some(DeployFailure::InsertionTimeout), _) => Some(Failure::InsertionTimeout),
-    };
-    let trial = Trial {
-        success: t.success,
-        handover,
-        failure,
-        search_s: t.search_s,
-        calibration_s: t.calibration_s,
-        insertion_s: t.insertion_s,
-        search_loops_broken,
-    };
-    Ok((trial, trace))
+    });
+    Ok(t)
+}
+
+/// A trial as a line of `DIR/<name>-trials.jsonl`, trial `j`: its outcome and times at the top,
+/// and how it went step by step under `trace` (its start, each skill's actions as digits, the
+/// indices of the skill's action set `SkillSpec::command`, and where the search left the tip by
+/// the ground truth).
+pub fn line(j: usize, t: &Trial) -> serde_json::Value {
+    let truth = t.truth.as_ref();
+    serde_json::json!({
+        "trial": j,
+        "success": t.success,
+        "handover": truth.map(|g| g.handover),
+        "failure": t.failure,
+        "search_s": t.search_s,
+        "calibration_s": t.calibration_s,
+        "insertion_s": t.insertion_s,
+        "search_loops_broken": t.search_loops_broken,
+        "trace": {
+            "direction": t.direction,
+            "tilt_axis_deg": t.tilt_axis_deg,
+            "search_actions": t.search_actions,
+            "insertion_actions": t.insertion_actions,
+            "search_end_mm": truth.map(|g| g.search_end_mm),
+        },
+    })
 }
 
 #[cfg(test)]
@@ -258,7 +207,7 @@ mod tests {
         // 2026-12-21); push to depth. The state's moment is about the tip: the grip is above.
         let mut follow = skills::baseline::ApproachThenAcross::new(-sim.grip_height_mm * 1e-3);
         let mut push = skills::baseline::ComplyWithMoment { threshold: 0.2 };
-        let (t, trace) = run(
+        let t = run(
             &mut robot,
             (&search_spec, &insertion_spec),
             (&mut follow, &mut push),
@@ -267,18 +216,19 @@ mod tests {
             35e-3,
         )
         .unwrap();
-        assert_eq!(t.handover, Handover::Entered, "{t:?}");
+        let truth = t.truth.expect("the ground truth's report");
+        assert_eq!(truth.handover, Handover::Entered, "{t:?}");
         assert!(t.insertion_s.is_some());
         // The trace holds the steps the times count: 40 ms each.
-        assert_eq!(0.04 * trace.search_actions.len() as f64, t.search_s);
-        let ins = trace
+        assert_eq!(0.04 * t.search_actions.len() as f64, t.search_s);
+        let ins = t
             .insertion_actions
             .as_ref()
             .expect("the insertion's actions");
         assert!((0.04 * ins.len() as f64 - t.insertion_s.unwrap()).abs() < 1e-9);
         assert!(
-            trace.search_end_mm[2] < 0.0,
-            "the tip below the mouth: {trace:?}"
+            truth.search_end_mm[2] < 0.0,
+            "the tip below the mouth: {truth:?}"
         );
         assert_eq!(robot.resets, 1, "no reset between search and insertion");
         let (search_end, insertion_start) = robot.handover.expect("an insertion command");
