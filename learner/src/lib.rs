@@ -24,6 +24,7 @@
 
 pub mod bench;
 pub mod candle_backend;
+pub mod checkpoint;
 pub mod config;
 pub mod fused_lstm;
 pub mod replay;

@@ -30,7 +30,6 @@ use bus::zenoh::pubsub::{Publisher, Subscriber};
 use bus::zenoh::query::Queryable;
 use bus::zenoh::sample::{Sample, SampleKind};
 use bus::{BusError, Session, zerr};
-use protocol::rng::SplitMix64;
 use protocol::wire::{
     Ack, Control, ExperienceChunk, Keys, LearnerMetrics, NetworkShape, SCHEMA_VERSION,
     WeightsMessage,
@@ -39,7 +38,9 @@ use protocol::{Skill, codec};
 use skills::EpsilonSchedule;
 use skills::network::QNetwork;
 
-use crate::replay::{RateLimiter, Rejection, ReplayPool};
+use crate::checkpoint::CheckpointRef;
+pub use crate::checkpoint::{CHECKPOINT_MAGIC, Checkpoint};
+use crate::replay::{Rejection, ReplayPool};
 use crate::trainer::{Trainer, TrainerConfig, TrainerError};
 use crate::update::QLearner;
 
@@ -126,94 +127,6 @@ pub enum ServiceError {
     Update(#[from] crate::update::UpdateError),
 }
 
-/// The kind of a checkpoint file ([`durable`]'s header).
-pub const CHECKPOINT_MAGIC: &[u8; 8] = b"TNCKPT02";
-
-/// Everything a learner needs to continue exactly where it was. On disk it is a
-/// [`durable`] file: checksummed, the previous one kept beside it (`<name>.prev`).
-#[derive(Debug, serde::Serialize, serde::Deserialize)]
-pub struct Checkpoint {
-    /// The file's sequence number (its header's): checkpoints written by this run so far.
-    #[serde(skip)]
-    pub sequence: u64,
-    pub schema: u16,
-    pub skill: Skill,
-    pub stage: String,
-    pub shape: NetworkShape,
-    pub learner: crate::update::LearnerParts,
-    pub pool: ReplayPool,
-    limiter: RateLimiter,
-    rng: SplitMix64,
-    pub weight_version: u64,
-    pub received: u64,
-    pub undecodable: u64,
-    pub refused_by_pool: BTreeMap<String, u64>,
-    pub stopping: bool,
-}
-
-impl Checkpoint {
-    /// Decodes and checks a checkpoint's payload (untrusted bytes: size-limited,
-    /// whole-input).
-    fn decode(payload: &[u8]) -> Result<Self, String> {
-        let c: Checkpoint = codec::decode_file(payload).map_err(|e| e.to_string())?;
-        if c.schema != SCHEMA_VERSION {
-            return Err(format!(
-                "schema {} (this build reads {SCHEMA_VERSION})",
-                c.schema
-            ));
-        }
-        Ok(c)
-    }
-
-    /// Reads and checks exactly this checkpoint file: header, length, checksum, decoding.
-    pub fn load(path: &std::path::Path) -> Result<Self, ServiceError> {
-        let fail = |why: String| ServiceError::Checkpoint {
-            path: path.display().to_string(),
-            why,
-        };
-        let (sequence, payload) =
-            durable::read(path, CHECKPOINT_MAGIC, codec::MAX_FILE_BYTES).map_err(fail)?;
-        let mut c = Self::decode(&payload).map_err(fail)?;
-        c.sequence = sequence;
-        Ok(c)
-    }
-
-    /// The newest whole checkpoint of `path`: the file itself, or, when it is truncated,
-    /// corrupted or missing, the one written before it (`<name>.prev`, or a `<name>.tmp` a
-    /// kill left complete), each refusal logged with its reason. What `--resume` reads.
-    pub fn load_newest(path: &std::path::Path) -> Result<(Self, std::path::PathBuf), ServiceError> {
-        match durable::read_newest(path, CHECKPOINT_MAGIC, codec::MAX_FILE_BYTES, Self::decode) {
-            Ok((mut c, loaded)) => {
-                for (p, why) in &loaded.skipped {
-                    tracing::warn!(file = %p.display(), %why, "checkpoint file refused");
-                }
-                if loaded.from != path {
-                    tracing::warn!(
-                        newest = %path.display(),
-                        using = %loaded.from.display(),
-                        sequence = loaded.sequence,
-                        "the newest checkpoint is unusable: resuming from the one before it"
-                    );
-                }
-                c.sequence = loaded.sequence;
-                Ok((c, loaded.from))
-            }
-            Err(skipped) => Err(ServiceError::Checkpoint {
-                path: path.display().to_string(),
-                why: if skipped.is_empty() {
-                    "no such file, and no previous checkpoint beside it".into()
-                } else {
-                    skipped
-                        .iter()
-                        .map(|(p, why)| format!("{}: {why}", p.display()))
-                        .collect::<Vec<_>>()
-                        .join("; ")
-                },
-            }),
-        }
-    }
-}
-
 /// Experience payloads refused, by reason.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct Refusals {
@@ -230,24 +143,6 @@ impl Refusals {
 }
 
 type Fifo = Subscriber<FifoChannelHandler<Sample>>;
-
-/// [`Checkpoint`] by reference, for writing without copying the pool.
-#[derive(serde::Serialize)]
-struct CheckpointRef<'a> {
-    schema: u16,
-    skill: Skill,
-    stage: &'a str,
-    shape: NetworkShape,
-    learner: crate::update::LearnerParts,
-    pool: &'a ReplayPool,
-    limiter: &'a RateLimiter,
-    rng: &'a SplitMix64,
-    weight_version: u64,
-    received: u64,
-    undecodable: u64,
-    refused_by_pool: &'a BTreeMap<String, u64>,
-    stopping: bool,
-}
 
 /// The running learner.
 pub struct LearnerService {
