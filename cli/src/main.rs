@@ -50,7 +50,7 @@ enum Command {
     /// DIR/baseline-<program>[-grip]-<case>.json and .md. Without `--search`, the most
     /// successful on the cell: on the default cell `approach` about the grip on a flat plate
     /// and `across-slide` about the tip on a tilted one; with `pgs_iterations = 1` in
-    /// `--config`, `moment` about the tip (docs/RESULTS.md, 2026-12-21 and 2026-12-22).
+    /// `--config`, `moment` about the tip (RESULTS.md ).
     Baseline(Box<experiment::eval::BaselineArgs>),
     /// Run trained skills as a cell would, with no learner: per trial the greedy search from
     /// the case's start, then the greedy insertion from wherever it left the peg, on the

@@ -175,6 +175,32 @@ fn a_short_training_run_writes_metrics_weights_and_summary() {
     let weights = std::fs::read(out.join("search-1mm.safetensors")).unwrap();
     let shape = protocol::wire::NetworkShape::paper(protocol::Skill::Search);
     assert!(skills::network::QNetwork::from_safetensors(shape, &weights).is_ok());
+    // The file says what it is and how it was trained: the run's settings, the stage, the
+    // cell and the commit.
+    let meta = skills::network::QNetwork::read_metadata(&weights)
+        .unwrap()
+        .expect("the skill file's metadata");
+    assert_eq!(meta.skill, protocol::Skill::Search);
+    assert_eq!(meta.network, shape);
+    assert_eq!(meta.stage.as_deref(), Some("search-1mm"));
+    assert_eq!(meta.settings, skills::SkillSettings::default());
+    let cell = meta.cell.expect("the cell");
+    assert_eq!(cell["friction"], sim_robot::SimConfig::training().friction);
+    let head = Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    if head.is_some() {
+        // Built in a git work tree: the commit of the build (HEAD, unless it moved since).
+        assert!(
+            meta.commit.as_ref().is_some_and(|c| c.len() == 40),
+            "{:?}",
+            meta.commit
+        );
+    }
     // Fig. 9 and TensorBoard scalars.
     let png = std::fs::read(out.join("learning-search-1mm.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");

@@ -47,7 +47,7 @@ pub const MAX_TRIALS: usize = 100_000;
 
 /// The trained skills' greedy policies as deployed: `kind` for both; the search's closed
 /// loops broken unless `loops` keeps them. The insertion never loops to a timeout in the
-/// measurements (docs/RESULTS.md, "closed loops broken"), so it acts on its own choice.
+/// measurements (RESULTS.md R-22), so it acts on its own choice.
 pub fn greedy_pair(
     (search, insertion): (QNetwork, QNetwork),
     kind: GreedyKind,

@@ -3,7 +3,7 @@
 //! on any device the build enables.
 //!
 //! The same function as the fused kernels of [`fused_lstm`](crate::fused_lstm), one candle op per
-//! gate and step: slower on a CPU at the paper's size (docs/RESULTS.md), but a graph that runs
+//! gate and step: slower on a CPU at the paper's size (RESULTS.md R-10), but a graph that runs
 //! wherever candle does, for any network size.
 //!
 //! Adam is candle-nn's `AdamW` step with weight decay 0 (PyTorch's Adam: m̂ = m/(1 − β₁ᵗ),

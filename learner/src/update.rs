@@ -112,7 +112,7 @@ pub struct UpdateConfig {
     pub weight_averaging: f32,
     /// Adam's step size at update `lr_decay_updates`, reached by linear decay from
     /// `learning_rate` and kept after (a step-size schedule, meant to steady the greedy policy
-    /// late in a stage; on the search it did not lift the tilted case, docs/RESULTS.md).
+    /// late in a stage; on the search it did not lift the tilted case, RESULTS.md R-2).
     /// `None`: constant.
     pub learning_rate_final: Option<f32>,
     /// Updates over which the step size decays (see `learning_rate_final`).

@@ -123,12 +123,12 @@ pub struct SimConfig {
     /// short of their joint solution: a peg beyond Whitney's entry limit pushed its way past
     /// the mouth's edge (49 µm into it), a jammed peg chattered, and the sensor's moment
     /// differed from the contacts' by 4.7 % pressed off-centre. 2 removes the first two and
-    /// halves the third at 9–28 % of the simulation's speed (docs/RESULTS.md, 2026-12-17 and
-    /// 2026-12-21). The default is 2. At 2 the face's centre of pressure carries a sliding
+    /// halves the third at 9–28 % of the simulation's speed (RESULTS.md R-9 and
+    /// The default is 2. At 2 the face's centre of pressure carries a sliding
     /// peg's friction couple, as statics says, and the tip's moment along the slide no longer
     /// points at the hole: the scripted searches that read it there fail, and the ones that
     /// read across the slide or about the grip (`skills::baseline::ApproachThenAcross`) do not
-    /// (docs/RESULTS.md, 2026-12-21). 1, rapier's own, is one `pgs_iterations = 1` away.
+    /// (RESULTS.md R-16). 1, rapier's own, is one `pgs_iterations = 1` away.
     pub pgs_iterations: usize,
     /// Sweeps per substep without the penetration bias (`num_internal_stabilization_iterations`,
     /// rapier's relaxation pass: it takes the velocity that pushed the contacts apart back out
@@ -136,7 +136,7 @@ pub struct SimConfig {
     /// Gauss–Seidel sweep costs, and at two sweeps lets an S1 peg pressed on the mouth of a
     /// plate tilted beyond its entry limit through the edge, as one sweep does (its rim's top
     /// 0.88 mm into the bore at 1.5°, the edge 30 µm into it: `tests/cell_physics.rs`,
-    /// `without_rapiers_relaxation_pass_…`; docs/RESULTS.md, 2026-12-23, "the relaxation pass").
+    /// `without_rapiers_relaxation_pass_…`; RESULTS.md R-23).
     pub stabilization_iterations: usize,
     /// Natural frequency of the contact constraints, Hz (≥ 1 kHz for µm penetration).
     pub contact_frequency_hz: f64,
@@ -221,7 +221,7 @@ impl SimConfig {
     ///   the peg 0.45 mm per step, past a hole it can drop into only within micrometres of the
     ///   centre. A memoryless policy on the moment about the tip finds the sharp hole in 48 of
     ///   48 episodes, in 22 steps (0.89 s) from 1 mm and 55 (2.2 s) from 3 mm; the paper took
-    ///   0.97 s and 2.26 s (docs/RESULTS.md, "the cell's limits").
+    ///   0.97 s and 2.26 s (RESULTS.md R-1).
     /// - `insertion_compliance` on: the compliance mode of force-controlled insertion, beyond
     ///   the paper (its lateral axes are held; `insertion_compliance = false` restores them).
     /// - `admittance_m_s_n` 7.5e-4 (m/s)/N, a calibration: Table II's two flat insertions are
@@ -232,7 +232,7 @@ impl SimConfig {
     ///   compliance mode, 7.25e-4 is the least gain that pushes from both in 33 (1.32 s; from 49
     ///   of 50 paper-1 searches' hand-overs, 34 at 7.2e-4); 7.5e-4, the round value above it,
     ///   does it in 32 (1.28 s) and leaves a learned insertion one step beside pure pushing
-    ///   (docs/RESULTS.md, "the training cell: … the z gain from both flat insertions"; the
+    ///   (RESULTS.md R-19; the
     ///   test `calibration_the_training_cell_pushes_from_the_papers_handover_to_19mm_within_1_33_s`).
     pub fn training() -> Self {
         Self {

@@ -895,7 +895,7 @@ fn statics_states(cfg: &SimConfig) -> Vec<(String, SimRobot, Command, usize)> {
 /// 0.48 mN·m resolution where the moment itself is a few mN·m (pressed off-centre:
 /// 0.1–0.25 mN·m). At four it is under 1 % in two-point contact and on the tilted plate: the
 /// residual is the solver's, and shrinks as it converges. (At rapier's own default, one sweep,
-/// the jammed peg chatters and the residual reaches 0.85 N·m: docs/RESULTS.md, 2026-12-17.)
+/// the jammed peg chatters and the residual reaches 0.85 N·m: RESULTS.md R-9.)
 #[test]
 fn statics_the_sensor_reads_the_wrench_the_contacts_apply_at_two_and_four_sweeps() {
     let resolution = exact().moment_resolution_nm;

@@ -68,8 +68,7 @@ impl Policy for FollowTipMoment {
 /// Like [`FollowTipMoment`], but reading only the moment a slide leaves clean. A peg sliding
 /// along x on the plate carries the friction μ·Fz at its face against the wrist's lateral
 /// force at the grip: a couple about y, which the face's centre of pressure takes up, so the
-/// tip's My then says how the peg slid, not where the hole is (docs/RESULTS.md, "two
-/// Gauss–Seidel sweeps": ±0.14–0.17 N·m against the offset's 0.01 N·m). Mx, about the axis
+/// tip's My then says how the peg slid, not where the hole is (RESULTS.md R-9: ±0.14–0.17 N·m against the offset's 0.01 N·m). Mx, about the axis
 /// of the slide, carries no such couple and still points at the hole across it. So the
 /// policy moves along x and y in turn, each step along the axis its previous slide did not
 /// corrupt, in the direction of z × M_tip's component there; the first step as
@@ -135,7 +134,7 @@ impl Policy for FollowMomentAcrossSlide {
 /// 1. As [`FollowTipMoment`] (the larger component of z × M) until an action reverses the
 ///    last one taken along its axis: the peg has passed the hole's coordinate on that axis.
 ///    Far from the hole the larger component, even along the slide, points the way
-///    (docs/RESULTS.md, "the moment about the grip": the follower's straight legs).
+///    (RESULTS.md R-16: the follower's straight legs).
 /// 2. From then on as [`FollowMomentAcrossSlide`], starting on the axis it did not just slide
 ///    along: near the hole only the component about the slide's axis is clean.
 /// 3. Across the slide each axis dithers about the hole's coordinate, and a reversing step is

@@ -9,7 +9,7 @@
 //! the step halves each time the moment's sign flips on that axis (bisection), down to a
 //! step the wrist's own give absorbs. A peg whose face is flush reads the offset's moment in
 //! the search (0.02 N·m at 1 mm), as on the flat plate; one left 0.015° off reads its
-//! support instead and walks away from the hole (docs/RESULTS.md).
+//! support instead and walks away from the hole (RESULTS.md R-4).
 //!
 //! Only F/T readings and the robot's own rotation commands are used.
 

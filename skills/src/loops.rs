@@ -2,7 +2,7 @@
 //!
 //! A greedy LSTM policy is deterministic: where the cell gives it the same readings again, it
 //! can repeat a short cycle of actions for the rest of the episode. Measured on the default
-//! skills (docs/RESULTS.md, "closed loops broken"), every search timeout of `report.md`'s
+//! skills (RESULTS.md R-22), every search timeout of `report.md`'s
 //! trials is such a cycle, beside the hole: e.g. `321230` (−y, +y, −x, +y, −y, +x) repeated to
 //! kmax with the tip 22 µm from the bore's axis. A cycle whose actions' commands add up to zero
 //! goes nowhere: the robot has pushed itself around a closed loop.
@@ -16,7 +16,7 @@
 use crate::spec::{SkillError, SkillSpec};
 
 /// The longest loop watched for, in actions. The default search's timeouts loop with periods
-/// 4 and 6 (docs/RESULTS.md, "closed loops broken").
+/// 4 and 6 (RESULTS.md R-22).
 pub const DEFAULT_MAX_PERIOD: usize = 8;
 /// A loop is broken on this run of it: the first repetition of a cycle that went nowhere.
 pub const DEFAULT_REPEATS: usize = 2;

@@ -31,6 +31,8 @@ pub enum NetworkError {
     Format(String),
     #[error("checkpoint tensor {name}: {why}")]
     Tensor { name: String, why: String },
+    #[error(transparent)]
+    Metadata(#[from] crate::settings::MetadataError),
 }
 
 /// The index of the largest value (the greedy action of eq. (8)'s max over Q(s, ·)); ties go
@@ -396,8 +398,7 @@ impl QNetwork {
     pub fn read_metadata(bytes: &[u8]) -> Result<Option<SkillMetadata>, NetworkError> {
         let (_, header) =
             SafeTensors::read_metadata(bytes).map_err(|e| NetworkError::Format(e.to_string()))?;
-        SkillMetadata::from_map(header.metadata().as_ref())
-            .map_err(|e| NetworkError::Format(e.to_string()))
+        Ok(SkillMetadata::from_map(header.metadata().as_ref())?)
     }
 
     fn slot_mut(&mut self, name: &str) -> Option<&mut Vec<f32>> {

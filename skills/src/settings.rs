@@ -235,8 +235,8 @@ impl Default for SkillSettings {
 /// the search, 0.1° without. With the calibration every peg that enters the bore inserts by
 /// pushing alone, and a 0.1° turn wedges the 10 µm peg after about 6 mm of depth (the tilt
 /// limit c/L); a 0.02° turn would wedge only past 29 mm, deeper than the bore, and the learned
-/// flat insertions take 1.45 s at 0.02° against 1.71 s at 0.1° (seeds 1–3, docs/RESULTS.md
-/// 2026-12-19). Without the calibration the vertical peg must be turned 1.6° to the tilted
+/// flat insertions take 1.45 s at 0.02° against 1.71 s at 0.1° (seeds 1–3, RESULTS.md
+/// Without the calibration the vertical peg must be turned 1.6° to the tilted
 /// plate, 16 steps of 0.1° but 80 of 0.02°: too slow within kmax.
 pub fn default_rotation_step_deg(calibrated: bool) -> f64 {
     if calibrated { 0.02 } else { 0.1 }
@@ -254,26 +254,26 @@ pub struct SkillFlags {
     /// open [training's default: 0.02; 0.1 with --no-calibration]. A calibrated peg inserts
     /// by pushing, and a 0.1° turn wedges the 10 µm peg after about 6 mm of depth; an
     /// uncalibrated peg must be turned 1.6° to the tilted plate, which 0.02° steps cannot do
-    /// within kmax (docs/RESULTS.md, "a smaller rotation step").
+    /// within kmax (RESULTS.md R-14).
     #[arg(long)]
     pub rotation_step_deg: Option<f64>,
     /// Training: the insertion's reward for a step that turns the peg and does not end the
     /// episode is minus this, an effort cost beyond the paper, whose only reward is eq. 5 or
     /// 7 at the end (one step's share of eq. 5 is 1/kmax = 0.0033). Without it the learned
-    /// insertion turns the calibrated peg where pushing alone is quickest (docs/RESULTS.md,
-    /// "an effort cost for turning"). 0: the paper's rewards [training's default: 0.01].
+    /// insertion turns the calibrated peg where pushing alone is quickest (RESULTS.md
+    /// 0: the paper's rewards [training's default: 0.01].
     #[arg(long)]
     pub rotation_cost: Option<f64>,
     /// The search's success drop Δzs, mm: the search succeeds once Pz has fallen this far
     /// (the paper's 0.5 mm, the default). On the 1.6° plate a vertical peg straddling the
-    /// mouth falls R·tan θ = 0.49 mm without entering (docs/RESULTS.md, "the 1.6° hand-over").
+    /// mouth falls R·tan θ = 0.49 mm without entering (RESULTS.md R-3).
     #[arg(long)]
     pub search_drop_mm: Option<f64>,
     /// Search with the paper's vertical peg: no orientation calibration on the plate before
     /// each search. By default the robot first nulls the moment under Fz = 20 N on the
     /// plate's face away from the hole (the paper's own calibration, Sec. IV-B, done on the
     /// plate it faces), so that on the 1.6° plate the face meets the mouth flush instead of
-    /// straddling it (docs/RESULTS.md, "the orientation calibration").
+    /// straddling it (RESULTS.md R-4).
     #[arg(long, overrides_with = "calibration")]
     pub no_calibration: bool,
     /// Calibrate the peg's orientation before each search (the default; overrides a file
@@ -284,7 +284,7 @@ pub struct SkillFlags {
     /// default that stage (whose weights are the search of every case) also draws the 1 mm
     /// cases, each from 1 mm, a third of its episodes each, and is judged on all three:
     /// trained on the flat 3 mm case alone it forgot part of the 1.6° search
-    /// (docs/RESULTS.md, "rehearsal").
+    /// (RESULTS.md R-12).
     #[arg(long, overrides_with = "rehearsal")]
     pub no_rehearsal: bool,
     /// Training: the search from 3 mm rehearses the 1 mm cases (the default; overrides a
@@ -295,14 +295,14 @@ pub struct SkillFlags {
     /// (beyond the paper, the default) takes the action of the largest Q averaged over the
     /// cell's eight symmetric frames, the frames training augments with; `plain` is the
     /// paper's argmax. Training itself acts on the network's own argmax either way
-    /// (docs/RESULTS.md, "the symmetric policy").
+    /// (RESULTS.md R-6).
     #[arg(long, value_enum)]
     pub policy: Option<GreedyKind>,
     /// Whether the deployed search breaks its closed loops: `break` (beyond the paper, the
     /// default) takes the action of the next-highest Q where the greedy one would complete
     /// the second run of a cycle of 2 to 8 actions whose forces add up to zero, a loop that
-    /// goes nowhere; `keep` is the paper's greedy action at every step (docs/RESULTS.md,
-    /// "closed loops broken").
+    /// goes nowhere; `keep` is the paper's greedy action at every step (RESULTS.md
+    ///
     #[arg(long, value_enum)]
     pub loops: Option<LoopRule>,
 }

@@ -29,7 +29,7 @@ pub struct SkillSpec {
     /// inserts 12 of 12 tilted S2 pegs at 0.1° and 0.2°
     /// (161 and 109 steps), 10 of 12 at 0.05° (267 steps) and none at 0.02°; with only random
     /// actions 10 of 12 tilted and 12 of 12 flat insert at 0.1°, 10 and 10 at 0.2°, 0 and 12
-    /// at 0.05° (docs/RESULTS.md, "the cell's limits").
+    /// at 0.05° (RESULTS.md R-1).
     /// `tenon train --stages insertion` reached 96 % greedy at episode 180 at 0.1°.
     pub rotation_rad: f64,
     /// Most steps in an episode: kmax (100 for search, 300 for insertion).
@@ -263,7 +263,7 @@ pub struct SkillParams {
 /// calibrated peg for most of its first 20 steps (at Rd 0.02°), where pushing alone is
 /// quickest; with 1/kmax per turn it turned 3–9 times a trial, with 0.01 once or twice, at the
 /// start, and the flat insertions took 1.40–1.44 s against pushing's 1.40 s (seeds 1 and 3,
-/// docs/RESULTS.md, "an effort cost for turning").
+/// RESULTS.md R-15).
 pub const DEFAULT_ROTATION_COST: f64 = 0.01;
 
 /// The largest effort cost of a turning step `SkillSpec::validate` accepts: thirty steps'

@@ -93,7 +93,7 @@ pub fn transform_action(skill: Skill, g: usize, a: usize) -> Option<usize> {
 /// state fed the transformed observations of the episode. A network trained with symmetry
 /// augmentation approximates an equivariant Q; Q̄ is exactly equivariant, so the greedy
 /// action from a start in one direction is the image of the one from its mirror images, and a
-/// direction the network learned worse than its images borrows their answer (docs/RESULTS.md:
+/// direction the network learned worse than its images borrows their answer (RESULTS.md R-6:
 /// seed 2's search, all four starts from +x timed out). It uses only the state the skill
 /// reads, eq. (1) or (11), as the plain greedy policy does; eight steps of the network a step.
 #[derive(Clone, Debug)]

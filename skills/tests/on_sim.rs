@@ -110,7 +110,7 @@ fn pressing_straight_down_inserts_an_aligned_peg() {
 /// The paper's hand-over: a search that finds the hole leaves the peg in it, and the insertion
 /// continues from there without a reset. On the training cell's lateral gain, the approach
 /// about the grip finds the sharp hole from 1 mm (the moment about the tip, which did at one
-/// Gauss–Seidel sweep, dithers beside it at the default two: docs/RESULTS.md, 2026-12-17);
+/// Gauss–Seidel sweep, dithers beside it at the default two: RESULTS.md R-9);
 /// pushing straight down then inserts to 19 mm.
 #[test]
 fn insertion_continues_where_the_search_left_the_peg() {

@@ -6,7 +6,7 @@
 //! state units) and says where uphill is, not where the hole is. With the hole uphill (the
 //! rim over the mouth), the peg straddles the mouth edge, already about 0.2–0.45 mm lower, and
 //! only a real entry falls Δzs further; such a start and its mirror image (the hole on the
-//! other side) read nearly the same force and moment (docs/RESULTS.md).
+//! other side) read nearly the same force and moment (RESULTS.md R-3).
 //! A success is an *entry* when the tip ends more than 0.3 mm below the mouth, otherwise a
 //! *straddle*: the peg fell Δzs by sliding half over the mouth, where no insertion can finish
 //! (`handover`).

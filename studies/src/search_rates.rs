@@ -2,7 +2,7 @@
 //! (`FollowMoment`), the moment about the tip or a point above it (`FollowTipMoment`,
 //! `--about-mm`), that moment across the slide (`FollowMomentAcrossSlide`), the moment to the
 //! first reversal and then across (`ApproachThenAcross`), two variants of it measured and not
-//! kept in `skills` (`sweep`, `legs2/4/8`: docs/RESULTS.md, "the moment about the grip"), and
+//! kept in `skills` (`sweep`, `legs2/4/8`: RESULTS.md R-16), and
 //! random actions, 48 episodes each, on a cell with the given knobs.
 
 use anyhow::Result;

@@ -51,7 +51,7 @@ pub enum MomentPoint {
     /// (the default cell's two sweeps) the face's centre of pressure carries most of the
     /// friction couple, as statics with a support much stiffer than the wrist says, and on
     /// the flat plate the searches find the hole more often reading the moment here
-    /// (docs/RESULTS.md, "the moment about the grip"; on the 1.6° plate less often).
+    /// (RESULTS.md R-16; on the 1.6° plate less often).
     Grip,
 }
 

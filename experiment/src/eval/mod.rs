@@ -230,8 +230,8 @@ fn programs(
 }
 
 /// The moment baseline's insertion threshold, `tenon baseline`'s default and what `tenon train`
-/// compares with: the quickest of 0.5, 1, 2, 5 and 10 on 100 trials of each case (docs/RESULTS.md,
-/// "the baseline's insertion"). With the orientation calibrated (the default) the peg meets the
+/// compares with: the quickest of 0.5, 1, 2, 5 and 10 on 100 trials of each case (RESULTS.md
+/// With the orientation calibrated (the default) the peg meets the
 /// bore aligned and pushing straight inserts every entered peg: 5 (1 N·m) never turns it and
 /// is as successful as any and the quickest on every case (paper-1 1.40 s against 1.80 s at
 /// 0.5). The paper's vertical peg on the 1.6° plate needs turning: there 0.5 inserts 8 of 50
@@ -243,7 +243,7 @@ pub fn baseline_threshold(calibrated: bool) -> f32 {
 /// The scripted search a cell is measured with by default (`tenon baseline` without
 /// `--search`, and beside the learned skills in `tenon train`'s report), and the point it reads
 /// the moment about: the most successful measured on the cell, the quicker of two as
-/// successful (docs/RESULTS.md, 2026-12-21 and 2026-12-22; 150 trials per case in all).
+/// successful (RESULTS.md; 150 trials per case in all).
 /// - Converged contacts (two sweeps or more, the default): on a flat plate the approach about
 ///   the grip (paper-1 100 and 99 %, paper-A 92 and 96 %); on a tilted plate across the slide
 ///   about the tip (paper-B 86 and 77 %; the approach about the tip 82 and 78 %, slower). The

@@ -203,8 +203,8 @@ mod tests {
         };
         let search_spec = actor::curriculum::search_spec(&params, 1e-3);
         let insertion_spec = actor::curriculum::insertion_spec(&params);
-        // The approach about the grip finds the sharp flat hole (docs/RESULTS.md,
-        // 2026-12-21); push to depth. The state's moment is about the tip: the grip is above.
+        // The approach about the grip finds the sharp flat hole (RESULTS.md
+        // R-16); push to depth. The state's moment is about the tip: the grip is above.
         let mut follow = skills::baseline::ApproachThenAcross::new(-sim.grip_height_mm * 1e-3);
         let mut push = skills::baseline::ComplyWithMoment { threshold: 0.2 };
         let t = run(

@@ -32,7 +32,7 @@ pub struct TrainArgs {
     /// keeps, and each stage's final one on other scenarios. At 100 (about 33 per case) the
     /// kept searches' means differ from held-out ones by up to 0.2 s; 300 with --keep-within
     /// 1 keeps quicker insertions but takes the default run past 15 minutes
-    /// (docs/RESULTS.md, "the quickest within 1 % of the most successes").
+    /// (RESULTS.md R-21).
     #[arg(long, default_value_t = 100)]
     pub eval_episodes: usize,
     /// Trials per case of report.md, the end-to-end measurement after the last stage.

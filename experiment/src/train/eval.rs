@@ -240,7 +240,7 @@ fn evaluate_share(
     let mut robot = SimRobot::new(setup.sim.clone())?;
     // The network's own argmax: weights are chosen on what the network learned; the
     // symmetric policy averages over frames at deployment only (`tenon eval --policy`), as
-    // test-time augmentation does (docs/RESULTS.md, "the symmetric policy").
+    // test-time augmentation does (RESULTS.md R-6).
     let mut policy = GreedyPolicy::new(net.clone());
     let lock = || {
         outcomes

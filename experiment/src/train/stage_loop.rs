@@ -50,8 +50,8 @@ impl Score {
 /// The margin is for long evaluations: two a few successes apart in 300 episodes are within
 /// sampling error of each other (binomial, about √3 failures at 99 %) while their mean times
 /// differ by whole control steps, and without it the first to reach the most locks out every
-/// quicker one after it (docs/RESULTS.md, "evaluations of 300 episodes" and "the quickest
-/// within 1 % of the most successes").
+/// quicker one after it (RESULTS.md
+/// R-21).
 /// Returns its index in `scores`.
 fn choose(scores: &[Score], within: usize) -> Option<usize> {
     let most = scores.iter().map(|s| s.successes).max()?;
