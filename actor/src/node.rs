@@ -259,153 +259,270 @@ fn first_episode_id() -> u64 {
         .unwrap_or(0)
 }
 
-/// Runs episodes on `robot` until the learner's stop, `stop`, or `max_episodes`.
-pub fn run_actor<R: Robot + ?Sized>(
-    session: &Session,
-    robot: &mut R,
-    config: &NodeConfig,
-    stop: &AtomicBool,
-) -> Result<ActorReport, NodeError> {
-    let keys = Keys::new(&config.run)?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys.alive_actor(&config.actor)?)
-        .wait()
-        .map_err(zerr("declaring the actor's token"))?;
-    let experience = bus::reliable_publisher(session, keys.experience(&config.actor)?)?;
-    let metrics = bus::reliable_publisher(session, keys.metrics_episode())?;
-    let mut delivery = Delivery {
-        outbox: Outbox::open(config.outbox.clone(), &config.actor)?,
-        acks: session
-            .declare_subscriber(keys.ack(&config.actor)?)
-            .with(FifoChannel::new(1024))
+/// The actor's links to the learner: its receipts, control, weights and metrics, and what it
+/// last took from them.
+struct Links<'a> {
+    session: &'a Session,
+    keys: Keys,
+    delivery: Delivery<'a>,
+    control: Fifo,
+    weights: Fifo,
+    metrics: bus::zenoh::pubsub::Publisher<'a>,
+    follow: Follow,
+}
+
+impl<'a> Links<'a> {
+    /// Declares the actor's publishers and subscribers (its liveliness token is the caller's).
+    fn open(session: &'a Session, keys: Keys, config: &NodeConfig) -> Result<Self, NodeError> {
+        let experience = bus::reliable_publisher(session, keys.experience(&config.actor)?)?;
+        let metrics = bus::reliable_publisher(session, keys.metrics_episode())?;
+        let delivery = Delivery {
+            outbox: Outbox::open(config.outbox.clone(), &config.actor)?,
+            acks: session
+                .declare_subscriber(keys.ack(&config.actor)?)
+                .with(FifoChannel::new(1024))
+                .wait()
+                .map_err(zerr("declaring the receipt subscriber"))?,
+            learner_alive: session
+                .liveliness()
+                .declare_subscriber(keys.alive_learner())
+                .history(true)
+                .with(FifoChannel::new(64))
+                .wait()
+                .map_err(zerr("declaring the learner's liveliness subscriber"))?,
+            experience,
+            actor: config.actor.clone(),
+            bad_acks: 0,
+            learner_appeared: false,
+        };
+        let control = session
+            .declare_subscriber(keys.control())
+            .with(FifoChannel::new(256))
             .wait()
-            .map_err(zerr("declaring the receipt subscriber"))?,
-        learner_alive: session
-            .liveliness()
-            .declare_subscriber(keys.alive_learner())
-            .history(true)
+            .map_err(zerr("declaring the control subscriber"))?;
+        let weights = session
+            .declare_subscriber(keys.weights_all())
             .with(FifoChannel::new(64))
             .wait()
-            .map_err(zerr("declaring the learner's liveliness subscriber"))?,
-        experience,
-        actor: config.actor.clone(),
-        bad_acks: 0,
-        learner_appeared: false,
-    };
-    let control_sub = session
-        .declare_subscriber(keys.control())
-        .with(FifoChannel::new(256))
-        .wait()
-        .map_err(zerr("declaring the control subscriber"))?;
-    let weights_sub = session
-        .declare_subscriber(keys.weights_all())
-        .with(FifoChannel::new(64))
-        .wait()
-        .map_err(zerr("declaring the weights subscriber"))?;
-    let mut follow = Follow {
-        control: None,
-        weights: None,
-        bad_weights: 0,
-        any_version: false,
-    };
-    // A late joiner asks for what it missed.
-    let start = Instant::now();
-    while follow.control.is_none() {
-        if stop.load(Ordering::Relaxed) {
-            return Ok(ActorReport::default());
-        }
-        if start.elapsed() > config.wait_for_learner {
-            return Err(NodeError::NoLearner(config.wait_for_learner));
-        }
-        follow.drain(&control_sub, &weights_sub);
-        if follow.control.is_none()
-            && let Some(bytes) = bus::get_raw(session, &keys.control(), Duration::from_millis(300))?
-        {
-            follow.take_control(&bytes);
-        }
+            .map_err(zerr("declaring the weights subscriber"))?;
+        Ok(Self {
+            session,
+            keys,
+            delivery,
+            control,
+            weights,
+            metrics,
+            follow: Follow {
+                control: None,
+                weights: None,
+                bad_weights: 0,
+                any_version: false,
+            },
+        })
     }
-    let mut rng = SplitMix64::new(config.seed, 0xac70);
-    let mut report = ActorReport::default();
-    let mut episode_id = first_episode_id();
-    let mut policy: Option<EpsilonGreedy> = None;
-    // (the control's episode count, this actor's episodes when that count was first seen): the
-    // episodes this actor finished since are not in the count yet, as far as it knows.
-    let mut counted = (u64::MAX, 0u64);
-    let mut paused = false;
-    let mut stage_over = false;
-    loop {
-        delivery.service()?;
-        follow.drain(&control_sub, &weights_sub);
-        if std::mem::take(&mut delivery.learner_appeared) {
-            // Whatever the old learner sent has been drained above; from here on the weights
-            // are the new learner's, and its newest are asked for at once.
-            follow.any_version = true;
-            if let Some(skill) = follow.weights.as_ref().map(|w| w.1)
-                && let Some(bytes) =
-                    bus::get_raw(session, &keys.weights(skill), Duration::from_millis(300))?
+
+    /// The newest value of `key` from its queryable, if one answers within 300 ms.
+    fn ask(&self, key: &str) -> Result<Option<Vec<u8>>, NodeError> {
+        Ok(bus::get_raw(self.session, key, Duration::from_millis(300))?)
+    }
+
+    /// Waits for the learner's control, asking for it as a late joiner would; false when
+    /// `stop` came first.
+    fn wait_for_control(
+        &mut self,
+        config: &NodeConfig,
+        stop: &AtomicBool,
+        start: Instant,
+    ) -> Result<bool, NodeError> {
+        while self.follow.control.is_none() {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(false);
+            }
+            if start.elapsed() > config.wait_for_learner {
+                return Err(NodeError::NoLearner(config.wait_for_learner));
+            }
+            self.follow.drain(&self.control, &self.weights);
+            if self.follow.control.is_none()
+                && let Some(bytes) = self.ask(&self.keys.control())?
             {
-                follow.take_weights(&bytes);
+                self.follow.take_control(&bytes);
             }
         }
-        let Some(control) = follow.control.clone() else {
-            break;
+        Ok(true)
+    }
+
+    /// Receipts, control and weights taken; after a learner appeared, its newest weights asked
+    /// for at once (whatever the old learner sent has been drained first: from here on the
+    /// weights are the new learner's).
+    fn take_news(&mut self) -> Result<(), NodeError> {
+        self.delivery.service()?;
+        self.follow.drain(&self.control, &self.weights);
+        if std::mem::take(&mut self.delivery.learner_appeared) {
+            self.follow.any_version = true;
+            if let Some(skill) = self.follow.weights.as_ref().map(|w| w.1)
+                && let Some(bytes) = self.ask(&self.keys.weights(skill))?
+            {
+                self.follow.take_weights(&bytes);
+            }
+        }
+        Ok(())
+    }
+
+    /// At the end, gives the learner up to `linger` to say it has what was sent (and, at a
+    /// stage's end, that its last checkpoints hold it); then forgets what a finished stage's
+    /// learner never received, or leaves it in the spool for the next run.
+    fn linger(
+        &mut self,
+        report: &mut ActorReport,
+        config: &NodeConfig,
+        stage_over: bool,
+    ) -> Result<(), NodeError> {
+        let outbox = |d: &Delivery| (d.outbox.unreceived(), d.outbox.is_empty());
+        let end = Instant::now();
+        loop {
+            let (unreceived, empty) = outbox(&self.delivery);
+            if !(unreceived > 0 || (stage_over && !empty)) || end.elapsed() >= config.linger {
+                break;
+            }
+            self.delivery.service()?;
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        report.unreceived_at_exit = self.delivery.outbox.unreceived() as u64;
+        if stage_over && report.unreceived_at_exit > 0 {
+            let n = self.delivery.outbox.discard_unreceived();
+            tracing::info!(
+                episodes = n,
+                "episodes finished after the learner ended the stage: forgotten, not kept for the next stage"
+            );
+        } else if report.unreceived_at_exit > 0 {
+            tracing::warn!(
+                episodes = report.unreceived_at_exit,
+                spool = ?config.outbox.spool,
+                "episodes the learner has not acknowledged (a spool keeps them for the next run)"
+            );
+        }
+        report.bad_weights = self.follow.bad_weights;
+        report.outbox = self.delivery.outbox.stats.clone();
+        report.bad_acks = self.delivery.bad_acks;
+        Ok(())
+    }
+}
+
+/// What one turn of the actor's loop decided.
+enum Turn {
+    /// Go round again (an episode ran, or the actor waits).
+    Again,
+    /// The loop is over; `stage_over`: the learner said stop.
+    End { stage_over: bool },
+}
+
+/// The actor's own state across its episodes.
+struct Episodes {
+    rng: SplitMix64,
+    report: ActorReport,
+    episode_id: u64,
+    policy: Option<EpsilonGreedy>,
+    /// (the control's episode count, this actor's episodes when that count was first seen):
+    /// the episodes this actor finished since are not in the count yet, as far as it knows.
+    counted: (u64, u64),
+    paused: bool,
+}
+
+impl Episodes {
+    /// One turn: the news taken, then the episode the control allows, or a wait.
+    fn turn<R: Robot + ?Sized>(
+        &mut self,
+        links: &mut Links,
+        robot: &mut R,
+        (config, stop, start): (&NodeConfig, &AtomicBool, Instant),
+    ) -> Result<Turn, NodeError> {
+        links.take_news()?;
+        let Some(control) = links.follow.control.clone() else {
+            return Ok(Turn::End { stage_over: false });
         };
-        if control.episodes != counted.0 {
-            counted = (control.episodes, report.episodes);
+        if control.episodes != self.counted.0 {
+            self.counted = (control.episodes, self.report.episodes);
         }
         if control.stop || stop.load(Ordering::Relaxed) {
-            stage_over = control.stop;
-            break;
+            return Ok(Turn::End {
+                stage_over: control.stop,
+            });
         }
-        if config.max_episodes.is_some_and(|m| report.episodes >= m) {
-            break;
+        if config
+            .max_episodes
+            .is_some_and(|m| self.report.episodes >= m)
+        {
+            return Ok(Turn::End { stage_over: false });
         }
         let st = stage(&control.stage, &config.skill_params)
             .ok_or_else(|| NodeError::UnknownStage(control.stage.clone()))?;
-        let have_weights = follow.weights.as_ref().is_some_and(|(_, skill, n)| {
+        let have_weights = links.follow.weights.as_ref().is_some_and(|(_, skill, n)| {
             *skill == control.skill && n.shape().actions as usize == st.spec.actions()
         });
         if !have_weights {
-            follow.weights = None;
-            if let Some(bytes) = bus::get_raw(
-                session,
-                &keys.weights(control.skill),
-                Duration::from_millis(300),
-            )? {
-                follow.take_weights(&bytes);
+            links.follow.weights = None;
+            if let Some(bytes) = links.ask(&links.keys.weights(control.skill))? {
+                links.follow.take_weights(&bytes);
             }
-            if start.elapsed() > config.wait_for_learner && follow.weights.is_none() {
+            if start.elapsed() > config.wait_for_learner && links.follow.weights.is_none() {
                 return Err(NodeError::NoLearner(config.wait_for_learner));
             }
-            continue;
+            return Ok(Turn::Again);
         }
-        let Some((version, _, net)) = follow.weights.clone() else {
-            continue;
+        let Some((version, _, net)) = links.follow.weights.clone() else {
+            return Ok(Turn::Again);
         };
+        if self.held(links, config, &control, version) {
+            std::thread::sleep(Duration::from_micros(200));
+            return Ok(Turn::Again);
+        }
+        self.episode(links, robot, config, (&control, &st, version, net))?;
+        Ok(Turn::Again)
+    }
+
+    /// Whether the next episode must wait: for the learner's turn (lockstep), for the episodes
+    /// the learner allows (samples per insert), or for room in the outbox.
+    fn held(
+        &mut self,
+        links: &mut Links,
+        config: &NodeConfig,
+        control: &Control,
+        version: u64,
+    ) -> bool {
         let held = if config.lockstep {
-            control.episodes < report.episodes || version < control.weight_version
+            control.episodes < self.report.episodes || version < control.weight_version
         } else {
-            let finished = control.episodes + (report.episodes - counted.1);
+            let finished = control.episodes + (self.report.episodes - self.counted.1);
             finished >= control.episodes_allowed
         };
-        let full = delivery.outbox.is_full();
-        if full && !paused {
-            delivery.outbox.stats.pauses += 1;
+        let outbox = &mut links.delivery.outbox;
+        let full = outbox.is_full();
+        if full && !self.paused {
+            outbox.stats.pauses += 1;
             tracing::warn!(
-                held = delivery.outbox.len(),
-                bound = delivery.outbox.config().max_episodes,
+                held = outbox.len(),
+                bound = outbox.config().max_episodes,
                 "outbox full: pausing until the learner acknowledges episodes"
             );
-        } else if !full && paused {
+        } else if !full && self.paused {
             tracing::info!("outbox has room again: resuming");
         }
-        paused = full;
-        if held || full {
-            std::thread::sleep(Duration::from_micros(200));
-            continue;
-        }
-        let p = policy.get_or_insert_with(|| {
+        self.paused = full;
+        held || full
+    }
+
+    /// Runs one episode of the stage with the weights `net` (version `version`), keeps it in
+    /// the outbox and publishes its metrics; an episode that ended on a failed cycle is only
+    /// reported.
+    fn episode<R: Robot + ?Sized>(
+        &mut self,
+        links: &mut Links,
+        robot: &mut R,
+        config: &NodeConfig,
+        (control, st, version, net): (&Control, &crate::curriculum::Stage, u64, QNetwork),
+    ) -> Result<(), NodeError> {
+        let rng = &mut self.rng;
+        let p = self.policy.get_or_insert_with(|| {
             EpsilonGreedy::new(
                 net.clone(),
                 control.epsilon as f64,
@@ -414,6 +531,7 @@ pub fn run_actor<R: Robot + ?Sized>(
             )
         });
         p.update(net, control.epsilon as f64);
+        let episode_id = self.episode_id;
         // This episode's metrics from its steps, reward, success and duration.
         let metrics_of = |steps: u32, reward: f64, success: bool, duration_s: f64| EpisodeMetrics {
             schema: SCHEMA_VERSION,
@@ -430,23 +548,24 @@ pub fn run_actor<R: Robot + ?Sized>(
             greedy: control.epsilon == 0.0,
             failed_cycle: false,
         };
-        let ep = match st.run(robot, config.search_in_place.as_ref(), p, &mut rng) {
+        let ep = match st.run(robot, config.search_in_place.as_ref(), p, &mut self.rng) {
             Ok(ep) => ep,
             // A failed cycle: the robot gave no valid samples in time. Nothing of the
             // episode is trained on; it is reported, and the next episode starts with a reset.
             Err(skills::EpisodeError::Robot(protocol::RobotError::Link(why))) => {
                 tracing::warn!(episode = episode_id, %why, "episode ended on a failed cycle: not published as experience");
-                report.failed_episodes += 1;
+                self.report.failed_episodes += 1;
                 let m = EpisodeMetrics {
                     failed_cycle: true,
                     ..metrics_of(0, 0.0, false, 0.0)
                 };
-                bus::put_json(&metrics, &m)?;
-                episode_id += 1;
-                continue;
+                bus::put_json(&links.metrics, &m)?;
+                self.episode_id += 1;
+                return Ok(());
             }
             Err(e) => return Err(e.into()),
         };
+        let report = &mut self.report;
         if let Some(handed) = ep.handed_over {
             report.handovers += handed as u64;
             report.search_failures += !handed as u64;
@@ -461,7 +580,7 @@ pub fn run_actor<R: Robot + ?Sized>(
             config.chunk_len,
         )?;
         report.chunks += chunks.len() as u64;
-        delivery.outbox.add(episode_id, chunks)?;
+        links.delivery.outbox.add(episode_id, chunks)?;
         // Logged once the outbox (its spool) holds the episode and before anything is sent:
         // every episode the learner can receive was logged here first, or recovered from a
         // spool (logged there), which is what an accounting of a run counts.
@@ -471,40 +590,50 @@ pub fn run_actor<R: Robot + ?Sized>(
             weights = version,
             "episode completed"
         );
-        delivery.service()?;
+        links.delivery.service()?;
         report.completed.push(episode_id);
         let success = rec.outcome == EpisodeOutcome::Success;
         let m = metrics_of(rec.steps.len() as u32, rec.reward, success, rec.duration_s);
-        bus::put_json(&metrics, &m)?;
+        bus::put_json(&links.metrics, &m)?;
         report.episodes += 1;
         report.successes += success as u64;
-        episode_id += 1;
+        self.episode_id += 1;
+        Ok(())
     }
-    // Give the learner the time to say it has what was sent (and, at a stage's end, that its
-    // last checkpoints hold it).
-    let end = Instant::now();
-    while (delivery.outbox.unreceived() > 0 || (stage_over && !delivery.outbox.is_empty()))
-        && end.elapsed() < config.linger
-    {
-        delivery.service()?;
-        std::thread::sleep(Duration::from_millis(1));
+}
+
+/// Runs episodes on `robot` until the learner's stop, `stop`, or `max_episodes`.
+pub fn run_actor<R: Robot + ?Sized>(
+    session: &Session,
+    robot: &mut R,
+    config: &NodeConfig,
+    stop: &AtomicBool,
+) -> Result<ActorReport, NodeError> {
+    let keys = Keys::new(&config.run)?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive_actor(&config.actor)?)
+        .wait()
+        .map_err(zerr("declaring the actor's token"))?;
+    let mut links = Links::open(session, keys, config)?;
+    // A late joiner asks for what it missed.
+    let start = Instant::now();
+    if !links.wait_for_control(config, stop, start)? {
+        return Ok(ActorReport::default());
     }
-    report.unreceived_at_exit = delivery.outbox.unreceived() as u64;
-    if stage_over && report.unreceived_at_exit > 0 {
-        let n = delivery.outbox.discard_unreceived();
-        tracing::info!(
-            episodes = n,
-            "episodes finished after the learner ended the stage: forgotten, not kept for the next stage"
-        );
-    } else if report.unreceived_at_exit > 0 {
-        tracing::warn!(
-            episodes = report.unreceived_at_exit,
-            spool = ?config.outbox.spool,
-            "episodes the learner has not acknowledged (a spool keeps them for the next run)"
-        );
-    }
-    report.bad_weights = follow.bad_weights;
-    report.outbox = delivery.outbox.stats.clone();
-    report.bad_acks = delivery.bad_acks;
-    Ok(report)
+    let mut episodes = Episodes {
+        rng: SplitMix64::new(config.seed, 0xac70),
+        report: ActorReport::default(),
+        episode_id: first_episode_id(),
+        policy: None,
+        counted: (u64::MAX, 0),
+        paused: false,
+    };
+    let stage_over = loop {
+        if let Turn::End { stage_over } = episodes.turn(&mut links, robot, (config, stop, start))? {
+            break stage_over;
+        }
+    };
+    links.linger(&mut episodes.report, config, stage_over)?;
+    Ok(episodes.report)
 }

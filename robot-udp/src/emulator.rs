@@ -514,6 +514,216 @@ fn cached(last: &Option<(u32, Vec<u8>)>, sequence: u32) -> Result<Option<Vec<u8>
     }
 }
 
+/// A refusal counted by its reason.
+fn count(stats: &mut EmulatorStats, reason: &'static str) {
+    *stats.rejected.entry(reason).or_default() += 1;
+}
+
+/// `Hello`: a new host, its session taken and nothing carried over from the last one; `None`
+/// when no version both speak.
+fn on_hello(
+    c: &mut Controller,
+    config: &EmulatorConfig,
+    stats: &mut EmulatorStats,
+    (session, sequence): (u32, u32),
+    (min_version, max_version): (u16, u16),
+) -> Option<Vec<u8>> {
+    if !(min_version..=max_version).contains(&VERSION) {
+        count(stats, "bad_version");
+        return None;
+    }
+    // A new host: its session, nothing carried over from the last one.
+    c.session = Some(session);
+    c.last_command = 0;
+    c.last_command_reply = None;
+    c.last_poll = None;
+    c.last_reset = None;
+    let lockstep = if config.pace == Pace::Lockstep {
+        capability::LOCKSTEP
+    } else {
+        0
+    };
+    Some(reply(
+        session,
+        sequence,
+        Message::HelloReply(HelloReply {
+            version: VERSION,
+            capabilities: capability::RESET | lockstep,
+            cycle_us: (SAMPLE_PERIOD_S * 1e6).round() as u32,
+            samples_per_poll: SAMPLES_PER_STEP as u16,
+            watchdog_ms: (config.watchdog_cycles as f64 * SAMPLE_PERIOD_S * 1e3) as u16,
+            max_force_n: config.max_force_n.min(MAX_COMMAND_FORCE_N),
+            max_rotation_rad: config.max_rotation_rad.min(MAX_COMMAND_ROTATION_RAD),
+            name: config.name.clone(),
+        }),
+    ))
+}
+
+/// `Reset`: the cell put in the scenario's start (a retry answered from the cache).
+fn on_reset<R: CycleRobot + ?Sized>(
+    c: &mut Controller,
+    robot: &mut R,
+    stats: &mut EmulatorStats,
+    (session, sequence): (u32, u32),
+    scenario: protocol::Scenario,
+) -> Option<Vec<u8>> {
+    match cached(&c.last_reset, sequence) {
+        Ok(Some(bytes)) => return Some(bytes),
+        Ok(None) => {}
+        Err(()) => {
+            count(stats, "stale");
+            return None;
+        }
+    }
+    let (status, reason) = match robot.reset(&scenario) {
+        Ok(()) => {
+            c.state = ControllerState::Running;
+            c.cycles_since_command = 0;
+            c.since_reset = 0;
+            c.origin = None;
+            c.history.clear();
+            // The clock starts when the cell is ready.
+            c.next_due = Some(Instant::now());
+            (ResetStatus::Done, String::new())
+        }
+        Err(e) => {
+            c.state = ControllerState::NotReady;
+            c.next_due = None;
+            (ResetStatus::BadScenario, e.to_string())
+        }
+    };
+    let bytes = reply(session, sequence, Message::ResetReply { status, reason });
+    c.last_reset = Some((sequence, bytes.clone()));
+    Some(bytes)
+}
+
+/// `Command`: applied once and in order, or refused with its reason; answered with the cycle
+/// it takes effect from.
+fn on_command<R: CycleRobot + ?Sized>(
+    c: &mut Controller,
+    robot: &mut R,
+    config: &EmulatorConfig,
+    stats: &mut EmulatorStats,
+    (session, sequence): (u32, u32),
+    command: Command,
+) -> Option<Vec<u8>> {
+    match cached(&c.last_command_reply, sequence) {
+        Ok(Some(bytes)) => return Some(bytes),
+        Ok(None) if sequence > c.last_command => {}
+        _ => {
+            count(stats, "stale");
+            return None;
+        }
+    }
+    // A non-finite command never gets here: the decoder refuses its datagram.
+    let within = command
+        .force_n
+        .iter()
+        .all(|f| f.abs() <= config.max_force_n)
+        && command
+            .rotation_rad
+            .iter()
+            .all(|r| r.abs() <= config.max_rotation_rad);
+    let status = if command.validate().is_err() || !within {
+        CommandStatus::OutOfBounds
+    } else if c.state == ControllerState::ProtectiveStop {
+        CommandStatus::Stopped
+    } else {
+        match robot.send(&command) {
+            Ok(()) => CommandStatus::Applied,
+            Err(_) => CommandStatus::OutOfBounds,
+        }
+    };
+    c.last_command = sequence;
+    c.command_status = status;
+    let effective_cycle = if status == CommandStatus::Applied {
+        stats.commands_applied += 1;
+        c.cycles_since_command = 0;
+        if c.state == ControllerState::Holding {
+            c.state = ControllerState::Running;
+        }
+        c.cycle + 1
+    } else {
+        stats.commands_refused += 1;
+        0
+    };
+    let bytes = reply(
+        session,
+        sequence,
+        Message::CommandReply {
+            status,
+            state: c.state,
+            effective_cycle,
+        },
+    );
+    c.last_command_reply = Some((sequence, bytes.clone()));
+    Some(bytes)
+}
+
+/// `Poll`: the step's samples (in lockstep, its cycles run first; a retry gets the cached
+/// reply, never a second step).
+fn on_poll<R: CycleRobot + ?Sized>(
+    c: &mut Controller,
+    robot: &mut R,
+    config: &EmulatorConfig,
+    stats: &mut EmulatorStats,
+    (session, sequence): (u32, u32),
+    (samples, command, from_cycle): (u16, u32, u64),
+) -> Option<Vec<u8>> {
+    match cached(&c.last_poll, sequence) {
+        Ok(Some(bytes)) => return Some(bytes),
+        Ok(None) => {}
+        Err(()) => {
+            count(stats, "stale");
+            return None;
+        }
+    }
+    let n = samples as usize;
+    if n != SAMPLES_PER_STEP {
+        count(stats, "bad_sample_count");
+        return None;
+    }
+    let mut status = c.command_status;
+    let mut out = Vec::new();
+    if config.pace == Pace::Lockstep && command > c.last_command {
+        // The command the host sent has not arrived: nothing runs without it.
+        status = CommandStatus::Missing;
+    } else if c.cycling() {
+        let from = if from_cycle != 0 {
+            from_cycle
+        } else if config.pace == Pace::Lockstep {
+            c.cycle + 1
+        } else {
+            (c.cycle + 1).saturating_sub(n as u64)
+        };
+        if config.pace == Pace::Lockstep {
+            // Run the cycles asked for, one step's worth at most.
+            let need = (from + n as u64 - 1).saturating_sub(c.cycle);
+            if need as usize <= n {
+                for _ in 0..need {
+                    if !run_cycle(c, robot, config, stats) {
+                        break;
+                    }
+                }
+            }
+        }
+        out = c.samples(from, n);
+    }
+    let bytes = reply(
+        session,
+        sequence,
+        Message::PollReply(PollReply {
+            last_command: c.last_command,
+            command_status: status,
+            state: c.state,
+            latest_cycle: c.cycle,
+            samples: out,
+        }),
+    );
+    c.last_poll = Some((sequence, bytes.clone()));
+    Some(bytes)
+}
+
 /// One datagram's effect, and the reply to send (if any).
 fn handle<R: CycleRobot + ?Sized>(
     c: &mut Controller,
@@ -522,192 +732,26 @@ fn handle<R: CycleRobot + ?Sized>(
     stats: &mut EmulatorStats,
     d: Datagram,
 ) -> Option<Vec<u8>> {
-    let count = |stats: &mut EmulatorStats, reason| *stats.rejected.entry(reason).or_default() += 1;
+    let ids = (d.session, d.sequence);
     if let Message::Hello {
         min_version,
         max_version,
     } = d.message
     {
-        if !(min_version..=max_version).contains(&VERSION) {
-            count(stats, "bad_version");
-            return None;
-        }
-        // A new host: its session, nothing carried over from the last one.
-        c.session = Some(d.session);
-        c.last_command = 0;
-        c.last_command_reply = None;
-        c.last_poll = None;
-        c.last_reset = None;
-        let lockstep = if config.pace == Pace::Lockstep {
-            capability::LOCKSTEP
-        } else {
-            0
-        };
-        return Some(reply(
-            d.session,
-            d.sequence,
-            Message::HelloReply(HelloReply {
-                version: VERSION,
-                capabilities: capability::RESET | lockstep,
-                cycle_us: (SAMPLE_PERIOD_S * 1e6).round() as u32,
-                samples_per_poll: SAMPLES_PER_STEP as u16,
-                watchdog_ms: (config.watchdog_cycles as f64 * SAMPLE_PERIOD_S * 1e3) as u16,
-                max_force_n: config.max_force_n.min(MAX_COMMAND_FORCE_N),
-                max_rotation_rad: config.max_rotation_rad.min(MAX_COMMAND_ROTATION_RAD),
-                name: config.name.clone(),
-            }),
-        ));
+        return on_hello(c, config, stats, ids, (min_version, max_version));
     }
     if c.session != Some(d.session) {
         count(stats, "other_session");
         return None;
     }
     match d.message {
-        Message::Reset(scenario) => {
-            match cached(&c.last_reset, d.sequence) {
-                Ok(Some(bytes)) => return Some(bytes),
-                Ok(None) => {}
-                Err(()) => {
-                    count(stats, "stale");
-                    return None;
-                }
-            }
-            let (status, reason) = match robot.reset(&scenario) {
-                Ok(()) => {
-                    c.state = ControllerState::Running;
-                    c.cycles_since_command = 0;
-                    c.since_reset = 0;
-                    c.origin = None;
-                    c.history.clear();
-                    // The clock starts when the cell is ready.
-                    c.next_due = Some(Instant::now());
-                    (ResetStatus::Done, String::new())
-                }
-                Err(e) => {
-                    c.state = ControllerState::NotReady;
-                    c.next_due = None;
-                    (ResetStatus::BadScenario, e.to_string())
-                }
-            };
-            let bytes = reply(
-                d.session,
-                d.sequence,
-                Message::ResetReply { status, reason },
-            );
-            c.last_reset = Some((d.sequence, bytes.clone()));
-            Some(bytes)
-        }
-        Message::Command(command) => {
-            match cached(&c.last_command_reply, d.sequence) {
-                Ok(Some(bytes)) => return Some(bytes),
-                Ok(None) if d.sequence > c.last_command => {}
-                _ => {
-                    count(stats, "stale");
-                    return None;
-                }
-            }
-            // A non-finite command never gets here: the decoder refuses its datagram.
-            let within = command
-                .force_n
-                .iter()
-                .all(|f| f.abs() <= config.max_force_n)
-                && command
-                    .rotation_rad
-                    .iter()
-                    .all(|r| r.abs() <= config.max_rotation_rad);
-            let status = if command.validate().is_err() || !within {
-                CommandStatus::OutOfBounds
-            } else if c.state == ControllerState::ProtectiveStop {
-                CommandStatus::Stopped
-            } else {
-                match robot.send(&command) {
-                    Ok(()) => CommandStatus::Applied,
-                    Err(_) => CommandStatus::OutOfBounds,
-                }
-            };
-            c.last_command = d.sequence;
-            c.command_status = status;
-            let effective_cycle = if status == CommandStatus::Applied {
-                stats.commands_applied += 1;
-                c.cycles_since_command = 0;
-                if c.state == ControllerState::Holding {
-                    c.state = ControllerState::Running;
-                }
-                c.cycle + 1
-            } else {
-                stats.commands_refused += 1;
-                0
-            };
-            let bytes = reply(
-                d.session,
-                d.sequence,
-                Message::CommandReply {
-                    status,
-                    state: c.state,
-                    effective_cycle,
-                },
-            );
-            c.last_command_reply = Some((d.sequence, bytes.clone()));
-            Some(bytes)
-        }
+        Message::Reset(scenario) => on_reset(c, robot, stats, ids, scenario),
+        Message::Command(command) => on_command(c, robot, config, stats, ids, command),
         Message::Poll {
             samples,
             command,
             from_cycle,
-        } => {
-            match cached(&c.last_poll, d.sequence) {
-                Ok(Some(bytes)) => return Some(bytes),
-                Ok(None) => {}
-                Err(()) => {
-                    count(stats, "stale");
-                    return None;
-                }
-            }
-            let n = samples as usize;
-            if n != SAMPLES_PER_STEP {
-                count(stats, "bad_sample_count");
-                return None;
-            }
-            let mut status = c.command_status;
-            let mut out = Vec::new();
-            if config.pace == Pace::Lockstep && command > c.last_command {
-                // The command the host sent has not arrived: nothing runs without it.
-                status = CommandStatus::Missing;
-            } else if c.cycling() {
-                let from = if from_cycle != 0 {
-                    from_cycle
-                } else if config.pace == Pace::Lockstep {
-                    c.cycle + 1
-                } else {
-                    (c.cycle + 1).saturating_sub(n as u64)
-                };
-                if config.pace == Pace::Lockstep {
-                    // Run the cycles asked for, one step's worth at most.
-                    let need = (from + n as u64 - 1).saturating_sub(c.cycle);
-                    if need as usize <= n {
-                        for _ in 0..need {
-                            if !run_cycle(c, robot, config, stats) {
-                                break;
-                            }
-                        }
-                    }
-                }
-                out = c.samples(from, n);
-            }
-            let bytes = reply(
-                d.session,
-                d.sequence,
-                Message::PollReply(PollReply {
-                    last_command: c.last_command,
-                    command_status: status,
-                    state: c.state,
-                    latest_cycle: c.cycle,
-                    samples: out,
-                }),
-            );
-            c.last_poll = Some((d.sequence, bytes.clone()));
-            Some(bytes)
-        }
+        } => on_poll(c, robot, config, stats, ids, (samples, command, from_cycle)),
         Message::Stop => {
             let _ = robot.send(&hold());
             if c.state == ControllerState::Running {

@@ -488,8 +488,9 @@ fn bad(field: &'static str, v: impl std::fmt::Display) -> Reject {
     }
 }
 
-/// Checks a datagram whole, then reads it. Never panics.
-pub fn decode(bytes: &[u8]) -> Result<Datagram, Reject> {
+/// The header and CRC checked: the kind, session, sequence and the payload, whose length is the
+/// kind's.
+fn check_frame(bytes: &[u8]) -> Result<(u8, u32, u32, &[u8]), Reject> {
     if bytes.len() < HEADER_LEN + CRC_LEN {
         return Err(Reject::TooShort(bytes.len()));
     }
@@ -542,74 +543,120 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, Reject> {
             needs,
         });
     }
+    Ok((kind, session, sequence, payload))
+}
+
+/// A `HelloReply` payload.
+fn hello_reply(p: &mut In) -> Result<Message, Reject> {
+    let version = p.u16();
+    if p.u16() != 0 {
+        return Err(Reject::BadReserved);
+    }
+    let capabilities = p.u32();
+    let cycle_us = p.u32();
+    let samples_per_poll = p.u16();
+    let watchdog_ms = p.u16();
+    let max_force_n = p.f64("largest force")?;
+    let max_rotation_rad = p.f64("largest rotation step")?;
+    let raw = p.take::<NAME_LEN>();
+    let len = raw.iter().position(|b| *b == 0).unwrap_or(NAME_LEN);
+    let name = In(&raw).text(NAME_LEN, len, "controller name")?;
+    Ok(Message::HelloReply(HelloReply {
+        version,
+        capabilities,
+        cycle_us,
+        samples_per_poll,
+        watchdog_ms,
+        max_force_n,
+        max_rotation_rad,
+        name,
+    }))
+}
+
+/// A `Reset` payload: the scenario.
+fn reset(p: &mut In) -> Result<Message, Reject> {
+    let kind = p.u8();
+    let direction = p.u8();
+    if p.u16() != 0 {
+        return Err(Reject::BadReserved);
+    }
+    let abc = p.f64s::<3>("scenario position")?;
+    let tilt = p.f64s::<2>("scenario peg tilt")?;
+    let peg_diameter_m = p.f64("peg diameter")?;
+    let plate_tilt_rad = p.f64("plate tilt")?;
+    let tilt_axis_rad = p.f64("tilt axis")?;
+    let seed = p.u64();
+    let kind = match kind {
+        0 => ScenarioKind::Search {
+            offset_m: abc[0],
+            direction,
+            peg_tilt_rad: tilt,
+        },
+        1 => ScenarioKind::Insertion,
+        2 => ScenarioKind::Touch {
+            distance_m: abc[0],
+            direction,
+        },
+        3 => ScenarioKind::Explicit {
+            tip_position_m: abc,
+            peg_tilt_rad: tilt,
+        },
+        k => return Err(bad("scenario kind", k)),
+    };
+    Ok(Message::Reset(Scenario {
+        kind,
+        peg_diameter_m,
+        plate_tilt_rad,
+        tilt_axis_rad,
+        seed,
+    }))
+}
+
+/// A `PollReply` payload: the controller's state and the stamped samples.
+fn poll_reply(p: &mut In) -> Result<Message, Reject> {
+    let last_command = p.u32();
+    let command_status = command_status(p.u8())?;
+    let state = controller_state(p.u8())?;
+    let n = p.u16() as usize;
+    let latest_cycle = p.u64();
+    if n > MAX_SAMPLES {
+        return Err(Reject::BadField {
+            field: "sample count",
+            why: format!("{n} samples, at most {MAX_SAMPLES}"),
+        });
+    }
+    let mut samples = Vec::with_capacity(n);
+    for _ in 0..n {
+        let cycle = p.u64();
+        let sample = SensorSample {
+            time_s: p.f64("sample time")?,
+            force_n: p.f64s("force")?,
+            moment_nm: p.f64s("moment")?,
+            tip_position_m: p.f64s("tip position")?,
+            orientation_rad: p.f64s("orientation")?,
+        };
+        samples.push(StampedSample { cycle, sample });
+    }
+    Ok(Message::PollReply(PollReply {
+        last_command,
+        command_status,
+        state,
+        latest_cycle,
+        samples,
+    }))
+}
+
+/// Checks a datagram whole, then reads it. Never panics.
+pub fn decode(bytes: &[u8]) -> Result<Datagram, Reject> {
+    let (kind, session, sequence, payload) = check_frame(bytes)?;
     let mut p = In(payload);
     let message = match kind {
         1 => Message::Hello {
             min_version: p.u16(),
             max_version: p.u16(),
         },
-        2 => {
-            let version = p.u16();
-            if p.u16() != 0 {
-                return Err(Reject::BadReserved);
-            }
-            let capabilities = p.u32();
-            let cycle_us = p.u32();
-            let samples_per_poll = p.u16();
-            let watchdog_ms = p.u16();
-            let max_force_n = p.f64("largest force")?;
-            let max_rotation_rad = p.f64("largest rotation step")?;
-            let raw = p.take::<NAME_LEN>();
-            let len = raw.iter().position(|b| *b == 0).unwrap_or(NAME_LEN);
-            let name = In(&raw).text(NAME_LEN, len, "controller name")?;
-            Message::HelloReply(HelloReply {
-                version,
-                capabilities,
-                cycle_us,
-                samples_per_poll,
-                watchdog_ms,
-                max_force_n,
-                max_rotation_rad,
-                name,
-            })
-        }
-        3 => {
-            let kind = p.u8();
-            let direction = p.u8();
-            if p.u16() != 0 {
-                return Err(Reject::BadReserved);
-            }
-            let abc = p.f64s::<3>("scenario position")?;
-            let tilt = p.f64s::<2>("scenario peg tilt")?;
-            let peg_diameter_m = p.f64("peg diameter")?;
-            let plate_tilt_rad = p.f64("plate tilt")?;
-            let tilt_axis_rad = p.f64("tilt axis")?;
-            let seed = p.u64();
-            let kind = match kind {
-                0 => ScenarioKind::Search {
-                    offset_m: abc[0],
-                    direction,
-                    peg_tilt_rad: tilt,
-                },
-                1 => ScenarioKind::Insertion,
-                2 => ScenarioKind::Touch {
-                    distance_m: abc[0],
-                    direction,
-                },
-                3 => ScenarioKind::Explicit {
-                    tip_position_m: abc,
-                    peg_tilt_rad: tilt,
-                },
-                k => return Err(bad("scenario kind", k)),
-            };
-            Message::Reset(Scenario {
-                kind,
-                peg_diameter_m,
-                plate_tilt_rad,
-                tilt_axis_rad,
-                seed,
-            })
-        }
+        2 => hello_reply(&mut p)?,
+        3 => reset(&mut p)?,
         4 => {
             let status = match p.u8() {
                 0 => ResetStatus::Done,
@@ -639,38 +686,7 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, Reject> {
                 from_cycle: p.u64(),
             }
         }
-        7 => {
-            let last_command = p.u32();
-            let command_status = command_status(p.u8())?;
-            let state = controller_state(p.u8())?;
-            let n = p.u16() as usize;
-            let latest_cycle = p.u64();
-            if n > MAX_SAMPLES {
-                return Err(Reject::BadField {
-                    field: "sample count",
-                    why: format!("{n} samples, at most {MAX_SAMPLES}"),
-                });
-            }
-            let mut samples = Vec::with_capacity(n);
-            for _ in 0..n {
-                let cycle = p.u64();
-                let sample = SensorSample {
-                    time_s: p.f64("sample time")?,
-                    force_n: p.f64s("force")?,
-                    moment_nm: p.f64s("moment")?,
-                    tip_position_m: p.f64s("tip position")?,
-                    orientation_rad: p.f64s("orientation")?,
-                };
-                samples.push(StampedSample { cycle, sample });
-            }
-            Message::PollReply(PollReply {
-                last_command,
-                command_status,
-                state,
-                latest_cycle,
-                samples,
-            })
-        }
+        7 => poll_reply(&mut p)?,
         8 => {
             if p.u32() != 0 {
                 return Err(Reject::BadReserved);
