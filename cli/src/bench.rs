@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Result, anyhow, bail};
 use clap::Subcommand;
 use experiment::config::load_sim_config_over;
+use learner::bench::LearnerBench;
 use sim_robot::SimConfig;
 
 #[derive(Subcommand)]
@@ -145,6 +146,72 @@ fn parse_hidden(s: &str) -> Result<(u16, u16), String> {
     Ok((size(a)?, size(b)?))
 }
 
+/// `tenon bench sim`: each cell `rounds` times, the cells in turn, one JSON line per cell.
+fn sim(
+    episodes: usize,
+    seed: u64,
+    config: Option<&PathBuf>,
+    cell: BenchCell,
+    rounds: usize,
+) -> Result<()> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    if rounds == 0 || rounds > 100 {
+        bail!("--rounds must be 1 to 100");
+    }
+    let mut cells = Vec::new();
+    if cell != BenchCell::Training {
+        cells.push((
+            "default",
+            load_sim_config_over(SimConfig::default(), config)?,
+        ));
+    }
+    if cell != BenchCell::Default {
+        cells.push((
+            "training",
+            load_sim_config_over(SimConfig::training(), config)?,
+        ));
+    }
+    let mut runs: Vec<Vec<_>> = cells.iter().map(|_| Vec::new()).collect();
+    for round in 1..=rounds {
+        for ((name, c), runs) in cells.iter().zip(&mut runs) {
+            if rounds > 1 {
+                eprintln!("round {round}/{rounds}: the {name} cell");
+            }
+            runs.push(sim_robot::bench::run(name, c.clone(), episodes, seed)?);
+        }
+    }
+    for runs in runs {
+        let report = sim_robot::bench::summarize(runs)?;
+        deploy::outln!("{}", serde_json::to_string(&report)?);
+    }
+    Ok(())
+}
+
+/// `tenon bench learner`: the settings checked, then the update timed.
+fn learner(b: &LearnerBench) -> Result<()> {
+    if b.updates == 0 || b.updates > 1_000_000 || b.batch == 0 || b.batch > 4096 {
+        bail!("--updates must be 1 to 1,000,000 and --batch 1 to 4096");
+    }
+    if b.episode_steps == 0 || b.episode_steps > 10_000 || b.sequence_length > b.episode_steps {
+        bail!(
+            "--episode-steps must be 1 to 10,000 and --sequence-length at most --episode-steps ({})",
+            b.episode_steps
+        );
+    }
+    let config = learner::update::UpdateConfig {
+        backend: b.backend,
+        device: b.device,
+        threads: b.threads,
+        ..Default::default()
+    };
+    config.validate().map_err(|e| anyhow!("--{e}"))?;
+    let report = learner::bench::run(b).map_err(|e| anyhow!("learner benchmark: {e}"))?;
+    deploy::outln!("{}", serde_json::to_string(&report)?);
+    Ok(())
+}
+
 /// `tenon bench …`: one JSON line.
 pub fn run(what: Bench) -> Result<()> {
     match what {
@@ -155,40 +222,7 @@ pub fn run(what: Bench) -> Result<()> {
             config,
             cell,
             rounds,
-        } => {
-            if episodes == 0 {
-                bail!("--episodes must be at least 1");
-            }
-            if rounds == 0 || rounds > 100 {
-                bail!("--rounds must be 1 to 100");
-            }
-            let mut cells = Vec::new();
-            if cell != BenchCell::Training {
-                cells.push((
-                    "default",
-                    load_sim_config_over(SimConfig::default(), config.as_ref())?,
-                ));
-            }
-            if cell != BenchCell::Default {
-                cells.push((
-                    "training",
-                    load_sim_config_over(SimConfig::training(), config.as_ref())?,
-                ));
-            }
-            let mut runs: Vec<Vec<_>> = cells.iter().map(|_| Vec::new()).collect();
-            for round in 1..=rounds {
-                for ((name, c), runs) in cells.iter().zip(&mut runs) {
-                    if rounds > 1 {
-                        eprintln!("round {round}/{rounds}: the {name} cell");
-                    }
-                    runs.push(sim_robot::bench::run(name, c.clone(), episodes, seed)?);
-                }
-            }
-            for runs in runs {
-                let report = sim_robot::bench::summarize(runs)?;
-                deploy::outln!("{}", serde_json::to_string(&report)?);
-            }
-        }
+        } => sim(episodes, seed, config.as_ref(), cell, rounds)?,
         Bench::Learner {
             json: _,
             updates,
@@ -199,36 +233,17 @@ pub fn run(what: Bench) -> Result<()> {
             device,
             threads,
             hidden: (h1, h2),
-        } => {
-            if updates == 0 || updates > 1_000_000 || batch == 0 || batch > 4096 {
-                bail!("--updates must be 1 to 1,000,000 and --batch 1 to 4096");
-            }
-            if episode_steps == 0 || episode_steps > 10_000 || sequence_length > episode_steps {
-                bail!(
-                    "--episode-steps must be 1 to 10,000 and --sequence-length at most --episode-steps ({episode_steps})"
-                );
-            }
-            let config = learner::update::UpdateConfig {
-                backend,
-                device,
-                threads,
-                ..Default::default()
-            };
-            config.validate().map_err(|e| anyhow!("--{e}"))?;
-            let report = learner::bench::run(&learner::bench::LearnerBench {
-                backend,
-                device,
-                threads,
-                batch,
-                sequence_length,
-                episode_steps,
-                h1,
-                h2,
-                updates,
-            })
-            .map_err(|e| anyhow!("learner benchmark: {e}"))?;
-            deploy::outln!("{}", serde_json::to_string(&report)?);
-        }
+        } => learner(&LearnerBench {
+            backend,
+            device,
+            threads,
+            batch,
+            sequence_length,
+            episode_steps,
+            h1,
+            h2,
+            updates,
+        })?,
         Bench::Transport {
             json: _,
             actors,

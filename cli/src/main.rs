@@ -199,6 +199,35 @@ fn with_knob_defaults(mut cli: clap::Command) -> clap::Command {
     cli
 }
 
+/// `tenon export --onnx CKPT OUT`: the network as ONNX, the skill file's metadata as the
+/// model's own.
+fn export(onnx: &[PathBuf]) -> Result<()> {
+    let [ckpt, out] = &onnx[..] else {
+        bail!("--onnx takes the checkpoint and the ONNX file to write");
+    };
+    let (skill, net) = deploy::load_any_skill(ckpt)?;
+    let metadata = deploy::load_skill_file(ckpt, skill)?.metadata;
+    let json = metadata.as_ref().map(|m| m.to_map());
+    let props: Vec<(&str, &str)> = json
+        .iter()
+        .flatten()
+        .map(|(k, v)| (k.as_str(), v.as_str()))
+        .collect();
+    let bytes = deploy::onnx::export_with(&net, &props);
+    std::fs::write(out, &bytes).with_context(|| format!("writing {}", out.display()))?;
+    let s = net.shape();
+    deploy::outln!(
+        "wrote {} ({} bytes): the {skill} skill, LSTM {} and {}, {} actions, ONNX opset {}",
+        out.display(),
+        bytes.len(),
+        s.h1,
+        s.h2,
+        s.actions,
+        deploy::onnx::OPSET
+    );
+    Ok(())
+}
+
 fn main() -> std::process::ExitCode {
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -254,31 +283,7 @@ fn run() -> Result<()> {
             let sim = experiment::config::training_cell(config.as_ref())?;
             service::deploy(&deploy, &robot, sim)?
         }
-        Command::Export { onnx } => {
-            let [ckpt, out] = &onnx[..] else {
-                bail!("--onnx takes the checkpoint and the ONNX file to write");
-            };
-            let (skill, net) = deploy::load_any_skill(ckpt)?;
-            let metadata = deploy::load_skill_file(ckpt, skill)?.metadata;
-            let json = metadata.as_ref().map(|m| m.to_map());
-            let props: Vec<(&str, &str)> = json
-                .iter()
-                .flatten()
-                .map(|(k, v)| (k.as_str(), v.as_str()))
-                .collect();
-            let bytes = deploy::onnx::export_with(&net, &props);
-            std::fs::write(out, &bytes).with_context(|| format!("writing {}", out.display()))?;
-            let s = net.shape();
-            deploy::outln!(
-                "wrote {} ({} bytes): the {skill} skill, LSTM {} and {}, {} actions, ONNX opset {}",
-                out.display(),
-                bytes.len(),
-                s.h1,
-                s.h2,
-                s.actions,
-                deploy::onnx::OPSET
-            );
-        }
+        Command::Export { onnx } => export(&onnx)?,
         Command::Inspect { ckpt, json } => {
             let i = deploy::inspect::inspect(&ckpt)?;
             if json {

@@ -84,7 +84,9 @@ pub struct LearnerArgs {
     knobs: learner::config::LearnerFile,
 }
 
-pub fn learner(args: LearnerArgs) -> Result<()> {
+/// The service's configuration from `tenon learner`'s flags and preset, its starting weights
+/// and its checkpoint's path, each checked before anything connects.
+fn learner_config(args: &LearnerArgs) -> Result<(ServiceConfig, Vec<f32>, std::path::PathBuf)> {
     let skill: Skill = args.skill.into();
     let stage_name = match (&args.stage, skill) {
         (Some(s), _) => s.clone(),
@@ -148,6 +150,13 @@ pub fn learner(args: LearnerArgs) -> Result<()> {
     })?;
     cfg.checkpoint = Some(checkpoint.clone());
     cfg.checkpoint_period = Duration::from_secs_f64(args.checkpoint_period_s);
+    Ok((cfg, init, checkpoint))
+}
+
+/// `tenon learner`: the service on its session until the stage's end, Ctrl-C or SIGTERM.
+pub fn learner(args: LearnerArgs) -> Result<()> {
+    let (cfg, init, checkpoint) = learner_config(&args)?;
+    let (skill, stage_name) = (cfg.skill, cfg.stage.clone());
     let stop = stop_flag()?;
     let endpoints = Endpoints {
         listen: args.listen.iter().cloned().collect(),

@@ -257,6 +257,12 @@ impl SimConfig {
 
     /// Checks every field; a NaN, a negative size or an absurd numeric setting is an error.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_signs()?;
+        self.check_counts_and_relations()
+    }
+
+    /// Every real knob finite, and positive or non-negative as its quantity is.
+    fn check_signs(&self) -> Result<(), ConfigError> {
         let positive: [(&'static str, f64); 22] = [
             ("position_stiffness_n_m", self.position_stiffness_n_m),
             ("bore_diameter_mm", self.bore_diameter_mm),
@@ -334,6 +340,11 @@ impl SimConfig {
                 });
             }
         }
+        Ok(())
+    }
+
+    /// The counts within their ranges, and the knobs that bound each other in order.
+    fn check_counts_and_relations(&self) -> Result<(), ConfigError> {
         let check = |ok: bool, field: &'static str, value: String, why: &'static str| {
             if ok {
                 Ok(())
