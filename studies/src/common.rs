@@ -4,10 +4,9 @@
 use std::path::Path;
 
 use actor::curriculum::SkillParams;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use protocol::Skill;
 use protocol::rng::SplitMix64;
-use protocol::wire::NetworkShape;
 use sim_robot::SimConfig;
 use skills::network::QNetwork;
 use skills::{Observation, Policy};
@@ -46,11 +45,10 @@ impl CellArgs {
     }
 }
 
-/// A search network `tenon train` (or `search-study --save`) wrote.
+/// A search network `tenon train` (or `search-study --save`) wrote, checked as `tenon eval`
+/// checks it.
 pub fn load_search(path: &Path) -> Result<QNetwork> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    QNetwork::from_safetensors(NetworkShape::paper(Skill::Search), &bytes)
-        .with_context(|| format!("loading the search network from {}", path.display()))
+    Ok(deploy::load_skill(path, Skill::Search)?)
 }
 
 /// A position in mm, as "[+x +y +z]".

@@ -22,7 +22,6 @@ use skills::{EpisodeOutcome, EpsilonSchedule, Observation, Policy, run_episode};
 use crate::common::CellArgs;
 
 /// `tenon train`'s learner defaults, which the flags go over.
-const TRAIN_PRESET: &str = include_str!("../../presets/train.toml");
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -129,7 +128,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(h) = &args.hidden {
         (shape.h1, shape.h2) = (h[0], h[1]);
     }
-    let mut knobs: LearnerFile = toml::from_str(TRAIN_PRESET)?;
+    let mut knobs: LearnerFile = experiment::config::train_preset()?;
     knobs.override_with(&args.knobs);
     let mut cfg = ServiceConfig::paper("study", Skill::Search, st.name);
     cfg.max_episodes = Some(args.episodes as u64);
