@@ -202,7 +202,7 @@ fn with_knob_defaults(mut cli: clap::Command) -> clap::Command {
 /// `tenon export --onnx CKPT OUT`: the network as ONNX, the skill file's metadata as the
 /// model's own.
 fn export(onnx: &[PathBuf]) -> Result<()> {
-    let [ckpt, out] = &onnx[..] else {
+    let [ckpt, out] = onnx else {
         bail!("--onnx takes the checkpoint and the ONNX file to write");
     };
     let (skill, net) = deploy::load_any_skill(ckpt)?;

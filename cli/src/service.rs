@@ -682,34 +682,22 @@ pub struct SimRobotArgs {
 impl SimRobotArgs {
     /// Serves the cell until Ctrl-C.
     pub fn run(self) -> Result<()> {
-        let Self {
-            bind,
-            pace,
-            loss,
-            duplicate,
-            corrupt,
-            delay_ms,
-            jitter_ms,
-            reorder,
-            fault_seed,
-            config,
-        } = self;
-        let sim = experiment::config::training_cell(config.as_ref())?;
+        let sim = experiment::config::training_cell(self.config.as_ref())?;
         let faults = robot_udp::emulator::Faults {
-            loss,
-            duplicate,
-            corrupt,
-            delay_ms,
-            jitter_ms,
-            reorder,
-            seed: fault_seed,
+            loss: self.loss,
+            duplicate: self.duplicate,
+            corrupt: self.corrupt,
+            delay_ms: self.delay_ms,
+            jitter_ms: self.jitter_ms,
+            reorder: self.reorder,
+            seed: self.fault_seed,
         };
         faults.validate().map_err(|e| anyhow::anyhow!("--{e}"))?;
-        let pace = match pace.as_str() {
+        let pace = match self.pace.as_str() {
             "realtime" => robot_udp::emulator::Pace::RealTime,
             _ => robot_udp::emulator::Pace::Lockstep,
         };
-        sim_robot(&bind, sim, pace, faults)?;
+        sim_robot(&self.bind, sim, pace, faults)?;
         Ok(())
     }
 }

@@ -4,35 +4,18 @@
 //! loads one (`deploy`, `eval`, `actor --search-weights`, `export --onnx`).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use protocol::Skill;
 use protocol::wire::NetworkShape;
 use skills::network::QNetwork;
 
-/// The trained skills the tests run (testdata/skills/README.md).
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../testdata/skills")
-        .join(format!("{name}.safetensors"))
-}
-
 fn temp(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tenon-deploy-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
-
-fn tenon(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(args)
-        .output()
-        .expect("run tenon")
+    common::temp("deploy", tag)
 }
 
 mod common;
-use common::emulator;
+use common::{emulator, fixture, tenon};
 
 fn lines(path: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path)

@@ -11,25 +11,11 @@ use protocol::wire::NetworkShape;
 use skills::network::QNetwork;
 use skills::settings::{METADATA_SCHEMA, SkillMetadata, SkillSettings};
 
-/// The trained skills the tests run (testdata/skills/README.md): files without metadata.
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../testdata/skills")
-        .join(format!("{name}.safetensors"))
-}
+mod common;
+use common::{fixture, tenon};
 
 fn temp(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tenon-settings-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
-
-fn tenon(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tenon"))
-        .args(args)
-        .output()
-        .expect("run tenon")
+    common::temp("settings", tag)
 }
 
 fn ok(o: &Output) -> String {

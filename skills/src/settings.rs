@@ -307,6 +307,15 @@ pub struct SkillFlags {
     pub loops: Option<LoopRule>,
 }
 
+/// What a `--X` / `--no-X` pair chooses (clap keeps the last of the two given), if either.
+fn on_off(on: bool, off: bool) -> Option<bool> {
+    match (on, off) {
+        (_, true) => Some(false),
+        (true, false) => Some(true),
+        (false, false) => None,
+    }
+}
+
 /// A flag given that differs from what a skill's file says.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Override {
@@ -329,24 +338,12 @@ impl Override {
 impl SkillFlags {
     /// The calibration the flags choose, if they choose one.
     fn calibration_given(&self) -> Option<bool> {
-        if self.no_calibration {
-            Some(false)
-        } else if self.calibration {
-            Some(true)
-        } else {
-            None
-        }
+        on_off(self.calibration, self.no_calibration)
     }
 
     /// The rehearsal the flags choose, if they choose one.
     fn rehearsal_given(&self) -> Option<bool> {
-        if self.no_rehearsal {
-            Some(false)
-        } else if self.rehearsal {
-            Some(true)
-        } else {
-            None
-        }
+        on_off(self.rehearsal, self.no_rehearsal)
     }
 
     /// `defaults` with the flags over them, Rd `rd(calibrated)` unless given.

@@ -1,10 +1,34 @@
-//! What the process tests share: a child killed when dropped, and `tenon sim-robot` on a free
-//! loopback port.
+//! What the binary's tests share: a child killed when dropped, `tenon sim-robot` on a free
+//! loopback port, the trained fixtures, temporary folders, `tenon` run to its end.
 // Each test file compiles its own copy of this module and uses only part of it.
 #![allow(dead_code)]
 
-use std::process::{Child, Command, Stdio};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
+
+/// The trained skills the tests run (testdata/skills/README.md).
+pub fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../testdata/skills")
+        .join(format!("{name}.safetensors"))
+}
+
+/// A new, empty temporary folder for test file `file`'s test `tag`.
+pub fn temp(file: &str, tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tenon-{file}-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+/// `tenon ARGS` run to its end.
+pub fn tenon(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tenon"))
+        .args(args)
+        .output()
+        .expect("run tenon")
+}
 
 /// Kills its process when dropped, so a failing test leaves nothing behind.
 pub struct Proc(pub Child);
