@@ -26,7 +26,7 @@ use protocol::rng::SplitMix64;
 use protocol::wire::{Control, EpisodeMetrics, Keys, SCHEMA_VERSION, WeightsMessage};
 use protocol::{Robot, RobotError};
 use skills::network::QNetwork;
-use skills::{EpisodeError, EpisodeOutcome};
+use skills::{EpisodeError, EpisodeOutcome, Override, SkillFlags, SkillSettings};
 
 use crate::curriculum::{STAGE_NAMES, SearchInPlace, SkillParams, stage};
 use crate::outbox::{Outbox, OutboxConfig, OutboxError, OutboxStats};
@@ -41,8 +41,13 @@ pub struct NodeConfig {
     pub seed: u64,
     /// Steps per experience chunk.
     pub chunk_len: usize,
-    /// What the paper leaves open in the skills (Rd, the moment's reference point).
+    /// What the paper leaves open in the skills (Rd, the moment's reference point): the
+    /// actor's own, used where the learner's weights say nothing of their settings.
     pub skill_params: SkillParams,
+    /// Take the skill's settings from the learner's weights (their `SkillMetadata`), these
+    /// flags over them, each flag that differs reported; the moment's reference point stays
+    /// `skill_params`' (the robot's own). `None`: `skill_params` always.
+    pub skill_flags: Option<SkillFlags>,
     /// How long to wait for a learner before giving up.
     pub wait_for_learner: Duration,
     /// Stop after this many episodes of this actor (None: until the learner says stop).
@@ -67,6 +72,7 @@ impl NodeConfig {
             seed,
             chunk_len: 40,
             skill_params: SkillParams::default(),
+            skill_flags: None,
             wait_for_learner: Duration::from_secs(30),
             max_episodes: None,
             lockstep: false,
@@ -95,6 +101,8 @@ pub enum NodeError {
     Chunk(#[from] ChunkError),
     #[error(transparent)]
     Outbox(#[from] OutboxError),
+    #[error("the skill settings: {0}")]
+    Settings(String),
 }
 
 /// What an actor did.
@@ -121,6 +129,10 @@ pub struct ActorReport {
     pub unreceived_at_exit: u64,
     /// Receipts that failed to decode or validate, or named another actor: ignored.
     pub bad_acks: u64,
+    /// The skill settings of the last episode, where they came from the learner's weights
+    /// (`NodeConfig::skill_flags`), and the flags given that overrode them.
+    pub settings: Option<SkillSettings>,
+    pub overrides: Vec<Override>,
 }
 
 type Fifo = Subscriber<FifoChannelHandler<Sample>>;
@@ -129,6 +141,8 @@ type Fifo = Subscriber<FifoChannelHandler<Sample>>;
 struct Follow {
     control: Option<Control>,
     weights: Option<(u64, protocol::Skill, QNetwork)>,
+    /// The settings the held weights' skill file says it is trained with.
+    settings: Option<SkillSettings>,
     bad_weights: u64,
     /// A learner appeared since the last weights were taken: the next valid weights count
     /// whatever their version. A learner restarted from its checkpoint numbers its weights from
@@ -172,6 +186,14 @@ impl Follow {
         {
             return;
         }
+        let metadata = match QNetwork::read_metadata(&msg.safetensors) {
+            Ok(m) => m,
+            Err(e) => {
+                self.bad_weights += 1;
+                tracing::warn!(error = %e, "weights whose metadata does not read ignored");
+                return;
+            }
+        };
         match QNetwork::from_safetensors(msg.shape, &msg.safetensors) {
             Ok(net) => {
                 if let Some((v, skill, _)) = &self.weights
@@ -186,6 +208,7 @@ impl Follow {
                 }
                 self.any_version = false;
                 self.weights = Some((msg.version, msg.skill, net));
+                self.settings = metadata.map(|m| m.settings);
             }
             Err(e) => {
                 self.bad_weights += 1;
@@ -315,6 +338,7 @@ impl<'a> Links<'a> {
             follow: Follow {
                 control: None,
                 weights: None,
+                settings: None,
                 bad_weights: 0,
                 any_version: false,
             },
@@ -454,7 +478,8 @@ impl Episodes {
         {
             return Ok(Turn::End { stage_over: false });
         }
-        let st = stage(&control.stage, &config.skill_params)
+        let params = self.params(config, links.follow.settings.as_ref())?;
+        let st = stage(&control.stage, &params)
             .ok_or_else(|| NodeError::UnknownStage(control.stage.clone()))?;
         let have_weights = links.follow.weights.as_ref().is_some_and(|(_, skill, n)| {
             *skill == control.skill && n.shape().actions as usize == st.spec.actions()
@@ -478,6 +503,30 @@ impl Episodes {
         }
         self.episode(links, robot, config, (&control, &st, version, net))?;
         Ok(Turn::Again)
+    }
+
+    /// The skills' parameters for the next episode: with `skill_flags`, the learner's settings
+    /// (`learned`, from its weights) with the flags over them, a change of settings logged with
+    /// the flags that override them; otherwise, or where the weights say nothing, the actor's
+    /// own.
+    fn params(
+        &mut self,
+        config: &NodeConfig,
+        learned: Option<&SkillSettings>,
+    ) -> Result<SkillParams, NodeError> {
+        let (Some(flags), Some(learned)) = (&config.skill_flags, learned) else {
+            return Ok(config.skill_params);
+        };
+        let (settings, overrides) = flags.over(learned).map_err(NodeError::Settings)?;
+        if self.report.settings != Some(settings) {
+            tracing::info!(?settings, "skill settings from the learner's weights");
+            for o in &overrides {
+                tracing::warn!("{}", o.line());
+            }
+            self.report.settings = Some(settings);
+            self.report.overrides = overrides;
+        }
+        Ok(settings.params(config.skill_params.moment_reference_m))
     }
 
     /// Whether the next episode must wait: for the learner's turn (lockstep), for the episodes

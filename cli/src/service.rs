@@ -130,14 +130,27 @@ fn learner_config(args: &LearnerArgs) -> Result<(ServiceConfig, Vec<f32>, std::p
     }
     let seed = preset.seed.unwrap_or(1);
     let shape = NetworkShape::paper(skill);
-    let init = match &args.init {
+    // The starting weights, and what their file says of the skill (published with every
+    // weights message, so that actors run the skill as it is trained).
+    let (init, skill_metadata) = match &args.init {
         Some(p) => {
             let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
-            QNetwork::from_safetensors(shape, &bytes)
-                .with_context(|| format!("loading weights from {}", p.display()))?
-                .to_flat()
+            let net = QNetwork::from_safetensors(shape, &bytes)
+                .with_context(|| format!("loading weights from {}", p.display()))?;
+            let meta = QNetwork::read_metadata(&bytes)
+                .with_context(|| format!("reading the metadata of {}", p.display()))?;
+            if let Some(m) = &meta
+                && m.skill != skill
+            {
+                bail!(
+                    "--init {}: the file says it is the {} skill's, not the {skill} skill's",
+                    p.display(),
+                    m.skill
+                );
+            }
+            (net.to_flat(), meta)
         }
-        None => QNetwork::random(shape, seed)?.to_flat(),
+        None => (QNetwork::random(shape, seed)?.to_flat(), None),
     };
     let mut cfg = ServiceConfig::paper(&args.run, skill, &stage_name);
     cfg.schedule = st.schedule;
@@ -150,6 +163,7 @@ fn learner_config(args: &LearnerArgs) -> Result<(ServiceConfig, Vec<f32>, std::p
     })?;
     cfg.checkpoint = Some(checkpoint.clone());
     cfg.checkpoint_period = Duration::from_secs_f64(args.checkpoint_period_s);
+    cfg.skill_metadata = skill_metadata;
     Ok((cfg, init, checkpoint))
 }
 
@@ -292,8 +306,10 @@ pub struct ActorArgs {
     pub search_weights: Option<std::path::PathBuf>,
     /// That search acts symmetrically (`skills::symmetry::SymmetricGreedy`).
     pub search_symmetric: bool,
-    /// The skills' settings (the policy and loop rule are deployment's, unused here).
+    /// The skills' settings (the policy and loop rule are deployment's, unused here) where
+    /// the learner's weights say none, and the flags given, over the weights' settings.
     pub skills: skills::SkillSettings,
+    pub skill_flags: skills::SkillFlags,
     pub sim: SimConfig,
     /// Where completed episodes wait for the learner's receipts.
     pub outbox: actor::outbox::OutboxConfig,
@@ -303,8 +319,10 @@ pub fn actor(args: ActorArgs) -> Result<()> {
     let mut cfg = NodeConfig::new(&args.run, &args.id, args.seed);
     cfg.max_episodes = args.episodes;
     cfg.outbox = args.outbox.clone();
-    // The state's moment about the peg tip, as `tenon train` learns it.
+    // The state's moment about the peg tip, as `tenon train` learns it; the settings the
+    // learner's weights say, the flags given over them (the actor's own where they say none).
     cfg.skill_params = args.skills.params(args.sim.sensor_height_mm * 1e-3);
+    cfg.skill_flags = Some(args.skill_flags.clone());
     // The skill first: a bad file is refused before anything connects.
     if let Some(p) = &args.search_weights {
         let net = deploy::load_skill(p, Skill::Search)?;
@@ -620,6 +638,7 @@ impl ActorCommand {
             );
         }
         let skills = skill.with_defaults().map_err(anyhow::Error::msg)?;
+        let skill_flags = skill;
         let outbox = actor::outbox::OutboxConfig {
             spool: (!no_spool)
                 .then(|| spool.unwrap_or_else(|| PathBuf::from(format!("runs/{run}/spool/{id}")))),
@@ -638,6 +657,7 @@ impl ActorCommand {
             search_weights,
             search_symmetric: search_policy.symmetric(),
             skills,
+            skill_flags,
             sim,
         })?;
         Ok(())

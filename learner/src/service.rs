@@ -71,6 +71,10 @@ pub struct ServiceConfig {
     /// replay pool), written atomically every `checkpoint_period` and at the end.
     pub checkpoint: Option<std::path::PathBuf>,
     pub checkpoint_period: Duration,
+    /// What the skill's file says of itself (`skills::SkillMetadata`: its settings, stage,
+    /// cell, commit), carried in every weights message it publishes, so that actors run the
+    /// skill as it is trained (`None`: weights that say nothing, as before schema 1).
+    pub skill_metadata: Option<skills::SkillMetadata>,
 }
 
 impl ServiceConfig {
@@ -90,6 +94,7 @@ impl ServiceConfig {
             lockstep: false,
             checkpoint: None,
             checkpoint_period: Duration::from_secs(10),
+            skill_metadata: None,
         }
     }
 
@@ -537,7 +542,7 @@ impl LearnerService {
             self.config.skill,
             self.version,
             self.config.shape,
-            net.to_safetensors()?,
+            net.to_safetensors_with(self.config.skill_metadata.as_ref())?,
         );
         publish_latest(&self.weights_pub, &self.latest_weights, &msg)
     }

@@ -150,6 +150,83 @@ fn a_late_joiner_gets_the_newest_weights_by_query() {
     assert_eq!(net.to_flat(), svc.learner().params);
 }
 
+/// The learner's weights say how the skill is trained, and actors run it so: one with no
+/// flags takes the learner's settings, one with a flag that differs runs with the flag and
+/// reports it; an actor told to follow its own settings keeps them.
+#[test]
+fn actors_take_the_skill_settings_from_the_learners_weights() {
+    use skills::{SkillFlags, SkillMetadata, SkillSettings};
+    let (ep, ls) = listener();
+    let mut cfg = ServiceConfig::paper("t9", Skill::Search, "search-1mm");
+    cfg.train.replay.min_episodes = 2;
+    cfg.train.batch = 4;
+    cfg.max_episodes = Some(6);
+    let trained_with = SkillSettings {
+        search_drop_mm: 0.7,
+        calibrate_orientation: false,
+        ..SkillSettings::default()
+    };
+    cfg.skill_metadata = Some(SkillMetadata {
+        schema: skills::settings::METADATA_SCHEMA,
+        skill: Skill::Search,
+        network: NetworkShape::paper(Skill::Search),
+        settings: trained_with,
+        stage: Some("search-1mm".into()),
+        cell: None,
+        commit: None,
+    });
+    let init = QNetwork::random(NetworkShape::paper(Skill::Search), 3)
+        .expect("net")
+        .to_flat();
+    let mut svc = LearnerService::start(&ls, cfg, init).expect("service");
+    let stop = Arc::new(AtomicBool::new(false));
+    let given = SkillFlags {
+        search_drop_mm: Some(0.6),
+        ..SkillFlags::default()
+    };
+    let handles: Vec<_> = [Some(SkillFlags::default()), Some(given), None]
+        .into_iter()
+        .enumerate()
+        .map(|(i, flags)| {
+            let (ep, stop) = (ep.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let s = bus::open(&Endpoints::connect(&ep)).expect("actor session");
+                let mut robot = SimRobot::new(SimConfig::default()).expect("robot");
+                let mut cfg = NodeConfig::new("t9", &format!("sim-{i}"), 20 + i as u64);
+                cfg.skill_flags = flags;
+                cfg.max_episodes = Some(2);
+                run_actor(&s, &mut robot, &cfg, &stop).expect("actor")
+            })
+        })
+        .collect();
+    poll_until(&mut svc, "the actors' episodes", |_| {
+        handles.iter().all(|h| h.is_finished())
+    });
+    let reports: Vec<_> = handles
+        .into_iter()
+        .map(|h| h.join().expect("actor thread"))
+        .collect();
+    assert!(reports.iter().all(|r| r.episodes == 2), "{reports:?}");
+    assert_eq!(reports[0].settings, Some(trained_with));
+    assert!(
+        reports[0].overrides.is_empty(),
+        "{:?}",
+        reports[0].overrides
+    );
+    let overridden = reports[1].settings.expect("the learner's settings");
+    assert_eq!(overridden.search_drop_mm, 0.6);
+    assert!(!overridden.calibrate_orientation);
+    assert_eq!(
+        reports[1]
+            .overrides
+            .iter()
+            .map(|o| o.line())
+            .collect::<Vec<_>>(),
+        ["--search-drop-mm 0.6 overrides the skill file's 0.7"]
+    );
+    assert_eq!(reports[2].settings, None, "{:?}", reports[2]);
+}
+
 /// Random bytes and mutated valid chunks on the experience topic: every one is counted as
 /// refused, nothing panics, and the learner goes on training on the good experience.
 #[test]

@@ -54,6 +54,9 @@ pub struct Launch<'a> {
     /// The learner's knobs, `seed` and `lockstep` included.
     pub learner: LearnerFile,
     pub init: QNetwork,
+    /// What the skill's file says of itself, written into the learner's starting weights
+    /// (which it publishes with every weights message).
+    pub metadata: Option<skills::SkillMetadata>,
     pub actors: usize,
     pub actor_seed: u64,
     /// The actors' cell, whole.
@@ -248,7 +251,7 @@ impl Remote {
         std::fs::create_dir_all(&l.dir).with_context(|| format!("creating {}", l.dir.display()))?;
         let file = |name: &str| l.dir.join(name).display().to_string();
         let init = file("init.safetensors");
-        std::fs::write(&init, l.init.to_safetensors()?)
+        std::fs::write(&init, l.init.to_safetensors_with(l.metadata.as_ref())?)
             .with_context(|| format!("writing {init}"))?;
         let preset = file("learner.toml");
         std::fs::write(&preset, toml::to_string(&l.learner)?)

@@ -179,6 +179,9 @@ impl<'a> Run<'a> {
         }
         cfg.lockstep = opts.actors == 1;
         cfg.train.seed = self.rng.next_u64();
+        // The weights say what the skill is and how it is trained: the actors take its
+        // settings from them.
+        cfg.skill_metadata = Some(opts.skill_metadata(stage, shape));
         Ok((init, cfg))
     }
 
@@ -219,6 +222,7 @@ impl<'a> Run<'a> {
                 episodes: opts.episodes as u64,
                 learner,
                 init: QNetwork::from_flat(cfg.shape, &init)?,
+                metadata: cfg.skill_metadata.clone(),
                 actors: opts.actors,
                 actor_seed: self.rng.next_u64(),
                 cell: opts.actor_cell(),
@@ -272,6 +276,7 @@ impl<'a> Run<'a> {
             let sim = opts.actor_cell();
             let mut cfg = NodeConfig::new(RUN, &format!("sim-{i}"), actor_seed ^ (i as u64 + 1));
             cfg.skill_params = opts.skill_params();
+            cfg.skill_flags = Some(skills::SkillFlags::default());
             cfg.lockstep = !several;
             cfg.search_in_place = search.cloned();
             std::thread::spawn(move || -> Result<ActorReport> {
