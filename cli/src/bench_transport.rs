@@ -92,19 +92,25 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)]
 }
 
-pub fn run(actors: usize, episodes: usize, rounds: usize) -> Result<TransportReport> {
-    if actors == 0 || actors > 64 || episodes == 0 || rounds == 0 {
-        bail!("--actors must be 1 to 64, --episodes and --rounds at least 1");
-    }
-    let (steps, chunk) = (100usize, 40usize);
-    let ep = bus::free_loopback_endpoint()?;
-    let session = bus::open(&Endpoints::listen(&ep))?;
-    let mut cfg = ServiceConfig::paper("bench", Skill::Search, "search-1mm");
-    cfg.train.updates_per_episode = 0.0; // ingest only: no training competes for the core
-    cfg.train.replay.max_pending_episodes = 4096;
-    let init = QNetwork::random(cfg.shape, 1)?.to_flat();
-    let mut svc = LearnerService::start(&session, cfg, init)?;
+/// What the ingest measured: steps taken into the pool, chunks sent, seconds from the first
+/// send to the last chunk in, chunks refused.
+struct Ingest {
+    taken: u64,
+    chunks: u64,
+    secs: f64,
+    refused: u64,
+}
+
+/// Experience from `actors` sessions of their own into the learner's pool, and the actors'
+/// sessions, which the weights' timing reuses.
+fn ingest(
+    session: &bus::Session,
+    (ep, cfg): (&str, ServiceConfig),
+    (actors, episodes, steps, chunk): (usize, usize, usize, usize),
+) -> Result<(Ingest, Vec<bus::Session>)> {
     let keys = Keys::new("bench")?;
+    let init = QNetwork::random(cfg.shape, 1)?.to_flat();
+    let mut svc = LearnerService::start(session, cfg, init)?;
 
     // Actor sessions, each with its chunks ready before the clock starts.
     let go = Arc::new(Barrier::new(actors + 1));
@@ -113,7 +119,7 @@ pub fn run(actors: usize, episodes: usize, rounds: usize) -> Result<TransportRep
     let mut total_chunks = 0u64;
     let mut actor_sessions = Vec::new();
     for a in 0..actors {
-        let s = bus::open(&Endpoints::connect(&ep))?;
+        let s = bus::open(&Endpoints::connect(ep))?;
         let id = format!("bench-{a}");
         let publisher = bus::reliable_publisher(&s, keys.experience(&id)?)?;
         bus::wait_matching(&publisher, Duration::from_secs(20))?;
@@ -163,9 +169,26 @@ pub fn run(actors: usize, episodes: usize, rounds: usize) -> Result<TransportRep
     let taken = svc.pool().inserted_steps();
     drop(svc);
 
-    // Weights latency: a learner-side publisher, 8 subscribers that decode, check and load.
+    let measured = Ingest {
+        taken,
+        chunks: total_chunks,
+        secs,
+        refused,
+    };
+    Ok((measured, actor_sessions))
+}
+
+/// The latency from publishing weights to every actor session holding them decoded, checked
+/// and loaded, `rounds` times (ms, sorted); and the weights' size in bytes.
+fn weights_latency(
+    session: &bus::Session,
+    actor_sessions: &[bus::Session],
+    rounds: usize,
+) -> Result<(Vec<f64>, usize)> {
+    let keys = Keys::new("bench")?;
+    let actors = actor_sessions.len();
     let shape = NetworkShape::paper(Skill::Insertion);
-    let publisher = bus::reliable_publisher(&session, keys.weights(Skill::Insertion))?;
+    let publisher = bus::reliable_publisher(session, keys.weights(Skill::Insertion))?;
     let held: Arc<Vec<Held>> = Arc::new((0..actors).map(|_| Mutex::new(Vec::new())).collect());
     let failed = Arc::new(AtomicBool::new(false));
     let mut subs = Vec::new();
@@ -247,6 +270,29 @@ pub fn run(actors: usize, episodes: usize, rounds: usize) -> Result<TransportRep
         bail!("an actor session could not load published weights");
     }
     latencies.sort_by(f64::total_cmp);
+    Ok((latencies, weights_bytes))
+}
+
+pub fn run(actors: usize, episodes: usize, rounds: usize) -> Result<TransportReport> {
+    if actors == 0 || actors > 64 || episodes == 0 || rounds == 0 {
+        bail!("--actors must be 1 to 64, --episodes and --rounds at least 1");
+    }
+    let (steps, chunk) = (100usize, 40usize);
+    let ep = bus::free_loopback_endpoint()?;
+    let session = bus::open(&Endpoints::listen(&ep))?;
+    let mut cfg = ServiceConfig::paper("bench", Skill::Search, "search-1mm");
+    cfg.train.updates_per_episode = 0.0; // ingest only: no training competes for the core
+    cfg.train.replay.max_pending_episodes = 4096;
+    let (
+        Ingest {
+            taken,
+            chunks: total_chunks,
+            secs,
+            refused,
+        },
+        actor_sessions,
+    ) = ingest(&session, (&ep, cfg), (actors, episodes, steps, chunk))?;
+    let (latencies, weights_bytes) = weights_latency(&session, &actor_sessions, rounds)?;
     Ok(TransportReport {
         bench: "transport",
         actors,

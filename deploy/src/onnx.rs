@@ -126,16 +126,9 @@ fn onnx_gates(values: &[f32], hidden: usize) -> Vec<f32> {
     [part(0), part(3), part(1), part(2)].concat()
 }
 
-/// The network as ONNX bytes (a `ModelProto`: ir_version = 1, producer_name = 2, graph = 7,
-/// opset_import = 8).
-pub fn export(net: &QNetwork) -> Vec<u8> {
-    export_with(net, &[])
-}
-
-/// [`export`] with `metadata` as the model's `metadata_props` (ModelProto field 14, each a
-/// `StringStringEntryProto`: key = 1, value = 2), where ONNX runtimes show a model's own
-/// description: `tenon export` writes the skill file's metadata there.
-pub fn export_with(net: &QNetwork, metadata: &[(&str, &str)]) -> Vec<u8> {
+/// The graph's initializers (GraphProto field 5): per layer W [1, 4H, in], R [1, 4H, H] and
+/// B [1, 8H] in ONNX's gate order, the head, and the Squeeze axes.
+fn initializers(g: &mut Msg, net: &QNetwork) {
     let shape = net.shape();
     let (inputs, h1, h2, actions) = (
         usize::from(shape.inputs),
@@ -153,7 +146,6 @@ pub fn export_with(net: &QNetwork, metadata: &[(&str, &str)]) -> Vec<u8> {
             .map(|(d, v)| (d.clone(), v.clone()))
             .unwrap_or_default()
     };
-    let mut g = Msg::default();
     // The initializers: per layer W [1, 4H, in], R [1, 4H, H], B [1, 8H]; the head.
     for (layer, inp, hid) in [("lstm1", inputs, h1), ("lstm2", h1, h2)] {
         let (_, w) = get(&format!("{layer}.weight_ih_l0"));
@@ -185,6 +177,27 @@ pub fn export_with(net: &QNetwork, metadata: &[(&str, &str)]) -> Vec<u8> {
     g.msg(5, &tensor("head.bias", &[actions], &hb));
     g.msg(5, &tensor_i64("squeeze_axes_1", &[1]));
     g.msg(5, &tensor_i64("squeeze_axes_0", &[0]));
+}
+
+/// The network as ONNX bytes (a `ModelProto`: ir_version = 1, producer_name = 2, graph = 7,
+/// opset_import = 8).
+pub fn export(net: &QNetwork) -> Vec<u8> {
+    export_with(net, &[])
+}
+
+/// [`export`] with `metadata` as the model's `metadata_props` (ModelProto field 14, each a
+/// `StringStringEntryProto`: key = 1, value = 2), where ONNX runtimes show a model's own
+/// description: `tenon export` writes the skill file's metadata there.
+pub fn export_with(net: &QNetwork, metadata: &[(&str, &str)]) -> Vec<u8> {
+    let shape = net.shape();
+    let (inputs, h1, h2, actions) = (
+        usize::from(shape.inputs),
+        usize::from(shape.h1),
+        usize::from(shape.h2),
+        usize::from(shape.actions),
+    );
+    let mut g = Msg::default();
+    initializers(&mut g, net);
     // LSTM 1: Y1 [1, 1, 1, H1] → squeeze the direction axis → LSTM 2's input [1, 1, H1].
     let nodes = [
         node(

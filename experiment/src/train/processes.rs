@@ -241,6 +241,43 @@ pub struct Remote {
     stop_sent: bool,
 }
 
+/// `tenon actor`'s arguments for actor `i` (`id`) of a stage: the stage's cell and settings,
+/// its own seed and spool, and the trained search in place, acting as the in-process stage
+/// runs it (the network's own argmax).
+fn actor_args(
+    l: &Launch<'_>,
+    (i, id): (usize, &str),
+    cell: &str,
+    search: Option<&str>,
+) -> Vec<String> {
+    let s = |v: &str| v.to_string();
+    let mut a = vec![
+        s("actor"),
+        s("--connect"),
+        s(l.endpoint),
+        s("--run"),
+        s(l.run),
+        s("--id"),
+        s(id),
+        s("--seed"),
+        (l.actor_seed ^ (i as u64 + 1)).to_string(),
+        s("--config"),
+        s(cell),
+        s("--spool"),
+        l.dir.join("spool").join(id).display().to_string(),
+    ];
+    a.extend(l.skills.training_flags());
+    if let Some(p) = search {
+        a.extend([
+            s("--search-weights"),
+            s(p),
+            s("--search-policy"),
+            s("plain"),
+        ]);
+    }
+    a
+}
+
 impl Remote {
     /// Writes the stage's files and starts its learner and actors.
     pub fn start(session: &bus::Session, l: Launch<'_>) -> Result<Self> {
@@ -312,32 +349,8 @@ impl Remote {
         let actors = (0..l.actors)
             .map(|i| {
                 let id = format!("sim-{i}");
-                let mut a = vec![
-                    s("actor"),
-                    s("--connect"),
-                    s(l.endpoint),
-                    s("--run"),
-                    s(l.run),
-                    s("--id"),
-                    id.clone(),
-                    s("--seed"),
-                    (l.actor_seed ^ (i as u64 + 1)).to_string(),
-                    s("--config"),
-                    cell.clone(),
-                    s("--spool"),
-                    l.dir.join("spool").join(&id).display().to_string(),
-                ];
-                a.extend(l.skills.training_flags());
-                if let Some(p) = &search {
-                    // As the in-process stage runs it: the network's own argmax.
-                    a.extend([
-                        s("--search-weights"),
-                        p.clone(),
-                        s("--search-policy"),
-                        s("plain"),
-                    ]);
-                }
-                proc(id, a, None, l.actors > 1)
+                let args = actor_args(&l, (i, &id), &cell, search.as_deref());
+                proc(id, args, None, l.actors > 1)
             })
             .collect::<Vec<_>>();
         let keys = Keys::new(l.run)?;
