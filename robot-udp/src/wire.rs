@@ -341,10 +341,57 @@ impl In<'_> {
     }
 }
 
-/// The datagram's bytes.
-pub fn encode(d: &Datagram) -> Vec<u8> {
+/// A `Reset` payload: the scenario's kind, its three coordinates and two tilts (zero where
+/// the kind has none), the peg, the plate and the seed.
+fn reset_payload(p: &mut Out, s: &Scenario) {
+    let (kind, direction, abc, tilt) = match s.kind {
+        ScenarioKind::Search {
+            offset_m,
+            direction,
+            peg_tilt_rad,
+        } => (0u8, direction, [offset_m, 0.0, 0.0], peg_tilt_rad),
+        ScenarioKind::Insertion => (1, 0, [0.0; 3], [0.0; 2]),
+        ScenarioKind::Touch {
+            distance_m,
+            direction,
+        } => (2, direction, [distance_m, 0.0, 0.0], [0.0; 2]),
+        ScenarioKind::Explicit {
+            tip_position_m,
+            peg_tilt_rad,
+        } => (3, 0, tip_position_m, peg_tilt_rad),
+    };
+    p.u8(kind);
+    p.u8(direction);
+    p.u16(0);
+    p.f64s(&abc);
+    p.f64s(&tilt);
+    p.f64(s.peg_diameter_m);
+    p.f64(s.plate_tilt_rad);
+    p.f64(s.tilt_axis_rad);
+    p.u64(s.seed);
+}
+
+/// A `PollReply` payload: the controller's state, then each stamped sample.
+fn poll_reply_payload(p: &mut Out, r: &PollReply) {
+    p.u32(r.last_command);
+    p.u8(r.command_status as u8);
+    p.u8(r.state as u8);
+    p.u16(r.samples.len() as u16);
+    p.u64(r.latest_cycle);
+    for s in &r.samples {
+        p.u64(s.cycle);
+        p.f64(s.sample.time_s);
+        p.f64s(&s.sample.force_n);
+        p.f64s(&s.sample.moment_nm);
+        p.f64s(&s.sample.tip_position_m);
+        p.f64s(&s.sample.orientation_rad);
+    }
+}
+
+/// A message's payload, as `decode` reads it back.
+fn payload(message: &Message) -> Vec<u8> {
     let mut p = Out(Vec::with_capacity(64));
-    match &d.message {
+    match message {
         Message::Hello {
             min_version,
             max_version,
@@ -363,33 +410,7 @@ pub fn encode(d: &Datagram) -> Vec<u8> {
             p.f64(h.max_rotation_rad);
             p.text(&h.name, NAME_LEN);
         }
-        Message::Reset(s) => {
-            let (kind, direction, abc, tilt) = match s.kind {
-                ScenarioKind::Search {
-                    offset_m,
-                    direction,
-                    peg_tilt_rad,
-                } => (0u8, direction, [offset_m, 0.0, 0.0], peg_tilt_rad),
-                ScenarioKind::Insertion => (1, 0, [0.0; 3], [0.0; 2]),
-                ScenarioKind::Touch {
-                    distance_m,
-                    direction,
-                } => (2, direction, [distance_m, 0.0, 0.0], [0.0; 2]),
-                ScenarioKind::Explicit {
-                    tip_position_m,
-                    peg_tilt_rad,
-                } => (3, 0, tip_position_m, peg_tilt_rad),
-            };
-            p.u8(kind);
-            p.u8(direction);
-            p.u16(0);
-            p.f64s(&abc);
-            p.f64s(&tilt);
-            p.f64(s.peg_diameter_m);
-            p.f64(s.plate_tilt_rad);
-            p.f64(s.tilt_axis_rad);
-            p.u64(s.seed);
-        }
+        Message::Reset(s) => reset_payload(&mut p, s),
         Message::ResetReply { status, reason } => {
             p.u8(*status as u8);
             p.u8(0);
@@ -412,21 +433,7 @@ pub fn encode(d: &Datagram) -> Vec<u8> {
             p.u32(*command);
             p.u64(*from_cycle);
         }
-        Message::PollReply(r) => {
-            p.u32(r.last_command);
-            p.u8(r.command_status as u8);
-            p.u8(r.state as u8);
-            p.u16(r.samples.len() as u16);
-            p.u64(r.latest_cycle);
-            for s in &r.samples {
-                p.u64(s.cycle);
-                p.f64(s.sample.time_s);
-                p.f64s(&s.sample.force_n);
-                p.f64s(&s.sample.moment_nm);
-                p.f64s(&s.sample.tip_position_m);
-                p.f64s(&s.sample.orientation_rad);
-            }
-        }
+        Message::PollReply(r) => poll_reply_payload(&mut p, r),
         Message::Stop => p.u32(0),
         Message::StopReply { state } => {
             p.u8(*state as u8);
@@ -443,7 +450,12 @@ pub fn encode(d: &Datagram) -> Vec<u8> {
             p.u64(*effective_cycle);
         }
     }
-    let payload = p.0;
+    p.0
+}
+
+/// The datagram's bytes.
+pub fn encode(d: &Datagram) -> Vec<u8> {
+    let payload = payload(&d.message);
     let mut out = Out(Vec::with_capacity(HEADER_LEN + payload.len() + CRC_LEN));
     out.0.extend_from_slice(&MAGIC);
     out.u16(VERSION);

@@ -39,54 +39,11 @@ impl SimRobot {
                 offset_m,
                 direction,
                 peg_tilt_rad,
-            } => {
-                if peg_tilt_rad
-                    .iter()
-                    .any(|t| !(t.is_finite() && t.abs() <= max))
-                {
-                    return bad(format!(
-                        "search peg tilt {peg_tilt_rad:?} rad must be finite and within ±{:.1}°",
-                        self.config.max_tilt_deg
-                    ));
-                }
-                let boundary = self.config.safe_boundary_mm * 1e-3;
-                if !(offset_m.is_finite() && offset_m >= 0.0) {
-                    return bad(format!("search offset {offset_m} m must be finite and ≥ 0"));
-                }
-                if offset_m >= boundary {
-                    return bad(format!(
-                        "search offset {:.3} mm is beyond the safe boundary D = {:.1} mm",
-                        offset_m * 1e3,
-                        self.config.safe_boundary_mm
-                    ));
-                }
-                if direction >= 16 {
-                    return bad(format!("search direction {direction} must be 0 to 15"));
-                }
-            }
+            } => self.check_search(offset_m, direction, peg_tilt_rad)?,
             ScenarioKind::Touch {
                 distance_m,
                 direction,
-            } => {
-                if direction >= 16 {
-                    return bad(format!("touch direction {direction} must be 0 to 15"));
-                }
-                // The face must clear the mouth (with 1 mm for the robot's error) and stay on
-                // the square plate.
-                let r = d / 2.0;
-                let a = direction as f64 * std::f64::consts::TAU / 16.0;
-                let reach = a.cos().abs().max(a.sin().abs());
-                let near = bore / 2.0 + r + 1e-3;
-                let far = (self.config.plate_side_mm * 0.5e-3 - r - 1e-3) / reach;
-                if !(distance_m.is_finite() && (near..=far).contains(&distance_m)) {
-                    return bad(format!(
-                        "touch distance {:.1} mm in direction {direction} must be from {:.1} to {:.1} mm (the face clear of the mouth, on the plate)",
-                        distance_m * 1e3,
-                        near * 1e3,
-                        far * 1e3
-                    ));
-                }
-            }
+            } => self.check_touch(d, distance_m, direction)?,
             ScenarioKind::Insertion => {
                 if d >= bore {
                     return bad(format!(
@@ -121,6 +78,68 @@ impl SimRobot {
                     ));
                 }
             }
+        }
+        Ok(())
+    }
+
+    /// A search start: the peg's tilt within the goniometer's range, the offset inside the
+    /// safe boundary D, one of the 16 directions.
+    fn check_search(
+        &self,
+        offset_m: f64,
+        direction: u8,
+        peg_tilt_rad: [f64; 2],
+    ) -> Result<(), RobotError> {
+        let bad = |m: String| Err(RobotError::BadScenario(m));
+        let max = self.config.max_tilt_deg.to_radians();
+        if peg_tilt_rad
+            .iter()
+            .any(|t| !(t.is_finite() && t.abs() <= max))
+        {
+            return bad(format!(
+                "search peg tilt {peg_tilt_rad:?} rad must be finite and within ±{:.1}°",
+                self.config.max_tilt_deg
+            ));
+        }
+        let boundary = self.config.safe_boundary_mm * 1e-3;
+        if !(offset_m.is_finite() && offset_m >= 0.0) {
+            return bad(format!("search offset {offset_m} m must be finite and ≥ 0"));
+        }
+        if offset_m >= boundary {
+            return bad(format!(
+                "search offset {:.3} mm is beyond the safe boundary D = {:.1} mm",
+                offset_m * 1e3,
+                self.config.safe_boundary_mm
+            ));
+        }
+        if direction >= 16 {
+            return bad(format!("search direction {direction} must be 0 to 15"));
+        }
+        Ok(())
+    }
+
+    /// A touch on the plate's face (the calibration's): one of the 16 directions, the face
+    /// clear of the mouth (with 1 mm for the robot's error) and on the square plate.
+    fn check_touch(&self, d: f64, distance_m: f64, direction: u8) -> Result<(), RobotError> {
+        let bad = |m: String| Err(RobotError::BadScenario(m));
+        let bore = self.config.bore_diameter_mm * 1e-3;
+        if direction >= 16 {
+            return bad(format!("touch direction {direction} must be 0 to 15"));
+        }
+        // The face must clear the mouth (with 1 mm for the robot's error) and stay on
+        // the square plate.
+        let r = d / 2.0;
+        let a = direction as f64 * std::f64::consts::TAU / 16.0;
+        let reach = a.cos().abs().max(a.sin().abs());
+        let near = bore / 2.0 + r + 1e-3;
+        let far = (self.config.plate_side_mm * 0.5e-3 - r - 1e-3) / reach;
+        if !(distance_m.is_finite() && (near..=far).contains(&distance_m)) {
+            return bad(format!(
+                "touch distance {:.1} mm in direction {direction} must be from {:.1} to {:.1} mm (the face clear of the mouth, on the plate)",
+                distance_m * 1e3,
+                near * 1e3,
+                far * 1e3
+            ));
         }
         Ok(())
     }
