@@ -6,8 +6,10 @@
 //! ```
 //! let robots = deploy::robots::Robots::standard();
 //! assert!(robots.find("udp://127.0.0.1:7600").is_ok());
-//! let e = robots.find("ftp://cell").unwrap_err().to_string();
-//! assert!(e.contains("udp://HOST:PORT"), "{e}");
+//! let Err(e) = robots.find("ftp://cell") else {
+//!     panic!("ftp:// is no robot's URI");
+//! };
+//! assert!(e.to_string().contains("udp://HOST:PORT"), "{e}");
 //! ```
 
 use protocol::Robot;
