@@ -205,8 +205,7 @@ fn export(onnx: &[PathBuf]) -> Result<()> {
     let [ckpt, out] = onnx else {
         bail!("--onnx takes the checkpoint and the ONNX file to write");
     };
-    let (skill, net) = deploy::load_any_skill(ckpt)?;
-    let metadata = deploy::load_skill_file(ckpt, skill)?.metadata;
+    let (skill, deploy::SkillFile { net, metadata, .. }) = deploy::load_any_skill(ckpt)?;
     let json = metadata.as_ref().map(|m| m.to_map());
     let props: Vec<(&str, &str)> = json
         .iter()

@@ -622,9 +622,9 @@ impl ActorCommand {
             zenoh_config,
             skill,
         } = self;
-        // A URI no robot answers to is refused before anything starts.
-        robots(SimConfig::training()).find(&robot)?;
         let sim = experiment::config::training_cell(config.as_ref())?;
+        // A URI no robot answers to is refused before anything starts.
+        robots(sim.clone()).find(&robot)?;
         let id = id.unwrap_or_else(|| format!("sim-{}", std::process::id()));
         if spool_max_episodes == 0 {
             bail!("--spool-max-episodes 0: at least one episode must be able to wait");

@@ -10,7 +10,7 @@ use serde::Serialize;
 use skills::network::QNetwork;
 use skills::{SkillMetadata, SkillSettings};
 
-use crate::{DeployError, load_any_skill, load_skill_file};
+use crate::{DeployError, load_any_skill};
 
 /// A skill file inspected.
 #[derive(Clone, Debug, Serialize)]
@@ -45,8 +45,7 @@ pub fn tensors_fingerprint(net: &QNetwork) -> String {
 
 /// Reads and checks a skill file of either skill.
 pub fn inspect(path: &Path) -> Result<Inspection, DeployError> {
-    let (skill, _) = load_any_skill(path)?;
-    let file = load_skill_file(path, skill)?;
+    let (skill, file) = load_any_skill(path)?;
     let runs_with = file
         .metadata
         .as_ref()

@@ -164,43 +164,46 @@ pub fn settings_of_pair(
         (None, None) => flags.over_b9a7abd(),
         (Some(m), None) | (None, Some(m)) => flags.over(&m.settings),
         (Some(s), Some(i)) => {
-            let disagree: Vec<String> = s
-                .settings
-                .differences(&i.settings)
-                .into_iter()
-                .filter(|(flag, _, _)| !flags.sets(flag))
-                .map(|(flag, a, b)| format!("{flag} {a} in the search, {b} in the insertion"))
-                .collect();
-            if !disagree.is_empty() {
-                return Err(DeployError::Config(format!(
-                    "the skill files {} and {} were trained with different settings: {}; give the flag to choose",
-                    search.path.display(),
-                    insertion.path.display(),
-                    disagree.join("; ")
-                )));
+            // Each file with the flags over it: what still differs, no flag decided.
+            let (over_s, over_i) = (flags.over(&s.settings), flags.over(&i.settings));
+            if let (Ok((a, _)), Ok((b, _))) = (&over_s, &over_i) {
+                let disagree: Vec<String> = a
+                    .differences(b)
+                    .into_iter()
+                    .map(|(flag, a, b)| format!("{flag} {a} in the search, {b} in the insertion"))
+                    .collect();
+                if !disagree.is_empty() {
+                    return Err(DeployError::Config(format!(
+                        "the skill files {} and {} were trained with different settings: {}; give the flag to choose",
+                        search.path.display(),
+                        insertion.path.display(),
+                        disagree.join("; ")
+                    )));
+                }
             }
-            flags.over(&s.settings)
+            over_s
         }
     };
     chosen.map_err(DeployError::Config)
 }
 
-/// A trained network of either skill, told apart by its shape (the search's head has four
-/// actions, the insertion's five); refused, with both reasons, when it is neither.
-pub fn load_any_skill(path: &Path) -> Result<(Skill, QNetwork), DeployError> {
-    match load_skill(path, Skill::Search) {
-        Ok(net) => Ok((Skill::Search, net)),
-        Err(DeployError::Checkpoint { why: as_search, .. }) => {
-            load_skill(path, Skill::Insertion)
-                .map(|net| (Skill::Insertion, net))
-                .map_err(|e| match e {
-                    DeployError::Checkpoint { why, .. } => DeployError::Config(format!(
-                        "{}: neither a trained search skill ({as_search}) nor an insertion skill ({why})",
-                        path.display()
-                    )),
-                    other => other,
-                })
-        }
+/// A trained skill's file of either skill, told apart by its shape (the search's head has
+/// four actions, the insertion's five); refused, with both reasons, when it is neither.
+pub fn load_any_skill(path: &Path) -> Result<(Skill, SkillFile), DeployError> {
+    match load_skill_file(path, Skill::Search) {
+        Ok(file) => Ok((Skill::Search, file)),
+        Err(DeployError::Checkpoint { why: as_search, .. }) => load_skill_file(
+            path,
+            Skill::Insertion,
+        )
+        .map(|file| (Skill::Insertion, file))
+        .map_err(|e| match e {
+            DeployError::Checkpoint { why, .. } => DeployError::Config(format!(
+                "{}: neither a trained search skill ({as_search}) nor an insertion skill ({why})",
+                path.display()
+            )),
+            other => other,
+        }),
         Err(other) => Err(other),
     }
 }

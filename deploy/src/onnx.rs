@@ -126,16 +126,17 @@ fn onnx_gates(values: &[f32], hidden: usize) -> Vec<f32> {
     [part(0), part(3), part(1), part(2)].concat()
 }
 
+/// The network's inputs, layer sizes and actions.
+fn dims(net: &QNetwork) -> (usize, usize, usize, usize) {
+    let s = net.shape();
+    let size = usize::from;
+    (size(s.inputs), size(s.h1), size(s.h2), size(s.actions))
+}
+
 /// The graph's initializers (GraphProto field 5): per layer W [1, 4H, in], R [1, 4H, H] and
 /// B [1, 8H] in ONNX's gate order, the head, and the Squeeze axes.
 fn initializers(g: &mut Msg, net: &QNetwork) {
-    let shape = net.shape();
-    let (inputs, h1, h2, actions) = (
-        usize::from(shape.inputs),
-        usize::from(shape.h1),
-        usize::from(shape.h2),
-        usize::from(shape.actions),
-    );
+    let (inputs, h1, h2, actions) = dims(net);
     let t: std::collections::HashMap<String, (Vec<usize>, Vec<f32>)> = net
         .named_tensors()
         .into_iter()
@@ -146,7 +147,6 @@ fn initializers(g: &mut Msg, net: &QNetwork) {
             .map(|(d, v)| (d.clone(), v.clone()))
             .unwrap_or_default()
     };
-    // The initializers: per layer W [1, 4H, in], R [1, 4H, H], B [1, 8H]; the head.
     for (layer, inp, hid) in [("lstm1", inputs, h1), ("lstm2", h1, h2)] {
         let (_, w) = get(&format!("{layer}.weight_ih_l0"));
         let (_, r) = get(&format!("{layer}.weight_hh_l0"));
@@ -189,13 +189,7 @@ pub fn export(net: &QNetwork) -> Vec<u8> {
 /// `StringStringEntryProto`: key = 1, value = 2), where ONNX runtimes show a model's own
 /// description: `tenon export` writes the skill file's metadata there.
 pub fn export_with(net: &QNetwork, metadata: &[(&str, &str)]) -> Vec<u8> {
-    let shape = net.shape();
-    let (inputs, h1, h2, actions) = (
-        usize::from(shape.inputs),
-        usize::from(shape.h1),
-        usize::from(shape.h2),
-        usize::from(shape.actions),
-    );
+    let (inputs, h1, h2, actions) = dims(net);
     let mut g = Msg::default();
     initializers(&mut g, net);
     // LSTM 1: Y1 [1, 1, 1, H1] → squeeze the direction axis → LSTM 2's input [1, 1, H1].

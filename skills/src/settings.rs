@@ -148,7 +148,7 @@ impl SkillSettings {
     /// The flags that give the training settings (all but the deployed policy and loop rule)
     /// to a command that takes [`SkillFlags`]: what `tenon train --processes` gives its actors.
     pub fn training_flags(&self) -> Vec<String> {
-        let on_off = |on: bool, name: &str| {
+        let flag = |on: bool, name: &str| {
             if on {
                 format!("--{name}")
             } else {
@@ -162,8 +162,8 @@ impl SkillSettings {
             self.rotation_cost.to_string(),
             "--search-drop-mm".into(),
             self.search_drop_mm.to_string(),
-            on_off(self.calibrate_orientation, "calibration"),
-            on_off(self.rehearse, "rehearsal"),
+            flag(self.calibrate_orientation, "calibration"),
+            flag(self.rehearse, "rehearsal"),
         ]
     }
 
@@ -396,20 +396,6 @@ impl SkillFlags {
         };
         s.validate()?;
         Ok((s, overrides(file, &s)))
-    }
-
-    /// Whether the flags set `flag` (as [`SkillSettings::differences`] names it).
-    pub fn sets(&self, flag: &str) -> bool {
-        match flag {
-            "--rotation-step-deg" => self.rotation_step_deg.is_some(),
-            "--rotation-cost" => self.rotation_cost.is_some(),
-            "--search-drop-mm" => self.search_drop_mm.is_some(),
-            "--calibration" => self.calibration_given().is_some(),
-            "--rehearsal" => self.rehearsal_given().is_some(),
-            "--policy" => self.policy.is_some(),
-            "--loops" => self.loops.is_some(),
-            _ => false,
-        }
     }
 }
 
